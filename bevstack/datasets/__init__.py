@@ -1,0 +1,1 @@
+"""bevstack.datasets (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""bevstack.engine (see docs/architecture.md)."""

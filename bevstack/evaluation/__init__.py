@@ -1,0 +1,1 @@
+"""bevstack.evaluation (see docs/architecture.md)."""

@@ -1,0 +1,131 @@
+"""The one module that owns coordinate frames and transforms (see docs/architecture.md).
+
+Frames (nuScenes): *global* (map), *ego* (x forward, y left, z up; origin on the ground under
+the rear axle, at the key frame's LIDAR_TOP timestamp), *sensor* (lidar / camera: x right,
+y down, z forward for cameras).  bevstack keeps boxes, map rasters and trajectories in the
+ego frame.  Units: metres, radians, m/s.  Quaternions are (w, x, y, z) as in nuScenes.
+
+Box layout, everywhere: ``(x, y, z, w, l, h, yaw, vx, vy)`` -- geometric centre, nuScenes
+``wlh`` sizes (w along the box's y axis, l along its x axis), yaw about +z from +x.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+BOX_DIM = 9
+X, Y, Z, W, L, H, YAW, VX, VY = range(BOX_DIM)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions (w, x, y, z) -> (..., 3, 3) rotation matrices."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], axis=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+def yaw_to_quat(yaw: np.ndarray) -> np.ndarray:
+    """(...,) yaw about +z -> (..., 4) quaternions (w, x, y, z)."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    zeros = np.zeros_like(yaw)
+    return np.stack([np.cos(yaw / 2), zeros, zeros, np.sin(yaw / 2)], axis=-1)
+
+
+def quat_to_yaw(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions -> (...,) yaw of the rotated x axis in the x-y plane.
+
+    Same as pyquaternion's ``yaw_pitch_roll[0]`` used by the devkit for boxes.
+    """
+    rot = quat_to_matrix(q)
+    return np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+
+
+def make_transform(translation, rotation) -> np.ndarray:
+    """4x4 homogeneous transform from a translation (3,) and a quaternion (4,) or matrix (3, 3)."""
+    rotation = np.asarray(rotation, dtype=np.float64)
+    mat = np.eye(4)
+    mat[:3, :3] = quat_to_matrix(rotation) if rotation.shape == (4,) else rotation
+    mat[:3, 3] = np.asarray(translation, dtype=np.float64)
+    return mat
+
+
+def invert_transform(mat: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 4, 4) rigid transforms."""
+    mat = np.asarray(mat, dtype=np.float64)
+    rot_t = np.swapaxes(mat[..., :3, :3], -1, -2)
+    out = np.zeros_like(mat)
+    out[..., :3, :3] = rot_t
+    out[..., :3, 3] = -(rot_t @ mat[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transform_points(mat: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to (N, 3) points."""
+    points = np.asarray(points, dtype=np.float64)
+    return points @ mat[:3, :3].T + mat[:3, 3]
+
+
+def project_points(ego2img: np.ndarray, points: np.ndarray, eps: float = 1e-5):
+    """Project (N, 3) ego points with a 4x4 ``ego2img`` -> (N, 2) pixels and (N,) depth (m)."""
+    hom = transform_points(ego2img, points)
+    depth = hom[:, 2]
+    uv = hom[:, :2] / np.maximum(depth, eps)[:, None]
+    return uv, depth
+
+
+def camera_ego2img(intrinsic: np.ndarray, cam2ego: np.ndarray) -> np.ndarray:
+    """4x4 matrix mapping homogeneous ego points to (u*d, v*d, d, 1) for a pinhole camera."""
+    viewpad = np.eye(4)
+    viewpad[:3, :3] = np.asarray(intrinsic, dtype=np.float64)
+    return viewpad @ invert_transform(cam2ego)
+
+
+def boxes_transform(boxes: np.ndarray, mat: np.ndarray) -> np.ndarray:
+    """Move (N, 9) boxes by a rigid 4x4 transform whose rotation is about z only (ego<->global
+    up to roll/pitch, which nuScenes boxes ignore): centres, yaws and velocities change."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM).copy()
+    rot = mat[:3, :3]
+    yaw_delta = np.arctan2(rot[1, 0], rot[0, 0])
+    boxes[:, :3] = transform_points(mat, boxes[:, :3])
+    boxes[:, YAW] = wrap_angle(boxes[:, YAW] + yaw_delta)
+    vel = boxes[:, VX:VY + 1]
+    boxes[:, VX:VY + 1] = vel @ rot[:2, :2].T
+    return boxes
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Wrap radians to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """(N, >=7) boxes -> (N, 8, 3) corners; order: 4 bottom (front-left, front-right, rear-right,
+    rear-left), then the 4 top in the same order."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, boxes.shape[-1])
+    half_l, half_w, half_h = boxes[:, L] / 2, boxes[:, W] / 2, boxes[:, H] / 2
+    sx = np.array([1, 1, -1, -1, 1, 1, -1, -1])
+    sy = np.array([1, -1, -1, 1, 1, -1, -1, 1])
+    sz = np.array([-1, -1, -1, -1, 1, 1, 1, 1])
+    local = np.stack([sx * half_l[:, None], sy * half_w[:, None], sz * half_h[:, None]], axis=-1)
+    cos, sin = np.cos(boxes[:, YAW])[:, None], np.sin(boxes[:, YAW])[:, None]
+    x = local[..., 0] * cos - local[..., 1] * sin
+    y = local[..., 0] * sin + local[..., 1] * cos
+    return np.stack([x, y, local[..., 2]], axis=-1) + boxes[:, None, :3]
+
+
+def bev_grid_to_ego(bev_range, shape) -> np.ndarray:
+    """Ego (x, y) of the centre of each cell of a BEV raster -> (H, W, 2).
+
+    BEV rasters are indexed ``[row, col]`` with row along +x (forward) from ``x_min`` and col
+    along +y (left) from ``y_min``: ``bev_range = (x_min, y_min, x_max, y_max)``.
+    """
+    x_min, y_min, x_max, y_max = bev_range
+    rows, cols = shape
+    xs = x_min + (np.arange(rows) + 0.5) * (x_max - x_min) / rows
+    ys = y_min + (np.arange(cols) + 0.5) * (y_max - y_min) / cols
+    return np.stack(np.meshgrid(xs, ys, indexing='ij'), axis=-1)

@@ -1,0 +1,1 @@
+"""bevstack.models (see docs/architecture.md)."""
