@@ -1,0 +1,1 @@
+"""Session fixtures of the info cache and dataset pipeline (owned by the dataset area)."""
