@@ -266,16 +266,34 @@ def _index(node: list, part: str, key: str) -> int:
 
 
 def _parse_value(text: str) -> Any:
-    """Python literal if it parses (``1``, ``0.1``, ``True``, ``None``, ``[1, 2]``), else the string."""
+    """Python literal if it parses (``1``, ``0.1``, ``True``, ``None``, ``[1, 2]``), else a string;
+    ``[a,b]`` / ``(a,b)`` / ``a,b`` with bare words become lists/tuples of parsed items."""
     low = text.strip()
     if low in ('true', 'false', 'none', 'null'):
         return {'true': True, 'false': False, 'none': None, 'null': None}[low]
     try:
         return ast.literal_eval(low)
     except (ValueError, SyntaxError):
-        if ',' in low and not low.startswith(('[', '(')):
-            return [_parse_value(v) for v in low.split(',')]
-        return text
+        pass
+    if len(low) >= 2 and low[0] + low[-1] in ('[]', '()'):
+        items = [_parse_value(v) for v in _split_top_level(low[1:-1]) if v.strip()]
+        return items if low[0] == '[' else tuple(items)
+    if ',' in low:
+        return [_parse_value(v) for v in _split_top_level(low)]
+    return text
+
+
+def _split_top_level(text: str) -> List[str]:
+    """Split on commas that are not inside brackets."""
+    parts, depth, start = [], 0, 0
+    for i, char in enumerate(text):
+        depth += char in '[('
+        depth -= char in '])'
+        if char == ',' and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    parts.append(text[start:])
+    return parts
 
 
 def parse_cfg_options(items: Optional[Iterable[str]]) -> Dict[str, Any]:
