@@ -1,0 +1,124 @@
+"""Spatial cross-attention (paper Eq. 3, as in BEVFormer): BEV queries read the camera features
+around the projections of their pillar's 3D reference points, averaged over the cameras hit."""
+import math
+from typing import Sequence, Tuple
+
+import torch
+from torch import nn
+
+from bevstack.registry import ATTENTION
+from .deformable import ms_deform_sample
+from .multihead import add_pos
+
+
+def project_reference_points(ref_points: torch.Tensor, ego2img: torch.Tensor,
+                             img_shape: Tuple[int, int], eps: float = 1e-5):
+    """Project ego-frame points into every camera.
+
+    ref_points (B, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4) -> (u d, v d, d, 1).
+    Returns normalised image locations (B, N_cam, Nq, D, 2) as (u / W, v / H) and
+    ``valid`` (B, N_cam, Nq, D): in front of the camera (d > eps) and inside the image.
+    """
+    height, width = float(img_shape[0]), float(img_shape[1])
+    hom = torch.cat([ref_points, torch.ones_like(ref_points[..., :1])], dim=-1)  # (B, Nq, D, 4)
+    cam = torch.einsum('bcij,bqdj->bcqdi', ego2img.to(hom.dtype), hom)  # (B, N_cam, Nq, D, 4)
+    depth = cam[..., 2]
+    uv = cam[..., :2] / depth.clamp(min=eps)[..., None]
+    locs = uv / uv.new_tensor([width, height])
+    valid = ((depth > eps) & (locs[..., 0] > 0) & (locs[..., 0] < 1)
+             & (locs[..., 1] > 0) & (locs[..., 1] < 1))
+    return locs, valid
+
+
+@ATTENTION.register_module()
+class SpatialCrossAttention(nn.Module):
+    """Multi-camera, multi-scale deformable cross-attention from BEV queries to image features.
+
+    Each query has ``num_z_anchors`` 3D reference points (its pillar); each is projected into
+    every camera, and ``num_points`` learned offsets per (head, level, anchor) sample around it
+    with learned softmax weights.  Offsets and weights come from the query alone, so one set is
+    shared by all cameras; anchors outside a camera get weight 0 there, and the result is the
+    mean over the cameras hit (Eq. 3).  Returns (B, Nq, C) after the output projection.
+    """
+
+    def __init__(self, embed_dims: int = 256, num_cams: int = 6, num_levels: int = 4,
+                 num_points: int = 4, num_heads: int = 8, num_z_anchors: int = 4,
+                 dropout: float = 0.1, eps: float = 1e-5):
+        super().__init__()
+        if embed_dims % num_heads:
+            raise ValueError(f'embed_dims={embed_dims} must be divisible by num_heads={num_heads}')
+        self.embed_dims, self.num_cams, self.num_levels = embed_dims, num_cams, num_levels
+        self.num_points, self.num_heads, self.num_z_anchors = num_points, num_heads, num_z_anchors
+        self.eps = eps
+        n_samples = num_heads * num_levels * num_z_anchors * num_points
+        self.sampling_offsets = nn.Linear(embed_dims, n_samples * 2)
+        self.attention_weights = nn.Linear(embed_dims, n_samples)
+        self.value_proj = nn.Linear(embed_dims, embed_dims)
+        self.output_proj = nn.Linear(embed_dims, embed_dims)
+        self.dropout = nn.Dropout(dropout)
+        self.init_weights()
+
+    def init_weights(self) -> None:
+        """Offsets start on a ring of radius 1..P pixels, one direction per head (Deformable DETR)."""
+        nn.init.zeros_(self.sampling_offsets.weight)
+        angles = torch.arange(self.num_heads, dtype=torch.float32) * (2 * math.pi / self.num_heads)
+        ring = torch.stack([angles.cos(), angles.sin()], -1)  # (M, 2)
+        ring = ring / ring.abs().max(-1, keepdim=True).values
+        radii = torch.arange(1, self.num_points + 1, dtype=torch.float32)  # (P,)
+        bias = ring[:, None, None, None, :] * radii[None, None, None, :, None]  # (M, 1, 1, P, 2)
+        bias = bias.expand(-1, self.num_levels, self.num_z_anchors, -1, -1)
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(bias.reshape(-1))
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        for lin in (self.value_proj, self.output_proj):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def _check_inputs(self, query, mlvl_feats, ref_points_3d, ego2img) -> None:
+        if len(mlvl_feats) != self.num_levels:
+            raise ValueError(f'SpatialCrossAttention: built for {self.num_levels} levels, got '
+                             f'{len(mlvl_feats)} feature maps')
+        n_cam = mlvl_feats[0].shape[1]
+        if ego2img.shape[1] != n_cam or n_cam != self.num_cams:
+            raise ValueError(f'SpatialCrossAttention: num_cams={self.num_cams}, features have '
+                             f'{n_cam} cameras, ego2img {tuple(ego2img.shape)}')
+        if ref_points_3d.shape[-2] != self.num_z_anchors:
+            raise ValueError(f'SpatialCrossAttention: built for {self.num_z_anchors} reference '
+                             f'points per query, got ref_points_3d {tuple(ref_points_3d.shape)}')
+
+    def _camera_values(self, mlvl_feats: Sequence[torch.Tensor]):
+        """Per level (B, N_cam, C, H, W) -> value maps (B, N_cam, M, d_h, H, W)."""
+        values = []
+        for feat in mlvl_feats:
+            b, n_cam, c, h, w = feat.shape
+            v = self.value_proj(feat.permute(0, 1, 3, 4, 2))  # (B, N_cam, H, W, C)
+            values.append(v.view(b, n_cam, h, w, self.num_heads, -1).permute(0, 1, 4, 5, 2, 3))
+        return values
+
+    def forward(self, query: torch.Tensor, mlvl_feats: Sequence[torch.Tensor],
+                ref_points_3d: torch.Tensor, ego2img: torch.Tensor, img_shape,
+                query_pos: torch.Tensor = None) -> torch.Tensor:
+        """query (B, Nq, C); mlvl_feats per level (B, N_cam, C, H_l, W_l); ref_points_3d
+        (B or 1, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4); img_shape (H, W) of the input."""
+        self._check_inputs(query, mlvl_feats, ref_points_3d, ego2img)
+        b, n_q, _ = query.shape
+        m, n_lvl, n_z, n_p = self.num_heads, self.num_levels, self.num_z_anchors, self.num_points
+        ref = ref_points_3d.expand(b, -1, -1, -1)
+        ref_locs, valid = project_reference_points(ref, ego2img, img_shape, self.eps)
+        q_in = add_pos(query, query_pos)
+        level_hw = query.new_tensor([[f.shape[-1], f.shape[-2]] for f in mlvl_feats])  # (L, 2) W, H
+        offsets = self.sampling_offsets(q_in).view(b, n_q, m, n_lvl, n_z, n_p, 2)
+        offsets = offsets / level_hw[None, None, None, :, None, None, :]
+        weights = self.attention_weights(q_in).view(b, n_q, m, n_lvl * n_z * n_p).softmax(-1)
+        weights = weights.view(b, n_q, m, n_lvl, n_z, n_p)
+        values = self._camera_values(mlvl_feats)
+        total = query.new_zeros(b, n_q, self.embed_dims)
+        for cam in range(ego2img.shape[1]):  # a loop over cameras; queries/points are vectorised
+            cam_valid = valid[:, cam]  # (B, Nq, D)
+            locs = ref_locs[:, cam, :, None, None, :, None, :] + offsets  # (B, Nq, M, L, D, P, 2)
+            w = weights * cam_valid[:, :, None, None, :, None].to(weights.dtype)
+            total = total + ms_deform_sample(
+                [v[:, cam] for v in values], locs.flatten(4, 5), w.flatten(4, 5))  # (B, Nq, C)
+        hits = valid.any(-1).sum(1).clamp(min=1).to(total.dtype)  # (B, Nq) cameras hit
+        return self.dropout(self.output_proj(total / hits[..., None]))
