@@ -1,1 +1,4 @@
-"""placeholder"""
+"""Image backbones (BACKBONES registry)."""
+from .resnet import ResNet
+
+__all__ = ['ResNet']

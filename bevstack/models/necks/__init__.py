@@ -1,1 +1,4 @@
-"""placeholder"""
+"""Necks (NECKS registry)."""
+from .fpn import FPN
+
+__all__ = ['FPN']
