@@ -91,3 +91,13 @@ def test_paper_config_self_attention_flops_drop_10x():
     n = 200 * 200
     ratio = attention_flops('standard', n, 256, 8) / attention_flops('quantify', n, 256, 8)
     assert ratio >= 10
+
+
+@pytest.mark.parametrize('kind', ['standard', 'quantify'])
+def test_meta_device_count_equals_real_count(kind):
+    """The benchmark counts on the meta device; it must agree with a real CPU run."""
+    from bevstack.models.attention.flops import KINDS, measure_self_attention
+    torch.manual_seed(0)
+    attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=32, num_heads=4))
+    real = _flops(attn, torch.randn(1, 96, 32), query_pos=torch.randn(1, 96, 32))
+    assert measure_self_attention(kind, 96, 32, 4, device='meta') == real

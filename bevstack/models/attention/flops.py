@@ -1,0 +1,78 @@
+"""Measure attention FLOPs with ``FlopCounterMode`` (on the meta device: nothing is allocated,
+so standard attention at 40k tokens can be counted without forming its 40k x 40k matrix).
+
+    python -m bevstack.models.attention.flops --tokens 40000 --dims 256 --heads 8 [--encoder]
+"""
+import argparse
+import json
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from bevstack.registry import ATTENTION
+from .quantify import attention_flops
+
+KINDS = {'standard': 'MultiheadAttention', 'quantify': 'QuantifyAttention'}
+
+
+def count_flops(module: torch.nn.Module, *inputs, **kwargs) -> int:
+    """Forward FLOPs of ``module(*inputs, **kwargs)`` as FlopCounterMode counts them."""
+    with FlopCounterMode(display=False) as counter:
+        module(*inputs, **kwargs)
+    return counter.get_total_flops()
+
+
+def measure_self_attention(kind: str, tokens: int, dims: int, heads: int,
+                           device: str = 'meta') -> int:
+    """FLOPs of one self-attention (with a positional embedding) over ``tokens`` queries."""
+    with torch.device(device):
+        attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=dims, num_heads=heads)).eval()
+        query, pos = torch.randn(1, tokens, dims), torch.randn(1, tokens, dims)
+    return count_flops(attn, query, query_pos=pos)
+
+
+def measure_encoder(kind: str, img_hw=(928, 1600), num_cams: int = 6, strides=(8, 16, 32, 64),
+                    device: str = 'meta', **encoder_cfg) -> int:
+    """FLOPs of a whole ``QuantifyBEVEncoder`` (paper config by default) with ``kind`` self-attention.
+
+    ``grid_sample`` has no FlopCounterMode rule, so the bilinear sampling itself is not counted.
+    """
+    from bevstack.registry import ENCODERS
+    cfg = dict(type='QuantifyBEVEncoder', self_attn=dict(type=KINDS[kind], num_heads=8))
+    cfg.update(encoder_cfg)
+    with torch.device(device):
+        enc = ENCODERS.build(cfg).eval()
+        feats = [torch.randn(1, num_cams, enc.embed_dims, -(-img_hw[0] // s), -(-img_hw[1] // s))
+                 for s in strides]
+        ego2img = torch.randn(1, num_cams, 4, 4)
+    return count_flops(enc, feats, ego2img, img_hw)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--tokens', type=int, default=200 * 200)
+    parser.add_argument('--dims', type=int, default=256)
+    parser.add_argument('--heads', type=int, default=8)
+    parser.add_argument('--layers', type=int, default=6, help='encoder layers (for totals)')
+    parser.add_argument('--encoder', action='store_true',
+                        help='also count the whole paper-config encoder (200x200, 6 layers, '
+                             '6 cameras of 928x1600, FPN strides 8-64)')
+    args = parser.parse_args()
+    row = dict(tokens=args.tokens, dims=args.dims, heads=args.heads)
+    for kind in KINDS:
+        measured = measure_self_attention(kind, args.tokens, args.dims, args.heads)
+        row[f'{kind}_gflops'] = measured / 1e9
+        row[f'{kind}_formula_gflops'] = attention_flops(kind, args.tokens, args.dims, args.heads) / 1e9
+        row[f'{kind}_self_attn_all_layers_gflops'] = args.layers * measured / 1e9
+    row['ratio_standard_over_quantify'] = row['standard_gflops'] / row['quantify_gflops']
+    if args.encoder:
+        for kind in KINDS:
+            row[f'whole_encoder_{kind}_gflops'] = measure_encoder(kind) / 1e9
+        row['whole_encoder_ratio'] = (row['whole_encoder_standard_gflops']
+                                      / row['whole_encoder_quantify_gflops'])
+    print(json.dumps(row))
+
+
+if __name__ == '__main__':
+    import bevstack.models  # noqa: F401  (registers every module)
+    main()
