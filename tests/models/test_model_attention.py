@@ -101,3 +101,26 @@ def test_meta_device_count_equals_real_count(kind):
     attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=32, num_heads=4))
     real = _flops(attn, torch.randn(1, 96, 32), query_pos=torch.randn(1, 96, 32))
     assert measure_self_attention(kind, 96, 32, 4, device='meta') == real
+
+
+def test_quantify_key_side_correlation():
+    """Nk != Nq: out = proj(Q softmax(tau K_hat^T K_hat)^T), one row per query; forced sides work."""
+    torch.manual_seed(2)
+    attn = ATTENTION.build(dict(type='QuantifyAttention', embed_dims=8, num_heads=1)).eval()
+    x, mem = torch.randn(1, 5, 8), torch.randn(1, 11, 8)
+    q, k = attn.q_proj(x)[0], attn.k_proj(mem)[0]
+    k_hat = k / k.norm(dim=0, keepdim=True)
+    expected = attn.out_proj(q @ torch.softmax(k_hat.T @ k_hat, dim=-1).T)[None]
+    torch.testing.assert_close(attn(x, mem), expected)
+    forced = ATTENTION.build(dict(type='QuantifyAttention', embed_dims=8, num_heads=1,
+                                  correlation='key')).eval()
+    forced.load_state_dict(attn.state_dict())
+    same_len = torch.randn(1, 5, 8)
+    k2 = attn.k_proj(same_len)[0]
+    k2_hat = k2 / k2.norm(dim=0, keepdim=True)
+    expected2 = attn.out_proj(q @ torch.softmax(k2_hat.T @ k2_hat, dim=-1).T)[None]
+    torch.testing.assert_close(forced(x, same_len), expected2)
+    query_side = ATTENTION.build(dict(type='QuantifyAttention', embed_dims=8, num_heads=1,
+                                      correlation='query'))
+    with pytest.raises(ValueError, match='Nk == Nq'):
+        query_side(x, mem)

@@ -21,16 +21,23 @@ from .multihead import add_pos, resolve_key_value
 class QuantifyAttention(nn.Module):
     """Channel self-correlation attention, linear in tokens (XCiT-style cross-covariance).
 
-    Self-attention (Nk == Nq): the correlation comes from the queries and mixes the key tokens.
-    Nk != Nq: the correlation is built on the key side and mixes the query tokens, so the
-    output keeps Nq rows.  Returns (B, Nq, C) without the outer residual and norm.
+    ``correlation='query'`` (Eq. 1-2, self-attention): the correlation comes from the queries
+    and mixes the key tokens, row n of the output is key token n, so Nk must equal Nq.
+    ``correlation='key'``: the correlation is built on the key side and mixes the query tokens,
+    so the output keeps Nq rows for any Nk.  ``'auto'`` (default): 'query' when Nk == Nq, else
+    'key'.  Returns (B, Nq, C) without the outer residual and norm.
     """
 
     def __init__(self, embed_dims: int = 256, num_heads: int = 8, dropout: float = 0.0,
-                 bias: bool = True, init_temperature: float = 1.0, eps: float = 1e-6):
+                 bias: bool = True, init_temperature: float = 1.0, eps: float = 1e-6,
+                 correlation: str = 'auto'):
         super().__init__()
         if embed_dims % num_heads:
             raise ValueError(f'embed_dims={embed_dims} must be divisible by num_heads={num_heads}')
+        if correlation not in ('auto', 'query', 'key'):
+            raise ValueError(f"QuantifyAttention: correlation must be 'auto', 'query' or 'key', "
+                             f'got {correlation!r}')
+        self.correlation = correlation
         self.embed_dims, self.num_heads, self.eps = embed_dims, num_heads, eps
         self.q_proj = nn.Linear(embed_dims, embed_dims, bias=bias)
         self.k_proj = nn.Linear(embed_dims, embed_dims, bias=bias)
@@ -64,7 +71,14 @@ class QuantifyAttention(nn.Module):
         key, _, key_pos = resolve_key_value(query, key, None, query_pos, key_pos)
         q = self._split_heads(self.q_proj(add_pos(query, query_pos)))  # (B, H, Nq, d_h)
         k = self._split_heads(self.k_proj(add_pos(key, key_pos)))  # (B, H, Nk, d_h)
-        if k.shape[-2] == q.shape[-2]:
+        side = self.correlation
+        if side == 'auto':
+            side = 'query' if k.shape[-2] == q.shape[-2] else 'key'
+        if side == 'query':
+            if k.shape[-2] != q.shape[-2]:
+                raise ValueError(f"QuantifyAttention(correlation='query') mixes key token n into "
+                                 f'output row n, so it needs Nk == Nq; got Nq={q.shape[-2]}, '
+                                 f"Nk={k.shape[-2]} (use correlation='key' or 'auto')")
             corr = self.self_correlation(q)  # (B, H, d_h, d_h): the query's self-correlation
             out = k @ corr.transpose(-2, -1)  # (B, H, N, d_h): K * Q'^T
         else:
