@@ -96,3 +96,21 @@ def test_gradients_reach_every_parameter():
         assert param.grad is not None and param.grad.abs().sum() > 0, name
     assert all(f.grad.abs().sum() > 0 for f in feats)
     # (the query's own gradient is 0 at init: offset / weight layers start with zero weights)
+
+
+def test_gathered_camera_read_equals_masked_read():
+    """Sampling only the queries that hit a camera equals sampling all and masking."""
+    torch.manual_seed(3)
+    sca = _build()
+    b, n_q, m, n_lvl, n_z, n_p = 2, 7, 2, 2, 2, 2
+    values = [torch.randn(b, m, 8, 8, 12), torch.randn(b, m, 8, 4, 6)]
+    ref_locs = torch.rand(b, n_q, n_z, 2)
+    valid = torch.rand(b, n_q, n_z) > 0.5
+    valid[1] = False
+    valid[1, 3, 0] = True  # batch 1 hits one query only: padding rows must read nothing
+    offsets = torch.randn(b, n_q, m, n_lvl, n_z, n_p, 2) * 0.05
+    weights = torch.rand(b, n_q, m, n_lvl, n_z, n_p)
+    gathered = sca._read_camera(values, ref_locs, valid, offsets, weights)
+    masked = sca._sample(values, ref_locs, valid, offsets, weights)
+    torch.testing.assert_close(gathered, masked)
+    assert gathered[1].abs().sum(-1).nonzero().flatten().tolist() == [3]

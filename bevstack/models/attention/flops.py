@@ -5,6 +5,8 @@ so standard attention at 40k tokens can be counted without forming its 40k x 40k
 """
 import argparse
 import json
+import statistics
+import time
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -48,6 +50,26 @@ def measure_encoder(kind: str, img_hw=(928, 1600), num_cams: int = 6, strides=(8
     return count_flops(enc, feats, ego2img, img_hw)
 
 
+@torch.no_grad()
+def self_attention_latency_ms(kind: str, tokens: int, dims: int, heads: int, runs: int = 5,
+                              device: str = 'cpu') -> float:
+    """Median wall time (ms) of one self-attention forward over ``runs`` runs (after a warm-up)."""
+    attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=dims, num_heads=heads)).eval().to(device)
+    query = torch.randn(1, tokens, dims, device=device)
+    pos = torch.randn(1, tokens, dims, device=device)
+    times = []
+    for idx in range(runs + 1):
+        if device == 'cuda':
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        attn(query, query_pos=pos)
+        if device == 'cuda':
+            torch.cuda.synchronize()
+        if idx:  # the first run warms up
+            times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--tokens', type=int, default=200 * 200)
@@ -57,6 +79,10 @@ def main() -> None:
     parser.add_argument('--encoder', action='store_true',
                         help='also count the whole paper-config encoder (200x200, 6 layers, '
                              '6 cameras of 928x1600, FPN strides 8-64)')
+    parser.add_argument('--latency', action='store_true',
+                        help='also time one self-attention forward (median of --runs)')
+    parser.add_argument('--runs', type=int, default=5)
+    parser.add_argument('--device', default='cpu', help='device for --latency')
     args = parser.parse_args()
     row = dict(tokens=args.tokens, dims=args.dims, heads=args.heads)
     for kind in KINDS:
@@ -65,6 +91,12 @@ def main() -> None:
         row[f'{kind}_formula_gflops'] = attention_flops(kind, args.tokens, args.dims, args.heads) / 1e9
         row[f'{kind}_self_attn_all_layers_gflops'] = args.layers * measured / 1e9
     row['ratio_standard_over_quantify'] = row['standard_gflops'] / row['quantify_gflops']
+    if args.latency:
+        for kind in KINDS:
+            row[f'{kind}_latency_ms_median'] = self_attention_latency_ms(
+                kind, args.tokens, args.dims, args.heads, args.runs, args.device)
+        row['latency_ratio_quantify_over_standard'] = (row['quantify_latency_ms_median']
+                                                       / row['standard_latency_ms_median'])
     if args.encoder:
         for kind in KINDS:
             row[f'whole_encoder_{kind}_gflops'] = measure_encoder(kind) / 1e9

@@ -96,6 +96,43 @@ class SpatialCrossAttention(nn.Module):
             values.append(v.view(b, n_cam, h, w, self.num_heads, -1).permute(0, 1, 4, 5, 2, 3))
         return values
 
+    @staticmethod
+    def _sample(cam_values, ref_locs, cam_valid, offsets, weights) -> torch.Tensor:
+        """ref_locs (B, Q, D, 2), cam_valid (B, Q, D), offsets (B, Q, M, L, D, P, 2), weights
+        (B, Q, M, L, D, P) -> (B, Q, C); anchors the camera does not see get weight 0."""
+        locs = ref_locs[:, :, None, None, :, None, :] + offsets  # (B, Q, M, L, D, P, 2)
+        w = weights * cam_valid[:, :, None, None, :, None].to(weights.dtype)
+        return ms_deform_sample(cam_values, locs.flatten(4, 5), w.flatten(4, 5))
+
+    def _read_camera(self, cam_values, ref_locs, cam_valid, offsets, weights) -> torch.Tensor:
+        """One camera's reads for every query (B, Nq, C): zero for queries it does not see.
+
+        Only the queries that hit the camera are sampled: they are gathered (hits first, padded
+        to the batch's largest count), sampled, and scattered back.  On the meta device (FLOP
+        counting, no data) every query is sampled and masked instead.
+        """
+        hit = cam_valid.any(-1)  # (B, Nq)
+        if hit.device.type == 'meta':
+            return self._sample(cam_values, ref_locs, cam_valid, offsets, weights)
+        b, n_q = hit.shape
+        counts = hit.sum(1)  # (B,)
+        max_hits = int(counts.max())
+        out = offsets.new_zeros(b, n_q, self.embed_dims)
+        if max_hits == 0:
+            return out
+        order = torch.argsort((~hit).to(torch.int8), dim=1, stable=True)[:, :max_hits]  # (B, K)
+        keep = torch.arange(max_hits, device=hit.device)[None] < counts[:, None]  # (B, K) padding
+
+        def take(x: torch.Tensor) -> torch.Tensor:  # (B, Nq, ...) -> (B, K, ...)
+            idx = order.view(b, max_hits, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
+            return torch.gather(x, 1, idx)
+
+        sel_valid = take(cam_valid) & keep[..., None]  # padded rows read nothing
+        sampled = self._sample(cam_values, take(ref_locs), sel_valid, take(offsets),
+                               take(weights))  # (B, K, C)
+        index = order[..., None].expand(-1, -1, self.embed_dims)
+        return out.scatter_add(1, index, sampled * keep[..., None].to(sampled.dtype))
+
     def forward(self, query: torch.Tensor, mlvl_feats: Sequence[torch.Tensor],
                 ref_points_3d: torch.Tensor, ego2img: torch.Tensor, img_shape,
                 query_pos: torch.Tensor = None) -> torch.Tensor:
@@ -115,10 +152,8 @@ class SpatialCrossAttention(nn.Module):
         values = self._camera_values(mlvl_feats)
         total = query.new_zeros(b, n_q, self.embed_dims)
         for cam in range(ego2img.shape[1]):  # a loop over cameras; queries/points are vectorised
-            cam_valid = valid[:, cam]  # (B, Nq, D)
-            locs = ref_locs[:, cam, :, None, None, :, None, :] + offsets  # (B, Nq, M, L, D, P, 2)
-            w = weights * cam_valid[:, :, None, None, :, None].to(weights.dtype)
-            total = total + ms_deform_sample(
-                [v[:, cam] for v in values], locs.flatten(4, 5), w.flatten(4, 5))  # (B, Nq, C)
+            cam_values = [v[:, cam] for v in values]  # per level (B, M, d_h, H_l, W_l)
+            total = total + self._read_camera(cam_values, ref_locs[:, cam], valid[:, cam],
+                                              offsets, weights)
         hits = valid.any(-1).sum(1).clamp(min=1).to(total.dtype)  # (B, Nq) cameras hit
         return self.dropout(self.output_proj(total / hits[..., None]))
