@@ -104,11 +104,12 @@ def self_attention_latency_ms(kind: str, tokens: int, dims: int, heads: int, run
 
 @torch.no_grad()
 def encoder_latency_ms(kind: str, bev: int, dims: int, layers: int, img_hw, runs: int = 3,
-                       device: str = 'cpu') -> float:
+                       device: str = 'cpu', gather_hits: bool = True) -> float:
     """Median wall time (ms) of one encoder forward on a 6-camera ring with random features."""
     torch.manual_seed(0)
     enc = _encoder(kind, embed_dims=dims, bev_h=bev, bev_w=bev, num_layers=layers,
-                   ffn_dims=2 * dims).to(device)
+                   ffn_dims=2 * dims, cross_attn=dict(type='SpatialCrossAttention', num_points=4,
+                                                      num_heads=8, gather_hits=gather_hits)).to(device)
     feats, ego2img = _encoder_inputs(enc, img_hw)
     feats, ego2img = [f.to(device) for f in feats], ego2img.to(device)
     return _median_ms(lambda: enc(feats, ego2img, img_hw), runs, device)
@@ -127,6 +128,9 @@ def main() -> None:
     parser.add_argument('--encoder-latency', action='store_true',
                         help='time a whole encoder of --bev x --bev cells, --dims, --layers on '
                              '--img-h x --img-w inputs')
+    parser.add_argument('--sca-gather-ab', action='store_true',
+                        help='with --encoder-latency: also time the Quantify encoder with '
+                             'SpatialCrossAttention(gather_hits=False)')
     parser.add_argument('--bev', type=int, default=50)
     parser.add_argument('--img-h', type=int, default=128)
     parser.add_argument('--img-w', type=int, default=352)
@@ -156,6 +160,12 @@ def main() -> None:
                 kind, args.bev, args.dims, args.layers, hw, args.runs, args.device)
         row['encoder_latency_ratio_quantify_over_standard'] = (
             row['encoder_quantify_latency_ms_median'] / row['encoder_standard_latency_ms_median'])
+        if args.sca_gather_ab:
+            row['encoder_quantify_no_gather_latency_ms_median'] = encoder_latency_ms(
+                'quantify', args.bev, args.dims, args.layers, hw, args.runs, args.device,
+                gather_hits=False)
+            row['sca_gather_speedup'] = (row['encoder_quantify_no_gather_latency_ms_median']
+                                         / row['encoder_quantify_latency_ms_median'])
     print(json.dumps(row))
 
 

@@ -39,17 +39,18 @@ class SpatialCrossAttention(nn.Module):
     with learned softmax weights.  Offsets and weights come from the query alone, so one set is
     shared by all cameras; anchors outside a camera get weight 0 there, and the result is the
     mean over the cameras hit (Eq. 3).  Returns (B, Nq, C) after the output projection.
+    ``gather_hits`` samples, per camera, only the queries that hit it (same result, less work).
     """
 
     def __init__(self, embed_dims: int = 256, num_cams: int = 6, num_levels: int = 4,
                  num_points: int = 4, num_heads: int = 8, num_z_anchors: int = 4,
-                 dropout: float = 0.1, eps: float = 1e-5):
+                 dropout: float = 0.1, eps: float = 1e-5, gather_hits: bool = True):
         super().__init__()
         if embed_dims % num_heads:
             raise ValueError(f'embed_dims={embed_dims} must be divisible by num_heads={num_heads}')
         self.embed_dims, self.num_cams, self.num_levels = embed_dims, num_cams, num_levels
         self.num_points, self.num_heads, self.num_z_anchors = num_points, num_heads, num_z_anchors
-        self.eps = eps
+        self.eps, self.gather_hits = eps, gather_hits
         n_samples = num_heads * num_levels * num_z_anchors * num_points
         self.sampling_offsets = nn.Linear(embed_dims, n_samples * 2)
         self.attention_weights = nn.Linear(embed_dims, n_samples)
@@ -109,10 +110,10 @@ class SpatialCrossAttention(nn.Module):
 
         Only the queries that hit the camera are sampled: they are gathered (hits first, padded
         to the batch's largest count), sampled, and scattered back.  On the meta device (FLOP
-        counting, no data) every query is sampled and masked instead.
+        counting, no data) or with ``gather_hits=False``, every query is sampled and masked.
         """
         hit = cam_valid.any(-1)  # (B, Nq)
-        if hit.device.type == 'meta':
+        if hit.device.type == 'meta' or not self.gather_hits:
             return self._sample(cam_values, ref_locs, cam_valid, offsets, weights)
         b, n_q = hit.shape
         counts = hit.sum(1)  # (B,)
