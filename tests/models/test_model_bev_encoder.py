@@ -84,3 +84,14 @@ def test_encoder_flops_on_meta_device_drop_with_quantify():
     std = measure_encoder('standard', img_hw=(64, 96), **small)
     quant = measure_encoder('quantify', img_hw=(64, 96), **small)
     assert std > quant > 0
+
+
+def test_bfloat16_autocast_stays_close_to_float32():
+    """Projection and sampling run in float32 under autocast (u*d overflows half precision)."""
+    torch.manual_seed(0)
+    enc = ENCODERS.build(_tiny_cfg()).eval()
+    feats, ego2img = _feats(), _ego2img_front_back()
+    ref = enc(feats, ego2img, IMG_HW)
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        low = enc(feats, ego2img, IMG_HW)
+    torch.testing.assert_close(low.float(), ref, atol=0.05, rtol=0.05)

@@ -23,17 +23,20 @@ def ms_deform_sample(values: Sequence[torch.Tensor], locations: torch.Tensor,
     if len(values) != num_levels:
         raise ValueError(f'ms_deform_sample: {len(values)} value levels but locations have '
                          f'{num_levels}')
-    grids = 2.0 * locations - 1.0  # grid_sample's [-1, 1] with align_corners=False
+    # sampled in float32: half-precision locations would be off by up to ~W / 256 pixels
+    out_dtype = torch.promote_types(values[0].dtype, torch.float32)
+    grids = 2.0 * locations.to(out_dtype) - 1.0  # grid_sample's [-1, 1] with align_corners=False
+    weights = weights.to(out_dtype)
     out = None
     for lvl, value in enumerate(values):
         d = value.shape[2]
         grid = grids[:, :, :, lvl].permute(0, 2, 1, 3, 4).reshape(b * m, q, p, 2)  # (BM, Q, P, 2)
-        sampled = F.grid_sample(value.flatten(0, 1), grid, mode='bilinear',
+        sampled = F.grid_sample(value.flatten(0, 1).to(out_dtype), grid, mode='bilinear',
                                 padding_mode='zeros', align_corners=False)  # (BM, D, Q, P)
         w = weights[:, :, :, lvl].permute(0, 2, 1, 3).reshape(b * m, 1, q, p)  # (BM, 1, Q, P)
         level_out = (sampled * w).sum(-1)  # (BM, D, Q)
         out = level_out if out is None else out + level_out
-    return out.view(b, m, d, q).permute(0, 3, 1, 2).reshape(b, q, m * d)
+    return out.view(b, m, d, q).permute(0, 3, 1, 2).reshape(b, q, m * d).to(values[0].dtype)
 
 
 def bilinear_sample_reference(value: torch.Tensor, x: float, y: float) -> torch.Tensor:

@@ -1,5 +1,6 @@
 """Spatial cross-attention (paper Eq. 3, as in BEVFormer): BEV queries read the camera features
 around the projections of their pillar's 3D reference points, averaged over the cameras hit."""
+import contextlib
 import math
 from typing import Sequence, Tuple
 
@@ -16,12 +17,16 @@ def project_reference_points(ref_points: torch.Tensor, ego2img: torch.Tensor,
     """Project ego-frame points into every camera.
 
     ref_points (B, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4) -> (u d, v d, d, 1).
-    Returns normalised image locations (B, N_cam, Nq, D, 2) as (u / W, v / H) and
+    Returns float32 normalised image locations (B, N_cam, Nq, D, 2) as (u / W, v / H) and
     ``valid`` (B, N_cam, Nq, D): in front of the camera (d > eps) and inside the image.
     """
     height, width = float(img_shape[0]), float(img_shape[1])
+    ref_points = ref_points.float()  # u*d reaches ~1e5: never project in half precision
     hom = torch.cat([ref_points, torch.ones_like(ref_points[..., :1])], dim=-1)  # (B, Nq, D, 4)
-    cam = torch.einsum('bcij,bqdj->bcqdi', ego2img.to(hom.dtype), hom)  # (B, N_cam, Nq, D, 4)
+    no_autocast = (torch.autocast(device_type=hom.device.type, enabled=False)
+                   if hom.device.type in ('cpu', 'cuda') else contextlib.nullcontext())
+    with no_autocast:
+        cam = torch.einsum('bcij,bqdj->bcqdi', ego2img.float(), hom)  # (B, N_cam, Nq, D, 4)
     depth = cam[..., 2]
     uv = cam[..., :2] / depth.clamp(min=eps)[..., None]
     locs = uv / uv.new_tensor([width, height])
@@ -118,9 +123,8 @@ class SpatialCrossAttention(nn.Module):
         b, n_q = hit.shape
         counts = hit.sum(1)  # (B,)
         max_hits = int(counts.max())
-        out = offsets.new_zeros(b, n_q, self.embed_dims)
         if max_hits == 0:
-            return out
+            return cam_values[0].new_zeros(b, n_q, self.embed_dims)
         order = torch.argsort((~hit).to(torch.int8), dim=1, stable=True)[:, :max_hits]  # (B, K)
         keep = torch.arange(max_hits, device=hit.device)[None] < counts[:, None]  # (B, K) padding
 
@@ -132,6 +136,7 @@ class SpatialCrossAttention(nn.Module):
         sampled = self._sample(cam_values, take(ref_locs), sel_valid, take(offsets),
                                take(weights))  # (B, K, C)
         index = order[..., None].expand(-1, -1, self.embed_dims)
+        out = sampled.new_zeros(b, n_q, self.embed_dims)
         return out.scatter_add(1, index, sampled * keep[..., None].to(sampled.dtype))
 
     def forward(self, query: torch.Tensor, mlvl_feats: Sequence[torch.Tensor],
