@@ -51,6 +51,22 @@ def test_projection_front_and_back():
     assert locs[0, 0, 0, 1, 1] < locs[0, 0, 0, 0, 1]  # the higher point is higher in the image
 
 
+def test_projection_agrees_with_geometry_module():
+    from bevstack.geometry import project_points
+    torch.manual_seed(0)
+    ego2img = _ego2img_front_back()
+    pts = torch.randn(1, 20, 3, 3) * torch.tensor([15.0, 15.0, 2.0])
+    locs, valid = project_reference_points(pts, ego2img, IMG_HW)
+    for cam in range(2):
+        uv, depth = project_points(ego2img[0, cam].double().numpy(), pts[0].reshape(-1, 3).numpy())
+        inside = (depth > 1e-5) & (uv[:, 0] > 0) & (uv[:, 0] < IMG_HW[1]) & (uv[:, 1] > 0) \
+            & (uv[:, 1] < IMG_HW[0])
+        assert valid[0, cam].reshape(-1).tolist() == inside.tolist()
+        expected = torch.tensor(uv / np.array([IMG_HW[1], IMG_HW[0]]), dtype=torch.float32)
+        torch.testing.assert_close(locs[0, cam].reshape(-1, 2)[inside], expected[inside],
+                                   rtol=1e-4, atol=1e-4)
+
+
 def test_unseen_camera_contributes_nothing():
     torch.manual_seed(0)
     sca = _build()
