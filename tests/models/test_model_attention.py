@@ -69,6 +69,9 @@ def test_quantify_rejects_token_mask_and_separate_value():
         attn(x, attn_mask=torch.ones(4, 4, dtype=torch.bool))
     with pytest.raises(ValueError, match='value'):
         attn(x, x, torch.randn(1, 4, 8))
+    with pytest.raises(ValueError, match='value'):
+        attn(x, value=torch.randn(1, 4, 8))
+    assert attn(x, value=x).shape == (1, 4, 8)  # value = key = query is the self-attention call
 
 
 def test_quantify_flops_linear_standard_quadratic():

@@ -65,7 +65,7 @@ class QuantifyAttention(nn.Module):
         if attn_mask is not None:
             raise NotImplementedError('QuantifyAttention mixes channels, not token pairs, so a token '
                                       'attn_mask has no meaning; use MultiheadAttention for masks')
-        if value is not None and value is not key and key is not None:
+        if value is not None and value is not (query if key is None else key):
             raise ValueError('QuantifyAttention: Eq. (2) uses K as the content (K * Q\'); pass '
                              'value=None or value=key, got a separate value tensor')
         key, _, key_pos = resolve_key_value(query, key, None, query_pos, key_pos)
