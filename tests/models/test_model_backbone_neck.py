@@ -68,12 +68,14 @@ def test_resnet_output_shapes(depth, channels):
 
 
 @pytest.mark.parametrize('nested', [None, 'state_dict', 'model'])
-def test_torchvision_checkpoint_loads(tmp_path, nested):
+def test_torchvision_checkpoint_loads(tmp_path, nested, caplog):
     state = torchvision_resnet18_state_dict()
     path = tmp_path / 'resnet18_tv.pth'
     torch.save(state if nested is None else {nested: state, 'meta': {'epoch': 3}}, path)
-    net = BACKBONES.build(dict(type='ResNet', depth=18,
-                               init_cfg=dict(type='Pretrained', checkpoint=str(path))))
+    with caplog.at_level('INFO', logger='bevstack.models.utils.pretrained'):
+        net = BACKBONES.build(dict(type='ResNet', depth=18,
+                                   init_cfg=dict(type='Pretrained', checkpoint=str(path))))
+    assert 'resnet18_tv.pth' in caplog.text and "unexpected: ['fc.bias', 'fc.weight']" in caplog.text
     report = net.load_report
     assert report['missing'] == [] and report['shape_mismatch'] == []
     assert report['unexpected'] == ['fc.bias', 'fc.weight']
