@@ -1,0 +1,4 @@
+"""Image backbones (BACKBONES registry)."""
+from .resnet import ResNet
+
+__all__ = ['ResNet']

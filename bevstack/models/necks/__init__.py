@@ -1,0 +1,4 @@
+"""Necks (NECKS registry)."""
+from .fpn import FPN
+
+__all__ = ['FPN']
