@@ -129,3 +129,49 @@ def bev_grid_to_ego(bev_range, shape) -> np.ndarray:
     xs = x_min + (np.arange(rows) + 0.5) * (x_max - x_min) / rows
     ys = y_min + (np.arange(cols) + 0.5) * (y_max - y_min) / cols
     return np.stack(np.meshgrid(xs, ys, indexing='ij'), axis=-1)
+
+
+# ----------------------------------------------------------------------------- augmentation
+# (added by the dataset area: BEV and image augmentations are transforms of these frames)
+
+def bev_aug_matrix(rotation: float = 0.0, scale: float = 1.0, flip_x: bool = False,
+                   flip_y: bool = False) -> np.ndarray:
+    """4x4 BEV augmentation about the ego origin: reflect (x -> -x / y -> -y), rotate about
+    +z by ``rotation``, then scale uniformly; maps an ego point to the augmented ego frame."""
+    reflect = np.diag([-1.0 if flip_x else 1.0, -1.0 if flip_y else 1.0, 1.0, 1.0])
+    cos, sin = np.cos(rotation), np.sin(rotation)
+    rot = np.eye(4)
+    rot[:2, :2] = [[cos, -sin], [sin, cos]]
+    return np.diag([scale, scale, scale, 1.0]) @ rot @ reflect
+
+
+def boxes_bev_affine(boxes: np.ndarray, mat: np.ndarray) -> np.ndarray:
+    """Move (N, 9) boxes by a 4x4 BEV similarity (rotation about z, uniform scale, reflections):
+    centres move, sizes scale, yaw follows the box's heading vector, velocities transform."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM).copy()
+    lin = mat[:2, :2]
+    scale = np.sqrt(abs(np.linalg.det(lin)))
+    heading = np.stack([np.cos(boxes[:, YAW]), np.sin(boxes[:, YAW])], axis=-1) @ lin.T
+    boxes[:, :3] = transform_points(mat, boxes[:, :3])
+    boxes[:, W:H + 1] *= scale
+    boxes[:, YAW] = wrap_angle(np.arctan2(heading[:, 1], heading[:, 0]))
+    boxes[:, VX:VY + 1] = boxes[:, VX:VY + 1] @ lin.T
+    return boxes
+
+
+def image_affine_ego2img(ego2img: np.ndarray, pixel_affine: np.ndarray) -> np.ndarray:
+    """Compose (..., 4, 4) ``ego2img`` with (..., 3, 3) pixel affines (u', v', 1) = A (u, v, 1) of an
+    image resize/crop/flip, so the result projects ego points onto the augmented image."""
+    pixel_affine = np.asarray(pixel_affine, dtype=np.float64)
+    lift = np.broadcast_to(np.eye(4), pixel_affine.shape[:-2] + (4, 4)).copy()
+    lift[..., :3, :3] = pixel_affine
+    return lift @ np.asarray(ego2img, dtype=np.float64)
+
+
+def ego_to_bev_pixels(points_xy: np.ndarray, bev_range, resolution: float) -> np.ndarray:
+    """(N, 2) ego (x, y) -> (N, 2) continuous raster coordinates (row, col) whose integers are
+    cell centres, in the ``[row, col]`` BEV convention of :func:`bev_grid_to_ego`."""
+    x_min, y_min = bev_range[0], bev_range[1]
+    points_xy = np.asarray(points_xy, dtype=np.float64)
+    return np.stack([(points_xy[:, 0] - x_min) / resolution - 0.5,
+                     (points_xy[:, 1] - y_min) / resolution - 0.5], axis=-1)

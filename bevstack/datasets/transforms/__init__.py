@@ -1,0 +1,14 @@
+"""Registered transforms of the dataset pipeline (one concern per file, see docs/datasets.md)."""
+from .compose import Compose
+from .loading import LoadMultiViewImages
+from .image_aug import NormalizeImages, PhotometricDistortion, ResizeCropFlipImage
+from .bev_aug import GlobalRotScaleFlipBEV
+from .filters import ObjectClassFilter, ObjectRangeFilter, ObjectValidFilter, select_objects
+from .map_raster import LocationGeometry, MapRasterizer
+from .motion_targets import MotionTargets
+from .formatting import FormatSample
+
+__all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDistortion',
+           'ResizeCropFlipImage', 'GlobalRotScaleFlipBEV', 'ObjectClassFilter',
+           'ObjectRangeFilter', 'ObjectValidFilter', 'select_objects', 'MapRasterizer',
+           'LocationGeometry', 'MotionTargets', 'FormatSample']
