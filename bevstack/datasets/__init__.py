@@ -3,5 +3,8 @@
 from . import transforms
 from .collate import collate
 from .errors import DataError, SampleLoadError
+from .info_cache import InfoCacheMismatch, create_info_cache, load_info_cache
+from .nuscenes_dataset import NuScenesDataset
 
-__all__ = ['transforms', 'collate', 'DataError', 'SampleLoadError']
+__all__ = ['transforms', 'collate', 'DataError', 'SampleLoadError', 'InfoCacheMismatch',
+           'create_info_cache', 'load_info_cache', 'NuScenesDataset']
