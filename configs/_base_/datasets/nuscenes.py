@@ -1,0 +1,50 @@
+# Real nuScenes (v1.0-trainval), the paper's full-resolution camera pipeline: 6 x 1600x900
+# images, BEVerse-style BEV augmentation, map targets over x +-30 m, y +-15 m at 0.15 m.
+# Point data_root at the directory holding v1.0-trainval/, samples/ and maps/expansion/.
+dataset_type = 'NuScenesDataset'
+data_root = 'data/nuscenes'
+version = 'v1.0-trainval'
+class_names = ['car', 'truck', 'bus', 'trailer', 'construction_vehicle', 'pedestrian',
+               'motorcycle', 'bicycle', 'traffic_cone', 'barrier']
+img_size = (900, 1600)  # (H, W) network input: full resolution
+box_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
+map_raster = dict(type='MapRasterizer', bev_range=(-30.0, -15.0, 30.0, 15.0), resolution=0.15,
+                  classes=('divider', 'ped_crossing', 'boundary'), thickness=3)
+img_norm = dict(type='NormalizeImages', mean=(123.675, 116.28, 103.53),
+                std=(58.395, 57.12, 57.375))
+
+train_pipeline = [
+    dict(type='LoadMultiViewImages'),
+    dict(type='ResizeCropFlipImage', final_size=img_size, scale_range=(1.0, 1.1),
+         crop_x_range=(0.0, 1.0), crop_y_range=(0.9, 1.0), flip_prob=0.0),
+    dict(type='PhotometricDistortion'),
+    img_norm,
+    dict(type='GlobalRotScaleFlipBEV', rot_range=(-0.3927, 0.3927), scale_range=(0.95, 1.05),
+         flip_x_prob=0.5, flip_y_prob=0.5),
+    dict(type='ObjectRangeFilter', box_range=box_range),
+    dict(type='ObjectClassFilter'),
+    map_raster,
+    dict(type='MotionTargets', fut_steps=12, past_steps=4),
+    dict(type='FormatSample'),
+]
+test_pipeline = [
+    dict(type='LoadMultiViewImages'),
+    dict(type='ResizeCropFlipImage', final_size=img_size),
+    img_norm,
+    dict(type='ObjectRangeFilter', box_range=box_range),
+    dict(type='ObjectClassFilter'),
+    map_raster,
+    dict(type='MotionTargets', fut_steps=12, past_steps=4),
+    dict(type='FormatSample'),
+]
+
+data = dict(
+    samples_per_gpu=1,
+    workers_per_gpu=4,
+    train=dict(type=dataset_type, data_root=data_root, version=version, split='train',
+               classes=class_names, pipeline=train_pipeline),
+    val=dict(type=dataset_type, data_root=data_root, version=version, split='val',
+             classes=class_names, pipeline=test_pipeline, test_mode=True),
+    test=dict(type=dataset_type, data_root=data_root, version=version, split='val',
+              classes=class_names, pipeline=test_pipeline, test_mode=True),
+)
