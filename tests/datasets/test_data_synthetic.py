@@ -1,0 +1,84 @@
+"""The info cache and dataset on the synthetic world (session fixtures ``synthetic_root`` and
+``synthetic_info_path``): splits, frames against the devkit, boxes and trajectories on the
+rasterized road under random BEV augmentation."""
+import random
+
+import numpy as np
+import pytest
+
+from bevstack.constants import CAMERAS, DETECTION_CLASSES
+from bevstack.geometry import boxes_transform, ego_to_bev_pixels
+from bevstack.datasets import NuScenesDataset, collate
+from bevstack.datasets.info_cache import load_info_cache
+from bevstack.registry import DATASETS
+
+pytest.importorskip('bevstack.datasets.synthetic', reason='the synthetic world (branch world)')
+
+ROAD = dict(type='MapRasterizer', bev_range=(-30.0, -30.0, 30.0, 30.0), resolution=0.25,
+            classes=('road',), class_layers=dict(road=('road_segment', 'lane')),
+            contour_classes=())
+NO_IMAGES = [dict(type='GlobalRotScaleFlipBEV', rot_range=(-3.14, 3.14)),
+             dict(type='ObjectRangeFilter', box_range=(-28, -28, 28, 28)),
+             dict(type='ObjectClassFilter', classes=('car',)), ROAD,
+             dict(type='MotionTargets'), dict(type='FormatSample')]
+
+
+@pytest.fixture(scope='module')
+def nusc(synthetic_root):
+    from nuscenes.nuscenes import NuScenes
+    return NuScenes(version='v1.0-mini', dataroot=str(synthetic_root), verbose=False)
+
+
+def test_cache_matches_the_devkit(synthetic_root, synthetic_info_path, nusc):
+    infos, header = load_info_cache(synthetic_info_path, str(synthetic_root), 'v1.0-mini')
+    assert len(infos) == len(nusc.sample) and header['version'] == 'v1.0-mini'
+    assert [(r['scene_name'], r['timestamp']) for r in infos] == sorted(
+        (r['scene_name'], r['timestamp']) for r in infos)
+    for rec in infos[::5]:
+        assert sorted(rec['cams']) == sorted(CAMERAS)
+        anns = [nusc.get('sample_annotation', t) for t in nusc.get('sample', rec['token'])['anns']]
+        back = boxes_transform(rec['gt_boxes'], rec['ego2global'])  # ego -> global again
+        np.testing.assert_allclose(back[:, :3], [a['translation'] for a in anns], atol=1e-6)
+        np.testing.assert_allclose(rec['gt_boxes'][:, 3:6], [a['size'] for a in anns])
+        vel = np.array([nusc.box_velocity(a['token'])[:2] for a in anns])
+        ok = ~np.isnan(vel).any(axis=1)
+        np.testing.assert_allclose(back[ok, 7:9], vel[ok], atol=1e-6)
+        assert (rec['velocity_valid'] == ok).all()
+
+
+def test_splits_and_contract_samples(synthetic_dataset_cfg, synthetic_root):
+    from nuscenes.utils.splits import create_splits_scenes
+    cfg = dict(synthetic_dataset_cfg, pipeline=NO_IMAGES)
+    train = DATASETS.build(cfg)
+    val = DATASETS.build(dict(cfg, split='mini_val', test_mode=True))
+    splits = create_splits_scenes()
+    assert {r['scene_name'] for r in train.infos} <= set(splits['mini_train'])
+    assert {r['scene_name'] for r in val.infos} <= set(splits['mini_val'])
+    assert len(train) and len(val)
+    order = train.get_scene_order()
+    assert sum(len(idx) for _, idx in order) == len(train)
+    batch = collate([train[0], train[len(train) - 1]])
+    assert batch['gt_map'].shape == (2, 1, 240, 240) and batch['ego2img'].shape == (2, 6, 4, 4)
+    assert len(batch['gt_boxes']) == 2 and len(batch['metas']) == 2
+
+
+def test_cars_and_their_futures_stay_on_the_augmented_road(synthetic_dataset_cfg):
+    args = {k: v for k, v in synthetic_dataset_cfg.items() if k not in ('type', 'pipeline')}
+    ds = NuScenesDataset(**args, pipeline=NO_IMAGES)
+    random.seed(0)
+    on_road, fut_on_road = [], []
+    for idx in range(0, len(ds), max(1, len(ds) // 8)):
+        s = ds[idx]
+        road = s['gt_map'][0].numpy()
+        boxes, traj, mask = s['gt_boxes'].numpy(), s['gt_traj'].numpy(), s['gt_traj_mask'].numpy()
+        assert not np.allclose(s['meta']['bev_aug'], np.eye(4))
+        for pts, keep in ((boxes[:, :2], np.ones(len(boxes), bool)),
+                          ((boxes[:, None, :2] + traj)[mask], None)):
+            rc = np.round(ego_to_bev_pixels(pts.reshape(-1, 2), ROAD['bev_range'],
+                                            ROAD['resolution'])).astype(int)
+            inside = ((rc >= 0) & (rc < 240)).all(axis=1)
+            hits = road[rc[inside, 0], rc[inside, 1]]
+            (on_road if keep is not None else fut_on_road).extend(hits.tolist())
+    assert len(on_road) >= 10 and len(fut_on_road) >= 10
+    assert np.mean(on_road) > 0.9 and np.mean(fut_on_road) > 0.9
+    assert DETECTION_CLASSES.index('car') == 0
