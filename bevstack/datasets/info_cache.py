@@ -161,6 +161,9 @@ def build_infos(nusc, verbose: bool = True) -> List[dict]:
         records, token = [], scene['first_sample_token']
         while token:
             sample = nusc.get('sample', token)
+            if LIDAR not in sample['data']:
+                raise DataError(f'sample {token} of scene {scene["name"]} has no {LIDAR} key '
+                                f'frame: its ego pose defines the ego frame of every box')
             lidar_sd = nusc.get('sample_data', sample['data'][LIDAR])
             lidar2ego, ego2global = _pose(nusc, lidar_sd)
             rec = dict(token=sample['token'], scene_token=scene['token'], scene_name=scene['name'],
@@ -181,30 +184,46 @@ def build_infos(nusc, verbose: bool = True) -> List[dict]:
 
 # ----------------------------------------------------------------------------- storage
 def _jsonable_record(rec: dict) -> dict:
-    out = {k: v for k, v in rec.items() if k not in BOX_ARRAYS}
-    for k in MATRIX_KEYS:
-        out[k] = np.asarray(rec[k]).tolist()
-    out['cams'] = {name: {k: (np.asarray(v).tolist() if k in CAM_MATRIX_KEYS else v)
-                          for k, v in cam.items()} for name, cam in rec['cams'].items()}
+    """A record without its arrays (boxes, matrices): tokens, names, paths, sizes."""
+    out = {k: v for k, v in rec.items() if k not in BOX_ARRAYS and k not in MATRIX_KEYS}
+    out['cams'] = {name: {k: v for k, v in cam.items() if k not in CAM_MATRIX_KEYS}
+                   for name, cam in rec['cams'].items()}
     out['gt_names'] = [str(n) for n in rec['gt_names']]
     out['instance_tokens'] = [str(t) for t in rec['instance_tokens']]
     return out
 
 
+def _concat(parts: List[np.ndarray], dtype, tail: tuple) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.zeros((0,) + tail, dtype)
+
+
 def save_info_cache(path: str, infos: List[dict], dataroot: str, version: str,
                     fingerprint: Dict[str, List[int]]) -> str:
-    """Write ``infos`` to ``path`` (.npz, no pickles) with the root/version/fingerprint header."""
-    counts = np.array([len(r['gt_boxes']) for r in infos], dtype=np.int64)
+    """Write ``infos`` to ``path`` (.npz, no pickles) with the root/version/fingerprint header.
+
+    Arrays are stored as arrays (per-box rows and camera matrices concatenated over records,
+    with offsets); the rest is a UTF-8 JSON header.
+    """
     header = dict(format_version=FORMAT_VERSION, dataroot=os.path.realpath(dataroot),
                   version=version, fingerprint=fingerprint, created=time.time(),
                   records=[_jsonable_record(r) for r in infos])
-    arrays = {'box_offsets': np.concatenate([[0], np.cumsum(counts)])}
+    counts = [len(r['gt_boxes']) for r in infos]
+    arrays = {'box_offsets': np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)}
     for key, (dtype, tail) in BOX_ARRAYS.items():
-        parts = [np.asarray(r[key], dtype=dtype).reshape((-1,) + tail) for r in infos]
-        arrays[key] = np.concatenate(parts) if parts else np.zeros((0,) + tail, dtype)
+        arrays[key] = _concat([np.asarray(r[key], dtype).reshape((-1,) + tail) for r in infos],
+                              dtype, tail)
+    for key in MATRIX_KEYS:
+        arrays[key] = _concat([np.asarray(r[key], np.float64)[None] for r in infos],
+                              np.float64, (4, 4))
+    cams = [cam for r in infos for cam in r['cams'].values()]  # record order, then JSON order
+    for key in CAM_MATRIX_KEYS:
+        tail = (3, 3) if key == 'intrinsic' else (4, 4)
+        arrays[f'cam_{key}'] = _concat([np.asarray(c[key], np.float64)[None] for c in cams],
+                                       np.float64, tail)
+    blob = np.frombuffer(json.dumps(header).encode('utf-8'), dtype=np.uint8)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f'{path}.tmp.npz'
-    np.savez_compressed(tmp, header=np.array(json.dumps(header)), **arrays)
+    np.savez_compressed(tmp, header=blob, **arrays)
     os.replace(tmp, path)  # atomic: a killed build never leaves a half-written cache
     return path
 
@@ -216,7 +235,7 @@ def _read(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
-        header = json.loads(str(arrays.pop('header')))
+        header = json.loads(arrays.pop('header').tobytes().decode('utf-8'))
     except Exception as err:  # truncated zip, missing header, bad JSON, pickled arrays
         raise DataError(f'info cache {path} is unreadable ({type(err).__name__}: {err}); '
                         f'delete it and rebuild with `python tools/create_data.py nuscenes`') from err
@@ -246,17 +265,21 @@ def check_cache_matches(header: dict, path: str, dataroot: Optional[str], versio
                                     f'{rebuild}')
 
 
-def _record_from_json(rec: dict, arrays: Dict[str, np.ndarray], lo: int, hi: int) -> dict:
-    for k in MATRIX_KEYS:
-        rec[k] = np.asarray(rec[k], dtype=np.float64)
-    for cam in rec['cams'].values():
-        for k in CAM_MATRIX_KEYS:
-            cam[k] = np.asarray(cam[k], dtype=np.float64)
-    rec['gt_names'] = np.asarray(rec['gt_names'], dtype=str)
-    rec['instance_tokens'] = np.asarray(rec['instance_tokens'], dtype=str)
-    for key in BOX_ARRAYS:
-        rec[key] = arrays[key][lo:hi]
-    return rec
+def _attach_arrays(records: List[dict], arrays: Dict[str, np.ndarray]) -> List[dict]:
+    """Put the stored arrays back into the JSON records (views into the loaded arrays)."""
+    offsets, cam_i = arrays['box_offsets'], 0
+    for i, rec in enumerate(records):
+        for key in MATRIX_KEYS:
+            rec[key] = arrays[key][i]
+        for cam in rec['cams'].values():
+            for key in CAM_MATRIX_KEYS:
+                cam[key] = arrays[f'cam_{key}'][cam_i]
+            cam_i += 1
+        rec['gt_names'] = np.asarray(rec['gt_names'], dtype=str)
+        rec['instance_tokens'] = np.asarray(rec['instance_tokens'], dtype=str)
+        for key in BOX_ARRAYS:
+            rec[key] = arrays[key][offsets[i]:offsets[i + 1]]
+    return records
 
 
 def load_info_cache(path: str, dataroot: Optional[str] = None, version: Optional[str] = None,
@@ -264,10 +287,7 @@ def load_info_cache(path: str, dataroot: Optional[str] = None, version: Optional
     """(infos, header) of a cache; with ``dataroot``/``version`` given, refuse a mismatch."""
     header, arrays = _read(path)
     check_cache_matches(header, path, dataroot, version, check_fingerprint)
-    offsets = arrays['box_offsets']
-    infos = [_record_from_json(rec, arrays, offsets[i], offsets[i + 1])
-             for i, rec in enumerate(header.pop('records'))]
-    return infos, header
+    return _attach_arrays(header.pop('records'), arrays), header
 
 
 def create_info_cache(dataroot: str, version: str, out_dir: Optional[str] = None, nusc=None,
