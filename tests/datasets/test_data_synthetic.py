@@ -82,3 +82,31 @@ def test_cars_and_their_futures_stay_on_the_augmented_road(synthetic_dataset_cfg
     assert len(on_road) >= 10 and len(fut_on_road) >= 10
     assert np.mean(on_road) > 0.9 and np.mean(fut_on_road) > 0.9
     assert DETECTION_CLASSES.index('car') == 0
+
+
+def test_filled_layers_match_the_devkit_map_mask(synthetic_root, synthetic_info_path):
+    """Our ped_crossing / road fill equals the devkit's ``get_map_mask`` (polygon layers, which
+    it handles under shapely 2) up to its half-pixel offset: same frames, same cells."""
+    from nuscenes.map_expansion.map_api import NuScenesMap
+    from bevstack.datasets.transforms import MapRasterizer
+    from bevstack.datasets.transforms.map_raster import load_location_geometry
+    infos, _ = load_info_cache(synthetic_info_path, str(synthetic_root), 'v1.0-mini')
+    rast = MapRasterizer(classes=('ped_crossing', 'road'), contour_classes=(),
+                         class_layers=dict(ped_crossing=('ped_crossing',),
+                                           road=('road_segment', 'lane')))
+    maps, ious = {}, []
+    for rec in infos[::4]:
+        loc = rec['location']
+        maps.setdefault(loc, NuScenesMap(dataroot=str(synthetic_root), map_name=loc))
+        ours = rast.rasterize(load_location_geometry(str(synthetic_root), loc, rast.layers),
+                              rec['ego2global'])
+        e2g = rec['ego2global']
+        yaw = np.degrees(np.arctan2(e2g[1, 0], e2g[0, 0]))
+        theirs = maps[loc].get_map_mask((e2g[0, 3], e2g[1, 3], 30.0, 60.0), yaw,
+                                        ['ped_crossing', 'road_segment', 'lane'], (200, 400))
+        theirs = np.stack([theirs[0], theirs[1] | theirs[2]]).transpose(0, 2, 1)  # [y, x] -> [x, y]
+        for ch in range(2):
+            union = np.logical_or(ours[ch], theirs[ch]).sum()
+            if union > 200:
+                ious.append(np.logical_and(ours[ch], theirs[ch]).sum() / union)
+    assert len(ious) >= 3 and min(ious) > 0.85, ious
