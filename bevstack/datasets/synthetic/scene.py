@@ -1,0 +1,171 @@
+"""Populate one scene: the ego's drive, static objects along it and road users around it."""
+from __future__ import annotations
+
+import numpy as np
+
+from bevstack.constants import DETECTION_CLASSES
+
+from . import classes as C
+from .agents import Tracks, _mover, simulate
+from .paths import PathBank
+from .town import CROSSING_WIDTH, DIRS, LANE_WIDTH, PARK_WIDTH, SIDEWALK_WIDTH, Town
+
+GROUP = {'traffic_cone': (3, 6, 2.0), 'barrier': (2, 5, 2.7)}  # min, max, spacing (m)
+
+
+def _edge_frame(town: Town, node, direction: int):
+    """Start point, unit direction, kerb-side normal and usable along-range of a grid edge."""
+    i, j = int(node[0]), int(node[1])
+    a = DIRS[direction]
+    i2, j2 = i + int(a[0]), j + int(a[1])
+    p0, p1 = town.node_xy(i, j), town.node_xy(i2, j2)
+    if direction in (0, 2):
+        h0, h1 = town.hw_v[i], town.hw_v[i2]
+    else:
+        h0, h1 = town.hw_h[j], town.hw_h[j2]
+    lo, hi = h0 + CROSSING_WIDTH + 3.0, np.linalg.norm(p1 - p0) - h1 - CROSSING_WIDTH - 3.0
+    return p0, a, town.side_normal(direction), lo, hi
+
+
+def _static_pose(town: Town, node, direction, along, side, name, zone, rng):
+    """Global (x, y, yaw) of a parked/static object beside the edge at `along` metres."""
+    p0, a, normal, _, _ = _edge_frame(town, node, direction)
+    hw, lanes, park = town.road_of_move(int(node[0]), int(node[1]), direction)
+    if zone == 'sidewalk':
+        lateral = hw + (0.6 if name in C.CYCLES else SIDEWALK_WIDTH / 2 + rng.uniform(-0.7, 0.7))
+    elif name == 'traffic_cone':
+        lateral = lanes * LANE_WIDTH + 0.5
+    elif name == 'barrier':
+        lateral = hw - 0.4
+    else:
+        lateral = lanes * LANE_WIDTH + min(PARK_WIDTH, park) / 2 + rng.uniform(-0.15, 0.15)
+    xy = p0 + a * along + side * normal * lateral
+    heading = np.arctan2(a[1], a[0]) + (np.pi if rng.random() < 0.5 else 0.0)
+    if name == 'barrier':
+        heading = np.arctan2(a[1], a[0]) + np.pi / 2  # long side along the road
+    elif name == 'pedestrian':
+        heading = rng.uniform(-np.pi, np.pi)
+    return xy[0], xy[1], heading + rng.normal(0, 0.03)
+
+
+def _place_statics(town, rng, names, edges, ego_edge0, ego_along0):
+    """Static objects on the ego's edges; the first of each class lies just ahead of the ego
+    (within the devkit's evaluation range of its class) so every scene has every class."""
+    poses, cls, taken = [], [], []
+    for n_idx, name in enumerate(names):
+        first = name not in names[:n_idx]
+        near = 22.0 if name in ('traffic_cone', 'barrier', 'pedestrian') or name in C.CYCLES else 40.0
+        for attempt in range(40):
+            if first and attempt < 30:
+                node, d = ego_edge0
+                _, _, _, lo, hi = _edge_frame(town, node, d)
+                along = ego_along0 + rng.uniform(4.0, near)
+                if along > hi or attempt % 2:
+                    along = ego_along0 - rng.uniform(4.0, near * 0.7)
+                along = float(np.clip(along, lo, hi))
+            else:
+                node, d = edges[rng.integers(len(edges))]
+                _, _, _, lo, hi = _edge_frame(town, node, d)
+                along = rng.uniform(lo, max(hi, lo + 1.0))
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            zone = 'sidewalk' if name == 'pedestrian' or (name in C.CYCLES and rng.random() < 0.5) else 'park'
+            count, spacing = 1, 0.0
+            if name in GROUP:
+                g_lo, g_hi, spacing = GROUP[name]
+                count = int(rng.integers(g_lo, g_hi + 1)) if not first else 1
+            length = C.CLASS_SIZE[C.class_index(name)][1] + (count - 1) * spacing
+            if name == 'barrier':
+                length = C.CLASS_SIZE[C.class_index(name)][0] + (count - 1) * spacing
+            key = _kerb_key(town, node, d, side, zone, along + (count - 1) * spacing / 2, length)
+            if all(not _overlaps(key, other) for other in taken):
+                taken.append(key)
+                poses.extend(_static_pose(town, node, d, along + g * spacing, side, name, zone, rng)
+                             for g in range(count))
+                cls.extend([C.class_index(name)] * count)
+                break
+    return np.asarray(poses, dtype=np.float64).reshape(-1, 3), np.asarray(cls, dtype=np.int64)
+
+
+def _kerb_key(town, node, d, side, zone, centre, length):
+    """Placement key in the edge's canonical direction (east/north), so both travel directions of
+    one road compare on the same kerb."""
+    node = (int(node[0]), int(node[1]))
+    if d >= 2:
+        p0, a, _, _, _ = _edge_frame(town, node, d)
+        edge_len = float(np.linalg.norm(town.node_xy(node[0] + int(a[0]), node[1] + int(a[1])) - p0))
+        node, d, side, centre = (node[0] + int(a[0]), node[1] + int(a[1])), d - 2, -side, edge_len - centre
+    return node, d, side, zone, centre, length
+
+
+def _overlaps(a, b) -> bool:
+    """Two static placements on the same kerb zone whose extents along the edge overlap."""
+    if a[:4] != b[:4]:
+        return False
+    return abs(a[4] - b[4]) < 0.5 * (a[5] + b[5]) + 0.8
+
+
+def make_scene(town: Town, rng, duration: float, n_agents: int):
+    """Ego track (1 agent) and the scene's annotated agents, both as `Tracks`."""
+    n_i, n_j = len(town.xs), len(town.ys)
+    n_moves = int(np.ceil(duration * 11.0 / 70.0)) + 3
+    start = (int(rng.integers(1, n_i - 1)), int(rng.integers(1, n_j - 1)))
+    path, s0, cruise, cons, (nodes, dirs, approach) = _mover(
+        town, rng, C.class_index('car'), start, int(rng.integers(4)), n_moves, rng.uniform(0.1, 0.5))
+    cruise = rng.uniform(6.5, 9.5)
+    ego_bank = PathBank([path])
+    t, s, v = simulate(ego_bank, [s0], [cruise], [cons], duration, [2.3])
+    ego = _tracks(np.array([0]), np.array([[1.73, 4.08, 1.56]]), ego_bank, s0=None, sim=(t, s, v))
+    # Edges the ego drives along during the scene (plus one either side).
+    bounds = np.concatenate([[0.0], approach, [np.inf]])
+    used = [m for m in range(len(dirs)) if bounds[m] < s[0, -1] + 40.0]
+    edges = [(nodes[m], dirs[m]) for m in used] + [(nodes[m + 1], (dirs[m] + 2) % 4) for m in used]
+    ego_xy0 = ego.state_at(0.0)[0][0]
+    p0, a, _, _, _ = _edge_frame(town, nodes[0], dirs[0])
+    counts = C.agent_counts(n_agents, rng)
+    names, moving = [], []
+    for c, n in enumerate(counts):
+        for k in range(n):
+            name = DETECTION_CLASSES[c]
+            moves = k > 0 and rng.random() < C.MOVING_SHARE[c]
+            (moving if moves else names).append(name)
+    st_pose, st_cls = _place_statics(town, rng, names, edges, (nodes[0], dirs[0]),
+                                     float((ego_xy0 - p0) @ a))
+    paths, s_start, speeds, constraints, mv_cls = [], [], [], [], []
+    for name in moving:
+        c = C.class_index(name)
+        for _ in range(10):
+            node = nodes[min(int(rng.integers(len(used) + 1)), len(nodes) - 1)]
+            node = (int(np.clip(node[0] + rng.integers(-1, 2), 0, n_i - 1)),
+                    int(np.clip(node[1] + rng.integers(-1, 2), 0, n_j - 1)))
+            out = _mover(town, rng, c, node, int(rng.integers(4)), n_moves, rng.random())
+            xy0 = np.interp(out[1], out[0][2], out[0][0][:, 0]), np.interp(out[1], out[0][2], out[0][0][:, 1])
+            if np.hypot(xy0[0] - ego_xy0[0], xy0[1] - ego_xy0[1]) > 12.0:
+                break
+        paths.append(out[0]), s_start.append(out[1]), speeds.append(out[2])
+        constraints.append(out[3]), mv_cls.append(c)
+    mv_cls = np.asarray(mv_cls, dtype=np.int64)
+    bank, sim = None, None
+    if paths:
+        bank = PathBank(paths)
+        sim = simulate(bank, s_start, speeds, constraints, duration, C.CLASS_SIZE[mv_cls, 1] / 2)
+    cls = np.concatenate([st_cls, mv_cls])
+    size = C.CLASS_SIZE[cls] * rng.uniform(0.92, 1.08, (len(cls), 1)) * rng.uniform(0.97, 1.03, (len(cls), 3))
+    tracks = Tracks(cls=cls, size=size, moving=np.r_[np.zeros(len(st_cls), bool), np.ones(len(mv_cls), bool)],
+                    bank=bank, path_row=np.r_[np.full(len(st_cls), -1), np.arange(len(mv_cls))],
+                    static_pose=np.concatenate([st_pose, np.zeros((len(mv_cls), 3))]),
+                    sim_t=sim[0] if sim else np.zeros(2), sim_s=_pad_rows(sim, len(st_cls), 1),
+                    sim_v=_pad_rows(sim, len(st_cls), 2))
+    return ego, tracks
+
+
+def _pad_rows(sim, n_static, which):
+    if sim is None:
+        return np.zeros((n_static, 2))
+    arr = sim[which]
+    return np.concatenate([np.zeros((n_static, arr.shape[1])), arr])
+
+
+def _tracks(cls, size, bank, s0, sim):
+    t, s, v = sim
+    return Tracks(cls=cls, size=size, moving=np.ones(1, bool), bank=bank, path_row=np.zeros(1, np.int64),
+                  static_pose=np.zeros((1, 3)), sim_t=t, sim_s=s, sim_v=v)

@@ -1,0 +1,82 @@
+"""Internal consistency of the synthetic tables, reproducibility, and the tables-only fast path."""
+import hashlib
+import json
+
+import numpy as np
+
+from bevstack.datasets.synthetic import generate_world, split_scene_names
+from bevstack.datasets.synthetic.tables import TABLES
+
+
+def _load(root, version):
+    return {name: json.loads((root / version / f'{name}.json').read_text()) for name in TABLES}
+
+
+def _check_chain(records, group_key):
+    """prev/next form one linked list per group, in order, with no dangling tokens."""
+    by_token = {r['token']: r for r in records}
+    heads = [r for r in records if r['prev'] == '']
+    seen = 0
+    for head in heads:
+        cur = head
+        while True:
+            seen += 1
+            if cur['next'] == '':
+                break
+            nxt = by_token[cur['next']]
+            assert nxt['prev'] == cur['token'] and nxt[group_key] == cur[group_key]
+            cur = nxt
+    assert seen == len(records)
+
+
+def test_tokens_and_links_consistent(synthetic_root, synthetic_version):
+    tab = _load(synthetic_root, synthetic_version)
+    for name in TABLES:
+        toks = [r['token'] for r in tab[name]]
+        assert len(toks) == len(set(toks)), name
+    samples = {r['token']: r for r in tab['sample']}
+    _check_chain(tab['sample'], 'scene_token')
+    for scene in tab['scene']:
+        first, last = samples[scene['first_sample_token']], samples[scene['last_sample_token']]
+        assert first['prev'] == '' and last['next'] == '' and first['scene_token'] == scene['token']
+        n = sum(r['scene_token'] == scene['token'] for r in tab['sample'])
+        assert n == scene['nbr_samples']
+        times = sorted(r['timestamp'] for r in tab['sample'] if r['scene_token'] == scene['token'])
+        assert np.allclose(np.diff(times), 500000)  # 2 Hz key frames
+    anns = tab['sample_annotation']
+    _check_chain(anns, 'instance_token')
+    ann_by_tok = {a['token']: a for a in anns}
+    for inst in tab['instance']:
+        members = [a for a in anns if a['instance_token'] == inst['token']]
+        assert len(members) == inst['nbr_annotations']
+        assert ann_by_tok[inst['first_annotation_token']]['prev'] == ''
+        assert ann_by_tok[inst['last_annotation_token']]['next'] == ''
+    sensors = {r['token']: r for r in tab['calibrated_sensor']}
+    poses = {r['token'] for r in tab['ego_pose']}
+    for sd in tab['sample_data']:
+        assert sd['sample_token'] in samples and sd['ego_pose_token'] in poses
+        assert sd['calibrated_sensor_token'] in sensors
+    vis = {r['token'] for r in tab['visibility']}
+    attrs = {r['token'] for r in tab['attribute']}
+    for a in anns:
+        assert a['visibility_token'] in vis and set(a['attribute_tokens']) <= attrs
+        assert a['sample_token'] in samples and min(a['size']) > 0
+
+
+def test_same_seed_same_world(tmp_path):
+    kwargs = dict(scenes=2, samples_per_scene=3, render=False, agents_per_scene=15, progress=False)
+    digests = []
+    for run in ('a', 'b', 'c'):
+        root = generate_world(tmp_path / run, seed=0 if run != 'c' else 1, **kwargs)
+        files = sorted(p for p in root.rglob('*') if p.is_file())
+        digests.append({str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest() for p in files})
+    assert digests[0] == digests[1]
+    assert digests[0] != digests[2]
+
+
+def test_scene_names_fill_splits_in_proportion():
+    from nuscenes.utils import splits
+    names = split_scene_names('v1.0-mini', 10)
+    assert names == splits.mini_train + splits.mini_val
+    names = split_scene_names('v1.0-trainval', 20)
+    assert sum(n in splits.val for n in names) == 4 and len(set(names)) == 20  # 20 * 150 / 850

@@ -1,0 +1,62 @@
+"""Create datasets: a synthetic nuScenes-format world, or the info cache of a nuScenes root.
+
+    python tools/create_data.py synthetic --out data/synthetic [--version v1.0-mini] [--scenes 10]
+        [--samples-per-scene 40] [--image-size 800x450] [--seed 0] [--with-depth]
+    python tools/create_data.py nuscenes --dataroot data/nuscenes --version v1.0-mini [--out DIR]
+"""
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _image_size(text: str):
+    try:
+        width, height = (int(v) for v in text.lower().split('x'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'--image-size {text!r}: expected WIDTHxHEIGHT, e.g. 800x450')
+    if width < 16 or height < 16:
+        raise argparse.ArgumentTypeError(f'--image-size {text!r}: width and height must be >= 16')
+    return width, height
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest='command', required=True)
+    syn = sub.add_parser('synthetic', help='write a synthetic world in the nuScenes layout')
+    syn.add_argument('--out', required=True, help='output dataroot')
+    syn.add_argument('--version', default='v1.0-mini', help='v1.0-mini, v1.0-trainval or v1.0-test')
+    syn.add_argument('--scenes', type=int, default=10, help='number of scenes (split in proportion)')
+    syn.add_argument('--samples-per-scene', type=int, default=40, help='2 Hz key frames per scene')
+    syn.add_argument('--image-size', type=_image_size, default=(800, 450), help='WIDTHxHEIGHT')
+    syn.add_argument('--seed', type=int, default=0)
+    syn.add_argument('--with-depth', action='store_true', help='also write depth and semantic PNGs')
+    syn.add_argument('--agents-per-scene', type=int, default=None, help='agents placed per scene (50)')
+    syn.add_argument('--no-render', action='store_true', help='tables and map only, no sensor files')
+    syn.add_argument('--workers', type=int, default=None, help='rendering processes (default: all cores)')
+    nus = sub.add_parser('nuscenes', help='build the info cache of a nuScenes-format root')
+    nus.add_argument('--dataroot', required=True)
+    nus.add_argument('--version', required=True)
+    nus.add_argument('--out', default=None, help='cache directory (default: the dataroot)')
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == 'synthetic':
+        from bevstack.datasets.synthetic import generate_world
+        if args.workers is not None:
+            os.environ['BEVSTACK_RENDER_WORKERS'] = str(args.workers)
+        generate_world(args.out, version=args.version, scenes=args.scenes,
+                       samples_per_scene=args.samples_per_scene, image_size=args.image_size,
+                       seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
+                       agents_per_scene=args.agents_per_scene)
+    else:
+        from bevstack.datasets.info_cache import create_info_cache
+        create_info_cache(dataroot=args.dataroot, version=args.version, out_dir=args.out or args.dataroot)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
