@@ -24,8 +24,11 @@ def _stack_images(results: Dict[str, Any]) -> torch.Tensor:
     if len(shapes) != 1:
         raise DataError(f"FormatSample: camera images of sample {results.get('token')} differ "
                         f'in shape {sorted(shapes)}; add ResizeCropFlipImage to the pipeline')
-    imgs = np.stack(results['img']).astype(np.float32)  # (N_cam, H, W, 3)
-    return torch.from_numpy(np.ascontiguousarray(imgs.transpose(0, 3, 1, 2)))  # (N_cam, 3, H, W)
+    height, width, chans = results['img'][0].shape
+    out = np.empty((len(results['img']), chans, height, width), np.float32)  # (N_cam, 3, H, W)
+    for i, img in enumerate(results['img']):
+        out[i] = img.transpose(2, 0, 1)  # one strided copy per camera, far faster than stack+T
+    return torch.from_numpy(out)
 
 
 def build_meta(results: Dict[str, Any]) -> Dict[str, Any]:

@@ -70,8 +70,11 @@ class ResizeCropFlipImage:
         for img in results['img']:
             draw = self._draw() if self.per_camera else shared
             mat = self._matrix(img.shape[:2], draw)
-            imgs.append(cv2.warpAffine(img, mat[:2], (out_w, out_h), flags=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_CONSTANT, borderValue=0))
+            if img.shape[:2] == (out_h, out_w) and np.allclose(mat, np.eye(3), atol=1e-9):
+                imgs.append(img)  # identity (e.g. full-resolution test time): no resampling
+            else:
+                imgs.append(cv2.warpAffine(img, mat[:2], (out_w, out_h), flags=cv2.INTER_LINEAR,
+                                           borderMode=cv2.BORDER_CONSTANT, borderValue=0))
             mats.append(mat)
             aug.append(dict(draw, matrix=mat.tolist()))
         mats = np.stack(mats)  # (N_cam, 3, 3)
@@ -133,8 +136,12 @@ class NormalizeImages:
             raise ValueError(f'NormalizeImages: mean and std need 3 values (std > 0), got '
                              f'mean={list(mean)}, std={list(std)}')
 
+    def normalize(self, img: np.ndarray) -> np.ndarray:
+        # cv2's per-channel scalar arithmetic: ~3x faster than numpy broadcasting over (H, W, 3)
+        out = cv2.subtract(img.astype(np.float32), tuple(self.mean.tolist()) + (0.0,))
+        return cv2.multiply(out, tuple((1.0 / self.std).tolist()) + (0.0,))
+
     def __call__(self, results: Dict[str, Any]) -> Dict[str, Any]:
-        results['img'] = [(img.astype(np.float32) - self.mean) / self.std
-                          for img in results['img']]
+        results['img'] = [self.normalize(img) for img in results['img']]
         results['img_norm'] = dict(mean=self.mean.tolist(), std=self.std.tolist())
         return results
