@@ -110,3 +110,16 @@ def test_filled_layers_match_the_devkit_map_mask(synthetic_root, synthetic_info_
             if union > 200:
                 ious.append(np.logical_and(ours[ch], theirs[ch]).sum() / union)
     assert len(ious) >= 3 and min(ious) > 0.85, ious
+
+
+def test_full_pipeline_with_rendered_images(synthetic_dataset_cfg, synthetic_root):
+    """``synthetic_dataset_cfg`` as the other areas use it: images, map, targets, collate."""
+    import os
+    ds = DATASETS.build(synthetic_dataset_cfg)
+    first = ds.infos[0]['cams']['CAM_FRONT']['data_path']
+    if not os.path.isfile(os.path.join(str(synthetic_root), first)):
+        pytest.skip('the synthetic_root fixture is generated without images (render=False)')
+    batch = collate([ds[0], ds[1]])
+    h, w = batch['metas'][0]['img_shape']
+    assert batch['img'].shape == (2, 6, 3, h, w) and batch['gt_map'].shape[1:] == (3, 200, 100)
+    assert batch['img'].abs().sum() > 0 and batch['gt_map'].sum() > 0
