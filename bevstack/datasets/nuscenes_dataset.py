@@ -85,7 +85,13 @@ class NuScenesDataset(Dataset):
                 print(f'NuScenesDataset: {err}. Rebuilding it.')
         else:
             print(f'NuScenesDataset: no info cache at {path}; building it (once).')
-        create_info_cache(self.data_root, self.version)
+        try:
+            create_info_cache(self.data_root, self.version)
+        except PermissionError as err:
+            raise DataError(f'cannot write the info cache into {self.data_root} ({err}); run '
+                            f'`python tools/create_data.py nuscenes --dataroot {self.data_root} '
+                            f'--version {self.version} --out DIR` and pass info_path='
+                            f'DIR/bevstack_infos_{self.version}.npz') from err
         return load_info_cache(path, self.data_root, self.version)
 
     def __len__(self) -> int:

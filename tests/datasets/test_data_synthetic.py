@@ -123,3 +123,13 @@ def test_full_pipeline_with_rendered_images(synthetic_dataset_cfg, synthetic_roo
     h, w = batch['metas'][0]['img_shape']
     assert batch['img'].shape == (2, 6, 3, h, w) and batch['gt_map'].shape[1:] == (3, 200, 100)
     assert batch['img'].abs().sum() > 0 and batch['gt_map'].sum() > 0
+
+
+def test_location_geometry_is_cached_and_grows(synthetic_root, synthetic_info_path):
+    from bevstack.datasets.transforms.map_raster import load_location_geometry
+    infos, _ = load_info_cache(synthetic_info_path, str(synthetic_root), 'v1.0-mini')
+    loc = infos[0]['location']
+    first = load_location_geometry(str(synthetic_root), loc, ['lane_divider'])
+    assert load_location_geometry(str(synthetic_root), loc, ['lane_divider']) is first
+    grown = load_location_geometry(str(synthetic_root), loc, ['walkway'])
+    assert {'lane_divider', 'walkway'} <= set(grown.geoms) and len(grown.geoms['lane_divider'])

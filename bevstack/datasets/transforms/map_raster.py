@@ -76,8 +76,9 @@ def load_location_geometry(data_root: str, location: str, layers: Sequence[str])
                         f'nuScenes map expansion into {data_root}/maps/expansion, or create a '
                         f'synthetic world with `python tools/create_data.py synthetic --out DIR`')
     from nuscenes.map_expansion.map_api import NuScenesMap
+    wanted = sorted(set(layers) | set(cached.geoms if cached is not None else ()))
     geom = LocationGeometry.from_nusc_map(NuScenesMap(dataroot=data_root, map_name=location),
-                                          sorted(set(layers)))
+                                          wanted)
     _LOCATION_CACHE[key] = geom
     return geom
 
