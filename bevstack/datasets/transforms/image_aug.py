@@ -17,7 +17,7 @@ def rand_uniform(lo: float, hi: float) -> float:
     return lo if lo == hi else random.uniform(lo, hi)
 
 
-def resize_crop_flip_matrix(src_hw, out_hw, scale: float, crop_xy, flip: bool,
+def resize_crop_flip_matrix(out_hw, scale: float, crop_xy, flip: bool,
                             rotation: float = 0.0) -> np.ndarray:
     """3x3 pixel affine (integer coordinates = pixel centres): scale, crop at ``crop_xy`` of the
     scaled image, rotate about the output centre, then mirror left-right if ``flip``."""
@@ -60,7 +60,7 @@ class ResizeCropFlipImage:
         scale = max(out_h / src_hw[0], out_w / src_hw[1]) * draw['scale']
         spare_w, spare_h = src_hw[1] * scale - out_w, src_hw[0] * scale - out_h
         crop_xy = (spare_w * draw['cx'], spare_h * draw['cy'])
-        return resize_crop_flip_matrix(src_hw, self.final_size, scale, crop_xy, draw['flip'],
+        return resize_crop_flip_matrix(self.final_size, scale, crop_xy, draw['flip'],
                                        draw['rot'])
 
     def __call__(self, results: Dict[str, Any]) -> Dict[str, Any]:
