@@ -20,7 +20,7 @@ from bevstack.geometry import (boxes_transform, camera_ego2img, invert_transform
 
 from .errors import DataError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: matrices as arrays, header as UTF-8 bytes
 FUT_STEPS, PAST_STEPS = 12, 4  # 6 s and 2 s at the 2 Hz key-frame rate
 TABLES = ('attribute', 'calibrated_sensor', 'category', 'ego_pose', 'instance', 'log', 'map',
           'sample', 'sample_annotation', 'sample_data', 'scene', 'sensor', 'visibility')

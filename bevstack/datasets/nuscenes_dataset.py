@@ -13,7 +13,7 @@ from bevstack.constants import CAMERAS, DETECTION_CLASSES
 from bevstack.registry import DATASETS
 
 from .errors import DataError, SampleLoadError
-from .info_cache import (InfoCacheMismatch, check_tables, create_info_cache, default_info_path,
+from .info_cache import (check_tables, create_info_cache, default_info_path,
                          load_info_cache)
 from .transforms import Compose
 from .transforms.filters import check_classes
@@ -81,7 +81,7 @@ class NuScenesDataset(Dataset):
         if os.path.isfile(path):
             try:
                 return load_info_cache(path, self.data_root, self.version)
-            except InfoCacheMismatch as err:
+            except DataError as err:  # stale, other root/version, old format or unreadable
                 print(f'NuScenesDataset: {err}. Rebuilding it.')
         else:
             print(f'NuScenesDataset: no info cache at {path}; building it (once).')

@@ -92,3 +92,24 @@ def test_config_errors_list_valid_values(root, tmp_path):
         NuScenesDataset(str(tmp_path / 'empty'))
     with pytest.raises(DataError, match='does not exist.*create_data.py nuscenes'):
         NuScenesDataset(root, info_path=str(tmp_path / 'nope.npz'))
+
+
+def test_own_cache_is_rebuilt_when_stale_or_unreadable(root, tmp_path, capsys):
+    work = str(tmp_path / 'work')
+    shutil.copytree(root, work)
+    NuScenesDataset(work)
+    cache = os.path.join(work, 'bevstack_infos_v1.0-mini.npz')
+    with open(os.path.join(work, 'v1.0-mini', 'sample.json'), 'a') as f:
+        f.write('\n')
+    capsys.readouterr()
+    assert len(NuScenesDataset(work)) == 4
+    out = capsys.readouterr().out
+    assert 'stale' in out and 'Rebuilding' in out
+    with open(cache, 'wb') as f:
+        f.write(b'junk')
+    assert len(NuScenesDataset(work)) == 4
+    assert 'unreadable' in capsys.readouterr().out
+    with open(cache, 'wb') as f:
+        f.write(b'junk')
+    with pytest.raises(DataError, match='unreadable'):  # a user-given cache is never replaced
+        NuScenesDataset(work, info_path=cache)
