@@ -144,7 +144,7 @@ def _scene_trajectories(records: List[dict]) -> None:
             pts = table[idx[:, None], cur[:, None] + offsets[None]]  # (n, T, 3) global
             mask = ~np.isnan(pts[..., 0])
             here = transform_points(g2e, pos[start:start + n])[:, None, :2]
-            ego = transform_points(g2e, np.nan_to_num(pts).reshape(-1, 3)).reshape(n, -1, 3)
+            ego = transform_points(g2e, np.nan_to_num(pts).reshape(-1, 3)).reshape(pts.shape)
             traj = np.where(mask[..., None], ego[..., :2] - here, 0.0)
             rec[f'gt_{key}_traj'], rec[f'gt_{key}_mask'] = traj, mask
         start += n

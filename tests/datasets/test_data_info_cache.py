@@ -146,3 +146,12 @@ def test_missing_tables_and_corrupt_cache(tiny, tmp_path):
     bad.write_bytes(b'PK garbage')
     with pytest.raises(DataError, match=r'bad\.npz is unreadable'):
         load_info_cache(str(bad))
+
+
+def test_frames_without_annotations_get_empty_targets():
+    """A test-split style scene (no annotations): empty but well-shaped trajectory arrays."""
+    from bevstack.datasets.info_cache import _scene_trajectories
+    recs = [dict(instance_tokens=[], frame_idx=i, _translation=np.zeros((0, 3)),
+                 ego2global=np.eye(4)) for i in range(3)]
+    _scene_trajectories(recs)
+    assert recs[0]['gt_fut_traj'].shape == (0, 12, 2) and recs[2]['gt_past_mask'].shape == (0, 4)
