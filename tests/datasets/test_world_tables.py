@@ -64,13 +64,15 @@ def test_tokens_and_links_consistent(synthetic_root, synthetic_version):
 
 
 def test_same_seed_same_world(tmp_path):
-    kwargs = dict(scenes=2, samples_per_scene=3, render=False, agents_per_scene=15, progress=False)
+    kwargs = dict(scenes=2, samples_per_scene=2, image_size=(96, 54), with_depth=True, agents_per_scene=15,
+                  progress=False)
     digests = []
     for run in ('a', 'b', 'c'):
         root = generate_world(tmp_path / run, seed=0 if run != 'c' else 1, **kwargs)
         files = sorted(p for p in root.rglob('*') if p.is_file())
         digests.append({str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest() for p in files})
     assert digests[0] == digests[1]
+    assert any(k.endswith('.jpg') for k in digests[0]) and any(k.endswith('.pcd.bin') for k in digests[0])
     assert digests[0] != digests[2]
 
 

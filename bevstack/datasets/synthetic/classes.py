@@ -31,16 +31,16 @@ CLASS_SIZE = np.array([
 
 # Body colour (RGB 0-255) per class: distinct hues so classes can be told apart from pixels.
 CLASS_COLOR = np.array([
-    [40, 90, 200],    # car: blue
-    [200, 60, 40],    # truck: red
-    [240, 200, 30],   # bus: yellow
-    [140, 90, 50],    # trailer: brown
-    [250, 140, 0],    # construction_vehicle: orange
-    [220, 40, 200],   # pedestrian: magenta
-    [20, 180, 90],    # motorcycle: green
-    [20, 200, 210],   # bicycle: cyan
-    [255, 90, 20],    # traffic_cone: red-orange
-    [235, 235, 235],  # barrier: white
+    [40, 80, 220],    # car: blue
+    [200, 40, 40],    # truck: red
+    [235, 205, 30],   # bus: yellow
+    [110, 70, 160],   # trailer: purple
+    [245, 140, 20],   # construction_vehicle: orange
+    [225, 50, 190],   # pedestrian: magenta
+    [40, 180, 60],    # motorcycle: green
+    [30, 195, 215],   # bicycle: cyan
+    [250, 95, 120],   # traffic_cone: pink-red (white band near the top)
+    [235, 235, 235],  # barrier: white (red band at the top)
 ], dtype=np.float64)
 BUILDING_COLOR = np.array([150, 140, 130], dtype=np.float64)
 

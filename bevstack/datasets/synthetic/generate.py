@@ -123,7 +123,7 @@ def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, sample
         sims.append(sim)
     if render:
         from .render_world import render_scenes
-        render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress)
+        render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress, seed)
     tokens = TokenFactory([seed, 12345])
     map_files = {}
     for loc, town in towns.items():
