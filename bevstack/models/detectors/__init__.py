@@ -1,0 +1,2 @@
+"""Detectors (DETECTORS registry): the multi-task BEV model."""
+from .multitask_bev import MultiTaskBEVDetector

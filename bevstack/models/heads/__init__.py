@@ -1,0 +1,6 @@
+"""Task heads over BEV features (HEADS registry): detection, map segmentation, motion."""
+from .. import losses  # noqa: F401  (the heads build their default losses by name)
+from .decoder import BEVDeformableCrossAttention, QueryDecoderLayer
+from .det_head import QuantifyDetHead
+from .gru_motion_head import GRUMotionHead
+from .map_seg_head import BEVMapSegHead
