@@ -6,7 +6,7 @@ import torch.nn.functional as F
 from bevstack.constants import ATTRIBUTES, DETECTION_CLASSES
 from bevstack.models.heads import BEVDeformableCrossAttention, QuantifyDetHead
 from bevstack.models.heads.det_head import attribute_mask
-from bevstack.registry import HEADS
+from bevstack.registry import HEADS, BuildError
 from heads_standins import PC_RANGE, TEST_ATTN, make_targets
 
 C = 32
@@ -132,7 +132,7 @@ def test_deformable_cross_attention_equals_bilinear_reference():
 
 
 def test_bad_config_is_a_clear_error():
-    with pytest.raises(Exception, match='pc_range'):
+    with pytest.raises(BuildError, match='pc_range'):
         tiny_det_head(pc_range=(0, 1, 2))
     with pytest.raises(KeyError, match='gt_boxes'):
         tiny_det_head().loss(torch.randn(1, C, 4, 4), {})

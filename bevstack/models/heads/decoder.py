@@ -90,7 +90,7 @@ class QueryDecoderLayer(nn.Module):
     def forward(self, query: torch.Tensor, query_pos: torch.Tensor, ref_xy: torch.Tensor,
                 bev: torch.Tensor) -> torch.Tensor:
         """query/query_pos (B, Nq, C), ref_xy (B, Nq, 2) in [0, 1], bev (B, C, H, W) -> (B, Nq, C)."""
-        sa = self.self_attn(query, key=query, value=query, query_pos=query_pos, key_pos=query_pos)
+        sa = self.self_attn(query, query_pos=query_pos)  # key = value = query
         query = self.norms[0](query + sa)
         query = self.norms[1](query + self.cross_attn(query + query_pos, ref_xy, bev))
         return self.norms[2](query + self.ffn(query))

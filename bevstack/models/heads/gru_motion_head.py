@@ -65,8 +65,8 @@ class GRUMotionHead(nn.Module):
         a, k = y.shape[0], self.num_modes
         x = self.input_proj(y)  # (A, D)
         h = torch.tanh(self.init_hidden(x))[:, None] + self.mode_embed.weight[None]  # (A, K, D)
-        h = h.reshape(a * k, -1)
-        x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
+        h = h.reshape(a * k, self.hidden_dims)
+        x = x[:, None].expand(-1, k, -1).reshape(a * k, self.hidden_dims)
         pos = y.new_zeros(a * k, 2)
         steps = []
         for t in range(self.fut_steps):  # the cascade of Eq. (5): one GRU cell per future step
