@@ -56,12 +56,8 @@ class MultiTaskBEVDetector(nn.Module):
             raise ValueError('MultiTaskBEVDetector: model.heads is empty; configure at least one head')
         self.heads = nn.ModuleDict(built)
         self.head_order = order_heads(built)
-        self.task_weights = {name: 1.0 for name in built}
-        unknown = set(task_weights or {}) - set(built)
-        if unknown:
-            raise KeyError(f'model.task_weights names heads {sorted(unknown)} that are not in model.heads '
-                           f'({sorted(built)})')
-        self.task_weights.update(task_weights or {})
+        # a weight for a head that was left out (``heads.motion=None``) is simply unused
+        self.task_weights = {name: float((task_weights or {}).get(name, 1.0)) for name in built}
 
     # -------------------------------------------------------------- features
     @staticmethod
