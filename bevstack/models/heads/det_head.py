@@ -8,6 +8,7 @@ assigner (focal + L1 cost) and sums focal + L1 losses per layer; inference is NM
 from __future__ import annotations
 
 import copy
+import math
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
@@ -96,7 +97,7 @@ class QuantifyDetHead(nn.Module):
         self._init_weights()
 
     def _init_weights(self) -> None:
-        prior = -torch.log(torch.tensor((1 - 0.01) / 0.01)).item()  # focal-loss prior p = 0.01
+        prior = -math.log((1 - 0.01) / 0.01)  # focal-loss prior p = 0.01
         for branch in self.cls_branches:
             nn.init.constant_(branch[-1].bias, prior)
         nn.init.xavier_uniform_(self.reference_points.weight)

@@ -1,0 +1,250 @@
+"""Parameters, GFLOPs, latency, FPS and peak memory of a model config (one sample per forward).
+
+    python tools/benchmark.py CONFIG [--checkpoint C] [--samples N] [--device cpu|cuda]
+                              [--compare OTHER_CONFIG] [--rounds R] [--flops-only] [--img-size H W]
+
+The last printed line is one JSON object: ``params_m``, ``gflops`` (``FlopCounterMode``, one
+sample), ``latency_ms_median``, ``fps``, ``peak_mem_mb`` and breakdowns. With ``--compare`` both
+configs run in alternating subprocesses (``--rounds`` each) and the JSON adds ``compare`` and
+``ratios`` (this config / the other). Input is a sample of the config's dataset when one can be
+built, else random images of ``input_size`` (or ``--img-size``) with a 6-camera ring rig; the
+JSON's ``input`` says which. FLOPs are counted on the meta device (shapes only, no compute).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import bevstack.models  # noqa: E402,F401  (registers every model component)
+from bevstack.config import Config, ConfigError, _exec_file, merge_dicts  # noqa: E402
+from bevstack.constants import CAMERAS  # noqa: E402
+from bevstack.registry import MODELS  # noqa: E402
+
+MODEL_KEYS = ('model', 'input_size')
+NON_MODEL_BASES = ('/datasets/', '/schedules/', 'default_runtime')
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('config')
+    p.add_argument('--checkpoint', help='a state dict (.pth) to load into the model')
+    p.add_argument('--samples', type=int, default=5, help='timed forward passes (median reported)')
+    p.add_argument('--warmup', type=int, default=1)
+    p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
+    p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='override input_size')
+    p.add_argument('--flops-only', action='store_true', help='count params and FLOPs, skip timing')
+    p.add_argument('--compare', help='a second config (e.g. the std-attn twin) measured alternately')
+    p.add_argument('--rounds', type=int, default=3, help='alternating subprocess rounds with --compare')
+    p.add_argument('--threads', type=int, default=None, help='torch.set_num_threads for timing')
+    return p.parse_args(argv)
+
+
+# ------------------------------------------------------------------------- config
+def _model_only(path: str) -> dict:
+    """The ``model``/``input_size`` keys of a config whose data/schedule bases are not written yet."""
+    raw = _exec_file(os.path.abspath(path))
+    bases = raw.pop('_base_', [])
+    merged: dict = {}
+    for base in [bases] if isinstance(bases, str) else bases:
+        base_path = os.path.join(os.path.dirname(os.path.abspath(path)), base)
+        if os.path.isfile(base_path):
+            merged = merge_dicts(merged, _model_only(base_path))
+        elif not any(tag in base_path for tag in NON_MODEL_BASES):
+            raise ConfigError(f'{path}: base config {base_path} not found')
+    return merge_dicts(merged, {k: v for k, v in raw.items() if k in MODEL_KEYS})
+
+
+def load_config(path: str):
+    """(config dict, note): the full config, or its model part when non-model bases are missing."""
+    try:
+        return Config.fromfile(path).to_dict(), 'full config'
+    except ConfigError as err:
+        if 'not found' not in str(err):
+            raise
+        return _model_only(path), f'model section only ({err})'
+
+
+# -------------------------------------------------------------------------- input
+def ring_rig(h: int, w: int) -> torch.Tensor:
+    """(6, 4, 4) ego2img of six pinhole cameras 1.5 m up, nuScenes-like yaws and ~70 deg field of view."""
+    yaws = torch.tensor([0.0, -55.0, 55.0, 180.0, 110.0, -110.0]) * math.pi / 180  # CAMERAS order
+    focal = w / (2 * math.tan(math.radians(35)))
+    k = torch.tensor([[focal, 0, w / 2], [0, focal, h / 2], [0, 0, 1.0]])
+    mats = torch.zeros(len(CAMERAS), 4, 4)
+    for i, yaw in enumerate(yaws):
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])  # ego -> camera axes
+        mats[i, :3, :3] = k @ rot
+        mats[i, :3, 3] = k @ (rot @ torch.tensor([0.0, 0.0, -1.5]))
+        mats[i, 3, 3] = 1
+    return mats
+
+
+def random_batch(hw) -> dict:
+    h, w = hw
+    g = torch.Generator().manual_seed(0)
+    return dict(img=torch.randn(1, len(CAMERAS), 3, h, w, generator=g), ego2img=ring_rig(h, w)[None],
+                metas=[dict(sample_token='benchmark', img_shape=(h, w))])
+
+
+def dataset_batch(cfg: dict):
+    """First sample of the config's test/val dataset, collated; None (with the reason) when unavailable."""
+    for key in ('test_dataloader', 'val_dataloader'):
+        ds_cfg = (cfg.get(key) or {}).get('dataset')
+        if ds_cfg:
+            break
+    else:
+        return None, 'the config defines no test/val dataset'
+    try:
+        from bevstack.datasets import collate
+        from bevstack.registry import DATASETS
+        dataset = DATASETS.build(ds_cfg)
+        return collate([dataset[0]]), f'dataset sample ({type(dataset).__name__})'
+    except Exception as err:  # missing data on this machine: fall back to random input, said in the output
+        return None, f'dataset unavailable ({type(err).__name__}: {str(err).splitlines()[0][:120]})'
+
+
+# ------------------------------------------------------------------------ measure
+def count_flops(model: torch.nn.Module, batch: dict) -> dict:
+    """GFLOPs of one inference on the meta device: tensor-mode forward plus the heads that need
+    another head's output run on the det head's ``max_num`` agents (the predict upper bound)."""
+    meta = copy.deepcopy(model).to('meta').requires_grad_(False).eval()
+    meta_batch = {k: v.to('meta') if torch.is_tensor(v) else v for k, v in batch.items()}
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        out = meta(meta_batch, mode='tensor')
+        for name in meta.head_order:
+            head = meta.heads[name]
+            if getattr(head, 'requires', ()) and hasattr(head, 'input_proj'):
+                agents = getattr(meta.heads[head.requires[0]], 'max_num', 300)
+                head(out['bev'].new_zeros(agents, head.input_proj[0].in_features))
+    counts = {k: sum(v.values()) / 1e9 for k, v in counter.get_flop_counts().items()}
+    root = type(model).__name__
+    parts = {k[len(root) + 1:]: round(v, 3) for k, v in counts.items()
+             if k.startswith(root + '.') and (k.count('.') == 1 or k.startswith(root + '.heads.'))
+             and k.count('.') <= 2}
+    self_attn = {scope: round(sum(v for k, v in counts.items() if k.startswith(f'{root}.{scope}.')
+                                  and k.endswith('.self_attn')), 3) for scope in ('bev_encoder', 'heads.det')}
+    return dict(gflops=round(counter.get_total_flops() / 1e9, 3), gflops_by_part=parts,
+                self_attn_gflops=self_attn)
+
+
+def time_predict(model, batch, device, samples, warmup) -> list:
+    model = model.to(device).eval()
+    batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+    times = []
+    with torch.inference_mode():
+        for i in range(warmup + samples):
+            if device == 'cuda':
+                torch.cuda.synchronize()
+            start = time.perf_counter()
+            model(batch, mode='predict')
+            if device == 'cuda':
+                torch.cuda.synchronize()
+            if i >= warmup:
+                times.append((time.perf_counter() - start) * 1000)
+    return times
+
+
+def load_checkpoint(model, path: str) -> str:
+    state = torch.load(path, map_location='cpu', weights_only=True)
+    state = state.get('state_dict', state.get('model', state)) if isinstance(state, dict) else state
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    return f'{path}: {len(missing)} missing, {len(unexpected)} unexpected keys'
+
+
+def measure(args) -> dict:
+    cfg, note = load_config(args.config)
+    if args.device == 'cuda' and not torch.cuda.is_available():
+        raise SystemExit('benchmark: --device cuda asked but torch sees no CUDA device')
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    model = MODELS.build(cfg['model'])
+    ckpt = load_checkpoint(model, args.checkpoint) if args.checkpoint else 'random init'
+    batch, source = (None, 'image size forced by --img-size') if args.img_size else dataset_batch(cfg)
+    if batch is None:
+        hw = tuple(args.img_size or cfg.get('input_size') or ())
+        if len(hw) != 2:
+            raise SystemExit(f'benchmark: {args.config} has no input_size and no usable dataset; pass --img-size H W')
+        batch, source = random_batch(hw), f'random input {hw[0]}x{hw[1]} x {len(CAMERAS)} cams ({source})'
+    result = dict(config=args.config, config_note=note, checkpoint=ckpt, input=source, device=args.device,
+                  threads=torch.get_num_threads(),
+                  params_m=round(sum(p.numel() for p in model.parameters()) / 1e6, 3),
+                  params_by_part_m={n: round(sum(p.numel() for p in m.parameters()) / 1e6, 3)
+                                    for n, m in list(model.named_children())[:3]} |
+                  {f'heads.{n}': round(sum(p.numel() for p in h.parameters()) / 1e6, 3)
+                   for n, h in model.heads.items()})
+    result.update(count_flops(model, batch))
+    if args.flops_only:
+        result.update(latency_ms_median=None, fps=None, peak_mem_mb=None, timing='skipped (--flops-only)')
+        return result
+    if args.device == 'cuda':
+        torch.cuda.reset_peak_memory_stats()
+    times = time_predict(model, batch, args.device, args.samples, args.warmup)
+    median = statistics.median(times)
+    peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if args.device == 'cuda'
+            else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    result.update(latency_ms_all=[round(t, 1) for t in times], latency_ms_median=round(median, 2),
+                  fps=round(1000 / median, 3), peak_mem_mb=round(peak, 1),
+                  peak_mem_kind='cuda max_memory_allocated' if args.device == 'cuda' else 'process max RSS')
+    return result
+
+
+def _subprocess_run(config: str, argv: list) -> dict:
+    cmd = [sys.executable, os.path.abspath(__file__), config] + argv
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode:
+        raise SystemExit(f'benchmark of {config} failed:\n{proc.stderr[-3000:]}')
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def compare(args, argv) -> dict:
+    """Alternate A, B subprocess runs ``rounds`` times; medians of the per-run medians."""
+    passthrough = [a for i, a in enumerate(argv) if a not in ('--compare', args.compare, '--rounds', str(args.rounds))
+                   and a != args.config]
+    runs = {args.config: [], args.compare: []}
+    for r in range(args.rounds):
+        for cfg in (args.config, args.compare):
+            runs[cfg].append(_subprocess_run(cfg, passthrough))
+            print(f'round {r + 1}/{args.rounds} {cfg}: {runs[cfg][-1].get("latency_ms_median")} ms', flush=True)
+    summary = {}
+    for cfg, results in runs.items():
+        res = dict(results[0])
+        if not args.flops_only:
+            res['latency_ms_median'] = round(statistics.median(x['latency_ms_median'] for x in results), 2)
+            res['latency_ms_per_round'] = [x['latency_ms_median'] for x in results]
+            res['fps'] = round(1000 / res['latency_ms_median'], 3)
+            res['peak_mem_mb'] = max(x['peak_mem_mb'] for x in results)
+        summary[cfg] = res
+    main, other = summary[args.config], summary[args.compare]
+    ratios = {k: round(main[k] / other[k], 4) for k in ('params_m', 'gflops', 'latency_ms_median', 'fps', 'peak_mem_mb')
+              if main.get(k) and other.get(k)}
+    ratios['bev_encoder_self_attn_gflops'] = round(main['self_attn_gflops']['bev_encoder'] /
+                                                   max(other['self_attn_gflops']['bev_encoder'], 1e-12), 5)
+    return dict(main, compare=other, ratios=ratios, ratio_definition=f'{args.config} / {args.compare}')
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse_args(argv)
+    result = compare(args, argv) if args.compare else measure(args)
+    for key in ('params_m', 'gflops', 'latency_ms_median', 'fps', 'peak_mem_mb', 'input'):
+        print(f'{key:>18}: {result.get(key)}')
+    if 'ratios' in result:
+        print(f'{"ratios":>18}: {result["ratios"]}')
+    print(json.dumps(result))
+
+
+if __name__ == '__main__':
+    main()
