@@ -28,7 +28,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bevstack.models  # noqa: E402,F401  (registers every model component)
-from bevstack.config import Config, ConfigError, _exec_file, merge_dicts  # noqa: E402
+from bevstack.config import Config, ConfigError, _exec_file, merge_dicts, parse_cfg_options  # noqa: E402
 from bevstack.constants import CAMERAS  # noqa: E402
 from bevstack.registry import MODELS  # noqa: E402
 
@@ -48,6 +48,8 @@ def parse_args(argv=None):
     p.add_argument('--compare', help='a second config (e.g. the std-attn twin) measured alternately')
     p.add_argument('--rounds', type=int, default=3, help='alternating subprocess rounds with --compare')
     p.add_argument('--threads', type=int, default=None, help='torch.set_num_threads for timing')
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='config overrides, e.g. model.bev_encoder.bev_h=100')
     return p.parse_args(argv)
 
 
@@ -66,14 +68,16 @@ def _model_only(path: str) -> dict:
     return merge_dicts(merged, {k: v for k, v in raw.items() if k in MODEL_KEYS})
 
 
-def load_config(path: str):
+def load_config(path: str, options=()):
     """(config dict, note): the full config, or its model part when non-model bases are missing."""
     try:
-        return Config.fromfile(path).to_dict(), 'full config'
+        cfg, note = Config.fromfile(path), 'full config'
     except ConfigError as err:
         if 'not found' not in str(err):
             raise
-        return _model_only(path), f'model section only ({err})'
+        cfg, note = Config(_model_only(path), path), f'model section only ({err})'
+    cfg.merge_from_dict(parse_cfg_options(options))
+    return cfg.to_dict(), note + (f'; overrides {list(options)}' if options else '')
 
 
 # -------------------------------------------------------------------------- input
@@ -165,7 +169,7 @@ def load_checkpoint(model, path: str) -> str:
 
 
 def measure(args) -> dict:
-    cfg, note = load_config(args.config)
+    cfg, note = load_config(args.config, args.cfg_options)
     if args.device == 'cuda' and not torch.cuda.is_available():
         raise SystemExit('benchmark: --device cuda asked but torch sees no CUDA device')
     if args.threads:
