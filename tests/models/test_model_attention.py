@@ -69,6 +69,9 @@ def test_quantify_rejects_token_mask_and_separate_value():
         attn(x, attn_mask=torch.ones(4, 4, dtype=torch.bool))
     with pytest.raises(ValueError, match='value'):
         attn(x, x, torch.randn(1, 4, 8))
+    with pytest.raises(ValueError, match='value'):
+        attn(x, value=torch.randn(1, 4, 8))
+    assert attn(x, value=x).shape == (1, 4, 8)  # value = key = query is the self-attention call
 
 
 def test_quantify_flops_linear_standard_quadratic():
@@ -91,3 +94,36 @@ def test_paper_config_self_attention_flops_drop_10x():
     n = 200 * 200
     ratio = attention_flops('standard', n, 256, 8) / attention_flops('quantify', n, 256, 8)
     assert ratio >= 10
+
+
+@pytest.mark.parametrize('kind', ['standard', 'quantify'])
+def test_meta_device_count_equals_real_count(kind):
+    """The benchmark counts on the meta device; it must agree with a real CPU run."""
+    from bevstack.models.attention.bench import KINDS, measure_self_attention
+    torch.manual_seed(0)
+    attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=32, num_heads=4))
+    real = _flops(attn, torch.randn(1, 96, 32), query_pos=torch.randn(1, 96, 32))
+    assert measure_self_attention(kind, 96, 32, 4, device='meta') == real
+
+
+def test_quantify_key_side_correlation():
+    """Nk != Nq: out = proj(Q softmax(tau K_hat^T K_hat)^T), one row per query; forced sides work."""
+    torch.manual_seed(2)
+    attn = ATTENTION.build(dict(type='QuantifyAttention', embed_dims=8, num_heads=1)).eval()
+    x, mem = torch.randn(1, 5, 8), torch.randn(1, 11, 8)
+    q, k = attn.q_proj(x)[0], attn.k_proj(mem)[0]
+    k_hat = k / k.norm(dim=0, keepdim=True)
+    expected = attn.out_proj(q @ torch.softmax(k_hat.T @ k_hat, dim=-1).T)[None]
+    torch.testing.assert_close(attn(x, mem), expected)
+    forced = ATTENTION.build(dict(type='QuantifyAttention', embed_dims=8, num_heads=1,
+                                  correlation='key')).eval()
+    forced.load_state_dict(attn.state_dict())
+    same_len = torch.randn(1, 5, 8)
+    k2 = attn.k_proj(same_len)[0]
+    k2_hat = k2 / k2.norm(dim=0, keepdim=True)
+    expected2 = attn.out_proj(q @ torch.softmax(k2_hat.T @ k2_hat, dim=-1).T)[None]
+    torch.testing.assert_close(forced(x, same_len), expected2)
+    query_side = ATTENTION.build(dict(type='QuantifyAttention', embed_dims=8, num_heads=1,
+                                      correlation='query'))
+    with pytest.raises(ValueError, match='Nk == Nq'):
+        query_side(x, mem)

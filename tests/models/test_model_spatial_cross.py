@@ -51,6 +51,22 @@ def test_projection_front_and_back():
     assert locs[0, 0, 0, 1, 1] < locs[0, 0, 0, 0, 1]  # the higher point is higher in the image
 
 
+def test_projection_agrees_with_geometry_module():
+    from bevstack.geometry import project_points
+    torch.manual_seed(0)
+    ego2img = _ego2img_front_back()
+    pts = torch.randn(1, 20, 3, 3) * torch.tensor([15.0, 15.0, 2.0])
+    locs, valid = project_reference_points(pts, ego2img, IMG_HW)
+    for cam in range(2):
+        uv, depth = project_points(ego2img[0, cam].double().numpy(), pts[0].reshape(-1, 3).numpy())
+        inside = (depth > 1e-5) & (uv[:, 0] > 0) & (uv[:, 0] < IMG_HW[1]) & (uv[:, 1] > 0) \
+            & (uv[:, 1] < IMG_HW[0])
+        assert valid[0, cam].reshape(-1).tolist() == inside.tolist()
+        expected = torch.tensor(uv / np.array([IMG_HW[1], IMG_HW[0]]), dtype=torch.float32)
+        torch.testing.assert_close(locs[0, cam].reshape(-1, 2)[inside], expected[inside],
+                                   rtol=1e-4, atol=1e-4)
+
+
 def test_unseen_camera_contributes_nothing():
     torch.manual_seed(0)
     sca = _build()
@@ -96,3 +112,21 @@ def test_gradients_reach_every_parameter():
         assert param.grad is not None and param.grad.abs().sum() > 0, name
     assert all(f.grad.abs().sum() > 0 for f in feats)
     # (the query's own gradient is 0 at init: offset / weight layers start with zero weights)
+
+
+def test_gathered_camera_read_equals_masked_read():
+    """Sampling only the queries that hit a camera equals sampling all and masking."""
+    torch.manual_seed(3)
+    sca = _build()
+    b, n_q, m, n_lvl, n_z, n_p = 2, 7, 2, 2, 2, 2
+    values = [torch.randn(b, m, 8, 8, 12), torch.randn(b, m, 8, 4, 6)]
+    ref_locs = torch.rand(b, n_q, n_z, 2)
+    valid = torch.rand(b, n_q, n_z) > 0.5
+    valid[1] = False
+    valid[1, 3, 0] = True  # batch 1 hits one query only: padding rows must read nothing
+    offsets = torch.randn(b, n_q, m, n_lvl, n_z, n_p, 2) * 0.05
+    weights = torch.rand(b, n_q, m, n_lvl, n_z, n_p)
+    gathered = sca._read_camera(values, ref_locs, valid, offsets, weights)
+    masked = sca._sample(values, ref_locs, valid, offsets, weights)
+    torch.testing.assert_close(gathered, masked)
+    assert gathered[1].abs().sum(-1).nonzero().flatten().tolist() == [3]
