@@ -7,7 +7,7 @@ The last printed line is one JSON object: ``params_m``, ``gflops`` (``FlopCounte
 sample), ``latency_ms_median``, ``fps``, ``peak_mem_mb`` and breakdowns. With ``--compare`` both
 configs run in alternating subprocesses (``--rounds`` each) and the JSON adds ``compare`` and
 ``ratios`` (this config / the other). Input is a sample of the config's dataset when one can be
-built, else random images of ``input_size`` (or ``--img-size``) with a 6-camera ring rig; the
+built, else random images of ``img_size`` (or ``--img-size``) with a 6-camera ring rig; the
 JSON's ``input`` says which. FLOPs are counted on the meta device (shapes only, no compute).
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ from bevstack.config import Config, ConfigError, _exec_file, merge_dicts, parse_
 from bevstack.constants import CAMERAS  # noqa: E402
 from bevstack.registry import MODELS  # noqa: E402
 
-MODEL_KEYS = ('model', 'input_size')
+MODEL_KEYS = ('model', 'img_size')
 NON_MODEL_BASES = ('/datasets/', '/schedules/', 'default_runtime')
 
 
@@ -43,7 +43,7 @@ def parse_args(argv=None):
     p.add_argument('--samples', type=int, default=5, help='timed forward passes (median reported)')
     p.add_argument('--warmup', type=int, default=1)
     p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
-    p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='override input_size')
+    p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='override img_size')
     p.add_argument('--flops-only', action='store_true', help='count params and FLOPs, skip timing')
     p.add_argument('--compare', help='a second config (e.g. the std-attn twin) measured alternately')
     p.add_argument('--rounds', type=int, default=3, help='alternating subprocess rounds with --compare')
@@ -55,7 +55,7 @@ def parse_args(argv=None):
 
 # ------------------------------------------------------------------------- config
 def _model_only(path: str) -> dict:
-    """The ``model``/``input_size`` keys of a config whose data/schedule bases are not written yet."""
+    """The ``model``/``img_size`` keys of a config whose data/schedule bases are not written yet."""
     raw = _exec_file(os.path.abspath(path))
     bases = raw.pop('_base_', [])
     merged: dict = {}
@@ -105,17 +105,16 @@ def random_batch(hw) -> dict:
 
 def dataset_batch(cfg: dict):
     """First sample of the config's test/val dataset, collated; None (with the reason) when unavailable."""
-    for key in ('test_dataloader', 'val_dataloader'):
-        ds_cfg = (cfg.get(key) or {}).get('dataset')
-        if ds_cfg:
-            break
-    else:
-        return None, 'the config defines no test/val dataset'
+    data = cfg.get('data') or {}
+    ds_cfg = data.get('test') or data.get('val')
+    if not ds_cfg:
+        return None, 'the config defines no data.test / data.val dataset'
     try:
         from bevstack.datasets import collate
         from bevstack.registry import DATASETS
         dataset = DATASETS.build(ds_cfg)
-        return collate([dataset[0]]), f'dataset sample ({type(dataset).__name__})'
+        fn = getattr(dataset, 'collate_fn', None) or collate
+        return fn([dataset[0]]), f'dataset sample ({type(dataset).__name__}, first of {len(dataset)})'
     except Exception as err:  # missing data on this machine: fall back to random input, said in the output
         return None, f'dataset unavailable ({type(err).__name__}: {str(err).splitlines()[0][:120]})'
 
@@ -178,9 +177,9 @@ def measure(args) -> dict:
     ckpt = load_checkpoint(model, args.checkpoint) if args.checkpoint else 'random init'
     batch, source = (None, 'image size forced by --img-size') if args.img_size else dataset_batch(cfg)
     if batch is None:
-        hw = tuple(args.img_size or cfg.get('input_size') or ())
+        hw = tuple(args.img_size or cfg.get('img_size') or ())
         if len(hw) != 2:
-            raise SystemExit(f'benchmark: {args.config} has no input_size and no usable dataset; pass --img-size H W')
+            raise SystemExit(f'benchmark: {args.config} has no img_size and no usable dataset; pass --img-size H W')
         batch, source = random_batch(hw), f'random input {hw[0]}x{hw[1]} x {len(CAMERAS)} cams ({source})'
     result = dict(config=args.config, config_note=note, checkpoint=ckpt, input=source, device=args.device,
                   threads=torch.get_num_threads(),

@@ -1,12 +1,13 @@
-# Demo-size model: ResNet-18 + 2-level FPN (64 ch), 100 x 100 BEV over +-40 m (0.8 m cells) with 2 pillar
-# heights (z = 0 m and 2 m), one encoder layer, 100 queries over 2 decoder layers, 352 x 192 images:
-# trains on 2 CPU cores in minutes (~2 s per sample per step on one core, docs/benchmarks_heads.md).
+# Demo-size model: ResNet-18 + 2-level FPN (64 ch), 100 x 100 BEV over +-51.2 m (1.02 m cells, the
+# dataset's box_range) with 2 pillar heights (z = 0 m and 2 m), one encoder layer, 100 queries over 2
+# decoder layers, 224 x 128 images, 200 x 100 map raster (0.3 m, the dataset's map_raster): trains on
+# 2 CPU cores in minutes (docs/benchmarks_heads.md).
 # 100 x 100 BEV tokens is where the attention form matters: standard self-attention over 10k tokens
 # costs ~26 GFLOPs, Quantify attention ~0.3 (the Table IV ablation twin is *_std_attn.py).
 _base_ = ['../_base_/datasets/synthetic_tiny.py', '../_base_/schedules/cpu_demo.py',
           '../_base_/default_runtime.py']
 
-input_size = (192, 352)  # (H, W); the dataset config decides the real size
+img_size = (128, 224)  # (H, W), equal to configs/_base_/datasets/synthetic_tiny.py (used by tools/benchmark.py)
 
 model = dict(
     type='MultiTaskBEVDetector',
@@ -15,19 +16,19 @@ model = dict(
     img_neck=dict(type='FPN', in_channels=[256, 512], out_channels=64, num_outs=2),
     bev_encoder=dict(
         type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
-        pc_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 3.0), num_layers=1, num_points_in_pillar=2,
+        pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
         self_attn=dict(type='QuantifyAttention', num_heads=4),
         cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
         ffn_dims=128, num_cams=6, num_levels=2, dropout=0.0),
     heads=dict(
-        det=dict(type='QuantifyDetHead', pc_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 3.0), embed_dims=64,
+        det=dict(type='QuantifyDetHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), embed_dims=64,
                  num_query=100, num_layers=2, num_heads=4, ffn_dims=128, num_points=4, dropout=0.0,
                  self_attn=dict(type='QuantifyAttention'), max_num=100,
-                 post_center_range=(-45.0, -45.0, -10.0, 45.0, 45.0, 10.0)),
-        map=dict(type='BEVMapSegHead', pc_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 3.0), in_channels=64,
-                 mid_channels=32, map_range=(-30.0, -15.0, 30.0, 15.0), map_size=(400, 200),
-                 num_upsample=3),
-        motion=dict(type='GRUMotionHead', pc_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 3.0), query_dims=64,
+                 post_center_range=(-61.2, -61.2, -10.0, 61.2, 61.2, 10.0)),
+        map=dict(type='BEVMapSegHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), in_channels=64,
+                 mid_channels=64, map_range=(-30.0, -15.0, 30.0, 15.0), map_size=(200, 100),
+                 num_upsample=2),
+        motion=dict(type='GRUMotionHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=64,
                     bev_channels=64, hidden_dims=64, num_modes=6, fut_steps=12)),
     task_weights=dict(det=1.0, map=1.0, motion=0.5),
 )

@@ -15,7 +15,7 @@ from heads_standins import make_targets
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 CONFIGS = ['configs/quantify/quantify_r18_synthetic_tiny.py', 'configs/quantify/quantify_r18_synthetic_tiny_std_attn.py',
            'configs/quantify/quantify_r50_nuscenes.py', 'configs/quantify/quantify_r50_nuscenes_std_attn.py']
-MODEL_PARTS = ('model', 'input_size')
+MODEL_PARTS = ('model', 'img_size')
 
 
 def _bases(path):
@@ -102,7 +102,7 @@ def test_std_twins_differ_only_in_attention_type():
 
 def test_paper_config_values():
     m = model_section('configs/quantify/quantify_r50_nuscenes.py')
-    assert m['model']['img_backbone']['depth'] == 50 and m['input_size'] == (900, 1600)
+    assert m['model']['img_backbone']['depth'] == 50 and tuple(m['img_size']) == (900, 1600)
     assert (m['model']['bev_encoder']['bev_h'], m['model']['bev_encoder']['bev_w']) == (200, 200)
     assert m['model']['heads']['det']['num_query'] == 900
     assert m['model']['img_backbone']['init_cfg']['type'] == 'Pretrained'

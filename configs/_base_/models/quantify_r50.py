@@ -1,8 +1,8 @@
 # The paper's model (Sec. III, Fig. 1): ResNet-50 + FPN -> Quantify Transformer BEV encoder
 # (200 x 200 BEV over +-51.2 m) -> detection (900 queries), map segmentation and GRU motion heads.
-# Full-resolution nuScenes input: 1600 x 900 (`input_size` is (H, W), read by tools/benchmark.py
-# when no dataset is configured; the data pipeline decides the real size).
-input_size = (900, 1600)
+# Full-resolution nuScenes input: 1600 x 900 (`img_size` is (H, W), the same key and value as
+# configs/_base_/datasets/nuscenes.py; tools/benchmark.py reads it when no dataset can be built).
+img_size = (900, 1600)
 
 model = dict(
     type='MultiTaskBEVDetector',
