@@ -111,6 +111,9 @@ def test_motion_winner_takes_all_trains_only_the_best_mode():
     grad = torch.autograd.grad(losses['loss_reg'], trajs)[0]
     assert grad[:, 1].abs().sum() > 0 and grad[:, [0, 2]].abs().sum() == 0
     assert grad[0, 1, 6:].abs().sum() == 0  # masked steps carry no loss
+    nan_gt = gt.clone()
+    nan_gt[0, 6:] = float('nan')  # unknown steps may hold NaN: same loss as masking them
+    torch.testing.assert_close(head._wta_losses(trajs, logits, nan_gt, mask)['loss_reg'], losses['loss_reg'])
     expected_cls = torch.nn.functional.cross_entropy(logits, torch.ones(5, dtype=torch.long))
     assert losses['loss_cls'].item() == pytest.approx(head.loss_cls_weight * expected_cls.item(), rel=1e-5)
 

@@ -104,6 +104,8 @@ class GRUMotionHead(nn.Module):
         return self._wta_losses(trajs, mode_logits, gt, mask)
 
     def _wta_losses(self, trajs, mode_logits, gt, mask) -> Dict[str, torch.Tensor]:
+        mask = mask * torch.isfinite(gt).all(-1).to(mask.dtype)  # a NaN step is an unknown step
+        gt = torch.nan_to_num(gt)
         valid = mask.sum(-1) > 0  # agents with at least one known future step
         if not valid.any():
             zero = trajs.sum() * 0.0 + mode_logits.sum() * 0.0  # keeps every parameter in the graph
