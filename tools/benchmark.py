@@ -212,10 +212,26 @@ def _subprocess_run(config: str, argv: list) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _strip_args(argv: list, drop_with_value: tuple, positional: str) -> list:
+    """argv without the named flags (``--f v`` or ``--f=v``) and without the first ``positional``."""
+    out, skip, seen = [], False, False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg in drop_with_value:
+            skip = True
+        elif arg.split('=', 1)[0] in drop_with_value:
+            continue
+        elif arg == positional and not seen:
+            seen = True
+        else:
+            out.append(arg)
+    return out
+
+
 def compare(args, argv) -> dict:
     """Alternate A, B subprocess runs ``rounds`` times; medians of the per-run medians."""
-    passthrough = [a for i, a in enumerate(argv) if a not in ('--compare', args.compare, '--rounds', str(args.rounds))
-                   and a != args.config]
+    passthrough = _strip_args(argv, drop_with_value=('--compare', '--rounds'), positional=args.config)
     runs = {args.config: [], args.compare: []}
     for r in range(args.rounds):
         for cfg in (args.config, args.compare):
