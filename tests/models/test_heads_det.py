@@ -1,10 +1,9 @@
 """QuantifyDetHead and its decoder: shapes, gradients, matching-driven losses, NMS-free decoding."""
 import pytest
 import torch
-import torch.nn.functional as F
 
 from bevstack.constants import ATTRIBUTES, DETECTION_CLASSES
-from bevstack.models.heads import BEVDeformableCrossAttention, QuantifyDetHead
+from bevstack.models.heads import BEVDeformableCrossAttention
 from bevstack.models.heads.det_head import attribute_mask
 from bevstack.registry import HEADS, BuildError
 from heads_standins import PC_RANGE, TEST_ATTN, make_targets

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from bevstack.models.heads import BEVMapSegHead, GRUMotionHead
+import bevstack.models.heads  # noqa: F401  (registers the heads)
 from bevstack.models.heads.bev_sampling import sample_bev
 from bevstack.registry import HEADS, BuildError
 from heads_standins import PC_RANGE, make_targets
