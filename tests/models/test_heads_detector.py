@@ -9,7 +9,7 @@ import torch
 import bevstack.models  # noqa: F401  (registers every model component)
 from bevstack.config import Config, _exec_file, merge_dicts
 from bevstack.constants import MAP_CLASSES
-from bevstack.registry import DETECTORS, BuildError
+from bevstack.registry import DETECTORS, HEADS, BuildError
 from heads_standins import make_targets
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -152,3 +152,39 @@ def test_task_weights_scale_losses_and_missing_dependency_is_clear():
     orphan['heads'].pop('det')
     with pytest.raises(BuildError, match="requires head 'det'"):
         DETECTORS.build(orphan)
+
+
+@HEADS.register_module(name='HeadsTestCountHead', force=True)
+class HeadsTestCountHead(torch.nn.Module):
+    """A new task added only by config: regresses the number of GT boxes and reads det's context."""
+
+    requires = ('det',)
+
+    def __init__(self, in_channels):
+        super().__init__()
+        self.fc = torch.nn.Linear(in_channels, 1)
+
+    def forward(self, bev):
+        return self.fc(bev.mean((2, 3)))[:, 0]  # (B,)
+
+    def loss(self, bev, batch, context):
+        assert context['det.queries'].shape[0] == bev.shape[0]  # det ran first and shared its outputs
+        target = torch.tensor([float(len(b)) for b in batch['gt_boxes']])
+        return dict(loss_count=(self(bev) - target).abs().mean(), count_error=(self(bev) - target).abs().mean())
+
+    def predict(self, bev, batch, context):
+        return [dict(num_objects=n, num_kept=len(k)) for n, k in zip(self(bev), context['det.keep'])]
+
+
+def test_a_new_head_needs_no_detector_change():
+    torch.manual_seed(0)
+    cfg = shrink(model_section(CONFIGS[0])['model'])
+    cfg['heads'] = dict(count=dict(type='HeadsTestCountHead', in_channels=64), det=cfg['heads']['det'])
+    cfg['task_weights'] = dict(count=2.0)
+    model = DETECTORS.build(cfg)
+    assert model.head_order == ['det', 'count']  # moved after the head it requires
+    batch = tiny_batch()
+    losses = model(batch, mode='loss')
+    torch.testing.assert_close(losses['count.loss_count'], 2.0 * losses['count.count_error'])  # only 'loss' keys weighted
+    out = model.eval()(batch, mode='predict')
+    assert out[0]['num_kept'] == out[0]['boxes'].shape[0] and 'num_objects' in out[0]
