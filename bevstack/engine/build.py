@@ -1,0 +1,99 @@
+"""Builders the train and test commands share: environment, model, datasets, dataloaders."""
+from __future__ import annotations
+
+import os
+import random
+from typing import Any, Callable, Dict, Optional
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from ..registry import DATASETS, MODELS, BuildError
+from .sampler import EpochSeededDataset, ResumableSampler
+
+__all__ = ['setup_env', 'set_seed', 'build_model', 'build_dataset', 'build_dataloader',
+           'default_device', 'CREATE_DATA_HINT']
+
+CREATE_DATA_HINT = ('create the data first: `python tools/create_data.py synthetic --out '
+                    'data/synthetic` for the synthetic world, or `python tools/create_data.py '
+                    'nuscenes --dataroot data/nuscenes --version v1.0-trainval` for real nuScenes '
+                    '(see docs/training.md)')
+
+
+def default_device() -> torch.device:
+    """CUDA (this process's local GPU under torchrun) when present, else CPU."""
+    if torch.cuda.is_available():
+        return torch.device('cuda', int(os.environ.get('LOCAL_RANK', 0)))
+    return torch.device('cpu')
+
+
+def set_seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2 ** 32)
+    torch.manual_seed(seed)
+
+
+def setup_env(seed: int, deterministic: bool = False, rank: int = 0) -> None:
+    """Seed every RNG (offset by rank) and optionally ask torch for deterministic kernels."""
+    set_seed(seed + rank)
+    if deterministic:
+        os.environ.setdefault('CUBLAS_WORKSPACE_CONFIG', ':4096:8')
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cudnn.benchmark = False
+        torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def build_model(model_cfg: Dict[str, Any]) -> torch.nn.Module:
+    if model_cfg is None:
+        raise KeyError("the config has no 'model' (e.g. model = dict(type='MultiTaskBEVDetector', ...))")
+    return MODELS.build(model_cfg)
+
+
+def _file_missing(err: BaseException) -> bool:
+    while err is not None:
+        if isinstance(err, FileNotFoundError):
+            return True
+        err = err.__cause__ or err.__context__
+    return False
+
+
+def build_dataset(data_cfg: Dict[str, Any], split: str):
+    """Build ``data.<split>``; a missing data root points to ``tools/create_data.py``."""
+    if data_cfg is None or split not in data_cfg:
+        raise KeyError(f"the config has no 'data.{split}' dataset (data=dict({split}=dict(type=...)))")
+    try:
+        return DATASETS.build(data_cfg[split], _path=f'data.{split}')
+    except (FileNotFoundError, BuildError) as err:
+        if _file_missing(err):
+            raise FileNotFoundError(f'data.{split}: {err}\n  -> {CREATE_DATA_HINT}') from err
+        raise
+
+
+def _collate_for(dataset) -> Callable:
+    fn = getattr(dataset, 'collate_fn', None)
+    if fn is not None:
+        return fn
+    try:
+        from ..datasets.collate import collate
+    except ImportError as err:
+        raise ImportError(f'bevstack.datasets.collate.collate is needed to batch '
+                          f'{type(dataset).__name__} samples: {err}') from err
+    return collate
+
+
+def build_dataloader(dataset, samples_per_gpu: int, workers_per_gpu: int, seed: int,
+                     train: bool, shuffle: Optional[bool] = None) -> DataLoader:
+    """A loader over ``(epoch, index)`` keys from a :class:`ResumableSampler`.
+
+    Training pads shards to equal length and drops the last partial batch; evaluation keeps
+    every sample exactly once.
+    """
+    sampler = ResumableSampler(len(dataset), shuffle=train if shuffle is None else shuffle,
+                               seed=seed, pad=train)
+    drop_last = train and sampler.shard_size() >= samples_per_gpu
+    return DataLoader(EpochSeededDataset(dataset, seed), batch_size=samples_per_gpu,
+                      sampler=sampler, num_workers=workers_per_gpu, collate_fn=_collate_for(dataset),
+                      drop_last=drop_last, pin_memory=torch.cuda.is_available(),
+                      generator=torch.Generator(),  # keeps the global RNG untouched per epoch
+                      persistent_workers=False)

@@ -1,0 +1,120 @@
+"""Evaluate a checkpoint: ``python tools/test.py CONFIG CHECKPOINT [--eval det map motion]``.
+
+Writes the nuScenes submission (``results_nusc.json``), the map and motion predictions, and
+``metrics.json`` (flat keys), then prints the leaderboard tables (docs/training.md).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import torch  # noqa: E402
+
+from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
+from bevstack.engine import (CheckpointError, build_dataloader, build_dataset,  # noqa: E402
+                             build_metrics, build_model, default_device, init_dist,
+                             load_checkpoint, load_model_weights, run_inference, setup_env)
+from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa: E402
+from bevstack.engine.logger import RunLogger  # noqa: E402
+
+TASKS = ('det', 'map', 'motion')
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description='Run inference with a checkpoint and score it.')
+    p.add_argument('config')
+    p.add_argument('checkpoint')
+    p.add_argument('--work-dir', help='output folder (default: work_dirs/<config name>/test)')
+    p.add_argument('--eval', nargs='+', choices=TASKS, default=None,
+                   help='tasks to score (default: every metric in evaluation.metrics)')
+    p.add_argument('--format-only', action='store_true',
+                   help='write the submission files without scoring (e.g. the test split)')
+    p.add_argument('--out', help='path of the nuScenes submission (default: WORK_DIR/results_nusc.json)')
+    p.add_argument('--split', default='test', help="which data.<split> to run (default: 'test')")
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
+    p.add_argument('--launcher', choices=['none', 'pytorch'], default='none')
+    return p.parse_args(argv)
+
+
+def save_outputs(predictions, dataset, out_path: str, log) -> None:
+    """The submission JSON plus map / motion prediction files, in bevstack.evaluation's formats."""
+    try:
+        from bevstack.evaluation import save_predictions
+    except ImportError as err:
+        raise NotImplementedError(
+            'writing results_nusc.json needs bevstack.evaluation.save_predictions (the evaluator '
+            f'issue), which is not available: {err}') from None
+    written = save_predictions(predictions, dataset, out_path)
+    for path in (written or [out_path]):
+        log.info(f'wrote {path}')
+
+
+def leaderboard(results) -> str:
+    try:
+        from bevstack.evaluation import format_leaderboard
+    except ImportError:
+        return '\n'.join(f'{k:32s} {v:.4f}' for k, v in results.items())
+    return format_leaderboard(results)
+
+
+def write_metrics(results, path: str) -> None:
+    clean = {k: (v if math.isfinite(v) else None) for k, v in results.items()}  # strict JSON
+    tmp = f'{path}.tmp'
+    with open(tmp, 'w') as f:
+        json.dump(clean, f, indent=2, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        cfg = Config.fromfile(args.config)
+        cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
+    except (ConfigError, FileNotFoundError, ImportError) as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    init_dist(args.launcher)
+    try:
+        name = os.path.splitext(os.path.basename(args.config))[0]
+        work_dir = os.path.abspath(args.work_dir or os.path.join('work_dirs', name, 'test'))
+        os.makedirs(work_dir, exist_ok=True)
+        setup_env(int(cfg.get('seed', 0) or 0), rank=get_rank())
+        log = RunLogger(work_dir, tensorboard=False)
+        device = default_device()
+        model = build_model(cfg.get('model')).to(device)
+        load_model_weights(model, load_checkpoint(args.checkpoint, device), strict=True,
+                           source=args.checkpoint)
+        data = cfg.get('data') or {}
+        dataset = build_dataset(data, args.split)
+        loader = build_dataloader(dataset, int(data.get('samples_per_gpu', 1)),
+                                  int(data.get('workers_per_gpu', 0)), 0, train=False)
+        metrics = [] if args.format_only else build_metrics(
+            (cfg.get('evaluation') or {}).get('metrics', []), dataset, args.eval)
+        log.info(f'inference on data.{args.split}: {len(dataset)} samples, checkpoint {args.checkpoint}')
+        results, predictions = run_inference(model, loader, metrics, device, collect=True, log=log)
+        if is_main_process():
+            if not args.format_only:
+                write_metrics(results, os.path.join(work_dir, 'metrics.json'))
+                log.info(f'wrote {os.path.join(work_dir, "metrics.json")}')
+                print(leaderboard(results), flush=True)
+            save_outputs(predictions, dataset, args.out or os.path.join(work_dir, 'results_nusc.json'),
+                         log)
+        log.close()
+        return 0
+    except (CheckpointError, FileNotFoundError, KeyError) as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    except NotImplementedError as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 4
+    finally:
+        destroy_dist()
+
+
+if __name__ == '__main__':
+    sys.exit(main())
