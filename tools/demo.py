@@ -1,6 +1,149 @@
-"""The README's main job: synthetic data -> train -> test -> leaderboard + PNGs (see docs)."""
-import sys
+"""The README's main job (``make demo``): synthetic data -> train -> test -> leaderboard + PNGs.
 
-sys.exit('make demo: not built yet. The demo needs the synthetic world (issue: data), the model '
-         '(issue: model), the evaluators and the training engine (issue: engine); until those '
-         'land, `make test` is the command that works.')
+Creates the synthetic world under ``data/synthetic`` if absent, trains
+``configs/quantify/quantify_r18_synthetic_tiny.py``, tests it on the synthetic val split, draws
+a few samples, and checks that the model learned (mAP >= 0.20, map mIoU >= 0.35, motion minADE
+<= 0.8x the zero-motion prediction). Exit code 0 only when every step ran and every bar is met.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+CONFIG = 'configs/quantify/quantify_r18_synthetic_tiny.py'
+DATA_ROOT = 'data/synthetic'
+VERSION = 'v1.0-mini'
+TARGETS = (('det/mAP', '>=', 0.20), ('map/mIoU', '>=', 0.35))
+MOTION_RATIO = 0.8
+
+# (what, how to check, which issue builds it)
+REQUIRED = (
+    ('tools/create_data.py', lambda: os.path.isfile(os.path.join(ROOT, 'tools/create_data.py')), 'data'),
+    (CONFIG, lambda: os.path.isfile(os.path.join(ROOT, CONFIG)), 'model'),
+    ('configs/_base_/datasets/synthetic_tiny.py',
+     lambda: os.path.isfile(os.path.join(ROOT, 'configs/_base_/datasets/synthetic_tiny.py')), 'data'),
+    ('NuScenesDataset (bevstack.datasets)', lambda: _registered('DATASETS', 'NuScenesDataset'), 'data'),
+    ('MultiTaskBEVDetector (bevstack.models)', lambda: _registered('MODELS', 'MultiTaskBEVDetector'),
+     'model'),
+    ('NuScenesDetectionMetric / BEVMapSegMetric / MotionMetric (bevstack.evaluation)',
+     lambda: all(_registered('METRICS', m) for m in
+                 ('NuScenesDetectionMetric', 'BEVMapSegMetric', 'MotionMetric')), 'evaluation'),
+    ('bevstack.evaluation.save_predictions / format_leaderboard',
+     lambda: all(hasattr(importlib.import_module('bevstack.evaluation'), f)
+                 for f in ('save_predictions', 'format_leaderboard')), 'evaluation'),
+)
+
+
+def _registered(registry: str, name: str) -> bool:
+    for mod in ('bevstack.datasets', 'bevstack.models', 'bevstack.evaluation'):
+        try:
+            importlib.import_module(mod)
+        except ImportError:
+            pass
+    from bevstack import registry as reg
+    return name in getattr(reg, registry)
+
+
+def missing_parts():
+    out = []
+    for what, check, issue in REQUIRED:
+        try:
+            ok = check()
+        except Exception:  # a part that fails to import counts as missing
+            ok = False
+        if not ok:
+            out.append(f'{what} (issue: {issue})')
+    return out
+
+
+def run(cmd, log_path):
+    """Run a step, tee its output to ``log_path``; stop the demo if it fails."""
+    print('$ ' + ' '.join(cmd), flush=True)
+    t0 = time.time()
+    with open(log_path, 'a') as log:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True, env=dict(os.environ, PYTHONPATH=ROOT))
+        for line in proc.stdout:
+            sys.stdout.write(line)
+            log.write(line)
+        proc.wait()
+    if proc.returncode != 0:
+        sys.exit(f'make demo: step failed (exit {proc.returncode}): {" ".join(cmd)}; see {log_path}')
+    return time.time() - t0
+
+
+def check_targets(metrics):
+    """Lines of the verdict and whether every bar is met."""
+    lines, ok = [], True
+    for key, op, bar in TARGETS:
+        value = metrics.get(key)
+        good = value is not None and value >= bar
+        ok &= good
+        lines.append(f'  {key:28s} {value if value is None else round(value, 4)!s:>8}  (>= {bar})  '
+                     f'{"ok" if good else "NOT MET"}')
+    ade, zero = metrics.get('motion/minADE'), metrics.get('motion/minADE_zero_motion')
+    good = ade is not None and zero is not None and ade <= MOTION_RATIO * zero
+    ok &= good
+    ratio = ade / zero if good or (ade is not None and zero) else None
+    lines.append(f'  motion/minADE / zero-motion  {ratio if ratio is None else round(ratio, 3)!s:>8}  '
+                 f'(<= {MOTION_RATIO})  {"ok" if good else "NOT MET"}  (minADE {ade}, zero {zero})')
+    return lines, ok
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument('--work-dir', default='work_dirs/demo')
+    p.add_argument('--data-root', default=DATA_ROOT)
+    p.add_argument('--cfg-options', nargs='+', default=[])
+    args = p.parse_args(argv)
+    missing = missing_parts()
+    if missing:
+        print('make demo: cannot run yet; these parts are missing:\n  - ' + '\n  - '.join(missing) +
+              '\n`make test` is the command that works until they land.', file=sys.stderr)
+        return 2
+    t_start = time.time()
+    work_dir = os.path.join(ROOT, args.work_dir)
+    os.makedirs(work_dir, exist_ok=True)
+    log = os.path.join(work_dir, 'demo_log.txt')
+    py = sys.executable
+    times = {}
+    data_root = os.path.join(ROOT, args.data_root)
+    if not os.path.isdir(os.path.join(data_root, VERSION)):
+        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--out', data_root,
+                                    '--version', VERSION], log)
+    opts = ['--cfg-options'] + args.cfg_options if args.cfg_options else []
+    times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work_dir, '--resume', 'auto']
+                         + opts, log)
+    ckpt = os.path.join(work_dir, 'latest.pth')
+    test_dir = os.path.join(work_dir, 'test')
+    times['test'] = run([py, 'tools/test.py', CONFIG, ckpt, '--work-dir', test_dir, '--split', 'val']
+                        + opts, log)
+    times['visualize'] = run([py, 'tools/visualize.py', CONFIG, ckpt, '--split', 'val', '--samples',
+                              '0', '1', '2', '--out-dir', os.path.join(work_dir, 'vis')] + opts, log)
+    with open(os.path.join(test_dir, 'metrics.json')) as f:
+        metrics = {k: v for k, v in json.load(f).items() if v is not None}
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    total = time.time() - t_start
+    lines, ok = check_targets(metrics)
+    summary = dict(total_s=total, steps_s=times, peak_rss_mb_largest_step=peak_mb, metrics=metrics,
+                   targets_met=ok)
+    with open(os.path.join(work_dir, 'demo_summary.json'), 'w') as f:
+        json.dump(summary, f, indent=2)
+    print(f'\nmake demo: {total / 60:.1f} min in all ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())}), '
+          f'peak memory of the largest step {peak_mb / 1024:.2f} GB (targets: < 20 min, < 6 GB)')
+    print('did the model learn? (synthetic val split)\n' + '\n'.join(lines))
+    print(f'outputs: {work_dir} (leaderboard in demo_log.txt, PNGs in vis/, metrics in test/metrics.json)')
+    return 0 if ok and total < 20 * 60 and peak_mb < 6 * 1024 else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

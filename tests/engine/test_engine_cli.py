@@ -103,6 +103,10 @@ def test_two_iteration_train_then_test_through_the_cli(tmp_path):
     metrics = json.loads((tmp_path / 'test' / 'metrics.json').read_text())
     assert metrics['toy/num_samples'] == 5 and 0 <= metrics['toy/map_mae'] <= 1
     assert 'toy/map_score' in proc.stdout
+    run_tool('visualize.py', wd / 'config.py', wd / 'latest.pth', '--samples', 0, 1,
+             '--out-dir', tmp_path / 'vis')
+    pngs = sorted(os.listdir(tmp_path / 'vis'))
+    assert len(pngs) == 4 and all((tmp_path / 'vis' / n).stat().st_size > 5000 for n in pngs)
     bad = run_tool('test.py', cfg, wd / 'latest.pth', '--work-dir', tmp_path / 'test2', check=False)
     assert bad.returncode == 2 and 'shape mismatches' in bad.stderr and 'img_backbone.weight' in bad.stderr
 

@@ -133,3 +133,16 @@ def test_cfg_options_reach_the_built_model(tmp_path):
     cfg.merge_from_dict(parse_cfg_options(['model.embed_dims=5', 'model.num_queries=3']))
     model = build_model(cfg.model)
     assert model.img_backbone.out_channels == 5 and model.box_head.out_features == 27
+
+
+def test_demo_verdict_needs_every_bar():
+    import importlib.util
+    from engine_helpers import ROOT
+    spec = importlib.util.spec_from_file_location('demo', os.path.join(ROOT, 'tools', 'demo.py'))
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    good = {'det/mAP': 0.25, 'map/mIoU': 0.4, 'motion/minADE': 0.7, 'motion/minADE_zero_motion': 1.0}
+    assert demo.check_targets(good)[1]
+    assert not demo.check_targets(dict(good, **{'motion/minADE': 0.9}))[1]
+    assert not demo.check_targets(dict(good, **{'det/mAP': 0.1}))[1]
+    assert not demo.check_targets({k: v for k, v in good.items() if k != 'map/mIoU'})[1]
