@@ -267,7 +267,7 @@ class Runner:
         bad = [k for k, v in terms.items() if not torch.isfinite(v.detach()).all()]
         if not any_across_ranks(bool(bad)):
             return
-        names = sorted({f'{k} = {float(terms[k])}' for k in bad})
+        names = sorted({f'{k} = {float(terms[k].detach())}' for k in bad})
         every = [n for ranks in all_gather_object(names) for n in ranks]
         path = self.save('latest.pth')
         msg = (f'non-finite loss at iteration {self.iter + 1} (epoch {self.epoch + 1}, '

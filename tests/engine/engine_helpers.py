@@ -61,3 +61,18 @@ def run_tool(name, *args, timeout=120, check=True):
 
 def weights(path):
     return torch.load(path, weights_only=True)['state_dict']
+
+
+def load_tool(name):
+    """Import ``tools/<name>.py`` as a module (to call its ``main(argv)`` in this process)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(f'bevstack_tool_{name}',
+                                                  os.path.join(ROOT, 'tools', f'{name}.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def call_tool(name, *args):
+    """``tools/<name>.py`` main() in this process; returns its exit code."""
+    return load_tool(name).main([str(a) for a in args])

@@ -10,7 +10,7 @@ import time
 import pytest
 import torch
 
-from engine_helpers import ROOT, env, run_tool, tool, weights, write_config
+from engine_helpers import ROOT, call_tool, env, run_tool, tool, weights, write_config
 
 RESUME_KW = dict(batch=2, n_train=16, epochs=2, iter_interval=1, sleep=0.02)  # 8 iterations/epoch
 
@@ -80,7 +80,7 @@ def test_ctrl_c_saves_and_exits_cleanly_then_resumes_exactly(tmp_path, reference
     _assert_resumed_mid_epoch_and_equal(wd, cfg, ref)
 
 
-def test_two_iteration_train_then_test_through_the_cli(tmp_path):
+def test_two_iteration_train_then_test_through_the_cli(tmp_path, capsys):
     cfg = write_config(tmp_path, batch=2, n_train=4, n_val=5)
     wd = tmp_path / 'wd'
     run_tool('train.py', cfg, '--work-dir', wd, '--cfg-options', 'model.embed_dims=6')
@@ -103,31 +103,33 @@ def test_two_iteration_train_then_test_through_the_cli(tmp_path):
     metrics = json.loads((tmp_path / 'test' / 'metrics.json').read_text())
     assert metrics['toy/num_samples'] == 5 and 0 <= metrics['toy/map_mae'] <= 1
     assert 'toy/map_score' in proc.stdout
-    run_tool('visualize.py', wd / 'config.py', wd / 'latest.pth', '--samples', 0, 1,
-             '--out-dir', tmp_path / 'vis')
+    assert call_tool('visualize', wd / 'config.py', wd / 'latest.pth', '--samples', 0, 1,
+                     '--out-dir', tmp_path / 'vis') == 0
     pngs = sorted(os.listdir(tmp_path / 'vis'))
     assert len(pngs) == 4 and all((tmp_path / 'vis' / n).stat().st_size > 5000 for n in pngs)
-    bad = run_tool('test.py', cfg, wd / 'latest.pth', '--work-dir', tmp_path / 'test2', check=False)
-    assert bad.returncode == 2 and 'shape mismatches' in bad.stderr and 'img_backbone.weight' in bad.stderr
+    capsys.readouterr()
+    assert call_tool('test', cfg, wd / 'latest.pth', '--work-dir', tmp_path / 'test2') == 2
+    err = capsys.readouterr().err
+    assert 'shape mismatches' in err and 'img_backbone.weight: checkpoint (6, 3, 3, 3)' in err
 
 
-def test_nan_guard_names_iteration_and_term_and_keeps_last_good(tmp_path):
+def test_nan_guard_names_iteration_and_term_and_keeps_last_good(tmp_path, capsys):
     cfg = write_config(tmp_path, batch=2, n_train=8)
     wd = tmp_path / 'wd'
-    proc = run_tool('train.py', cfg, '--work-dir', wd, '--cfg-options', 'model.nan_at_call=3',
-                    '--amp', check=False)
-    assert proc.returncode == 3, proc.stderr
-    assert 'non-finite loss at iteration 3' in proc.stderr and 'det.loss_box = nan' in proc.stderr
-    assert 'AMP' in proc.stdout or 'mixed precision' in proc.stdout  # the CPU message for --amp
+    code = call_tool('train', cfg, '--work-dir', wd, '--cfg-options', 'model.nan_at_call=3', '--amp')
+    out, err = capsys.readouterr()
+    assert code == 3, err
+    assert 'non-finite loss at iteration 3' in err and 'det.loss_box = nan' in err
+    assert 'mixed precision needs a CUDA GPU' in out  # the CPU message for --amp
     ckpt = torch.load(wd / 'latest.pth', weights_only=True)
     assert ckpt['meta']['iter'] == 2
     assert all(torch.isfinite(v).all() for v in ckpt['state_dict'].values())
 
 
-def test_missing_dataset_points_to_create_data(tmp_path):
+def test_missing_dataset_points_to_create_data(tmp_path, capsys):
     cfg = write_config(tmp_path, extra="data['train']['data_root'] = '/nonexistent/synthetic'\n")
-    proc = run_tool('train.py', cfg, '--work-dir', tmp_path / 'wd', check=False)
-    assert proc.returncode == 2 and 'tools/create_data.py' in proc.stderr
+    assert call_tool('train', cfg, '--work-dir', tmp_path / 'wd') == 2
+    assert 'tools/create_data.py' in capsys.readouterr().err
 
 
 def test_ddp_two_gloo_processes_match_one_process_with_the_combined_batch(tmp_path):
