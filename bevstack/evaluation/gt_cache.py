@@ -1,0 +1,231 @@
+"""Detection ground truth of one split, read from the dataroot's JSON tables and cached as .npz.
+
+Same content as the devkit's ``load_gt`` + ``add_center_dist`` (nuscenes/eval/common/loaders.py)
+without building a ``NuScenes`` object: boxes in the global frame in table order, velocity as
+``NuScenes.box_velocity`` (centered difference, timestamps x 1e-6, NaN past 1.5 s / 3 s),
+lidar+radar point counts, attributes, the key frame's LIDAR_TOP ego position and bike racks.
+The cache key hashes the version, split, splits.json and each table file's size and mtime, so
+a changed table, version or split is never served stale.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import os.path as osp
+from dataclasses import dataclass
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from bevstack.constants import CATEGORY_TO_DETECTION, LIDAR
+
+from .detection.boxes import ATTR_INDEX, CLASS_INDEX, DetBoxes, RackBoxes
+from .detection.filters import filter_mask
+from .detection.protocol import DetectionProtocol
+
+CACHE_FORMAT = 1
+TABLES = ('scene', 'sample', 'sample_data', 'ego_pose', 'calibrated_sensor', 'sensor',
+          'sample_annotation', 'instance', 'category', 'attribute')
+BIKE_RACK = 'static_object.bicycle_rack'
+MAX_TIME_DIFF = 1.5  # s, NuScenes.box_velocity default (doubled for a centered difference)
+
+
+@dataclass
+class GroundTruth:
+    """GT of one split: unfiltered boxes plus what the filters and validation need."""
+
+    version: str
+    split: str
+    sample_tokens: List[str]        # the split's samples, in sample-table order
+    all_sample_tokens: List[str]    # every sample of the version (to tell unknown from other-split)
+    ego_xyz: np.ndarray             # (S, 3) LIDAR_TOP key-frame ego translation per sample
+    boxes: DetBoxes                 # sample_idx indexes sample_tokens
+    racks: RackBoxes
+    predefined_split: bool = True
+
+    def __post_init__(self):
+        self.token_index: Dict[str, int] = {t: i for i, t in enumerate(self.sample_tokens)}
+
+    def filtered(self, protocol: DetectionProtocol) -> DetBoxes:
+        """GT after the range, zero-point and bike-rack filters."""
+        return self.boxes.take(filter_mask(self.boxes, self.ego_xyz, self.racks, protocol))
+
+
+# ----------------------------------------------------------------------------- splits
+def split_scene_names(dataroot: str, version: str, split: str):
+    """(scene names, predefined?) with the devkit's version/split compatibility rules."""
+    from nuscenes.utils.splits import create_splits_scenes
+    splits = create_splits_scenes()
+    if split in splits:
+        need = {'train': 'trainval', 'val': 'trainval', 'train_detect': 'trainval',
+                'train_track': 'trainval', 'mini_train': 'mini', 'mini_val': 'mini',
+                'test': 'test'}.get(split)
+        if need and not version.endswith(need):
+            raise ValueError(f"split '{split}' needs a version ending in '{need}', got '{version}'")
+        return list(splits[split]), True
+    path = osp.join(dataroot, version, 'splits.json')
+    if not osp.isfile(path):
+        raise ValueError(f"split '{split}' is not a nuScenes split and {path} does not exist; "
+                         f'predefined splits: {sorted(splits)}')
+    with open(path) as f:
+        custom = json.load(f)
+    if split not in custom or not isinstance(custom[split], list):
+        raise ValueError(f"split '{split}' is not a list of scene names in {path} "
+                         f'(found: {sorted(custom)})')
+    return list(custom[split]), False
+
+
+# ----------------------------------------------------------------------------- cache key
+def cache_key(dataroot: str, version: str, split: str) -> str:
+    """Hash of what the GT depends on: format, version, split, splits.json and the tables' stats."""
+    h = hashlib.sha1(f'{CACHE_FORMAT}|{version}|{split}'.encode())
+    table_dir = osp.join(dataroot, version)
+    for name in TABLES + ('splits',):
+        path = osp.join(table_dir, f'{name}.json')
+        if osp.isfile(path):
+            st = os.stat(path)
+            h.update(f'|{name}:{st.st_size}:{st.st_mtime_ns}'.encode())
+        elif name != 'splits':
+            raise FileNotFoundError(f'nuScenes table {path} is missing (dataroot={dataroot!r}, '
+                                    f'version={version!r})')
+    return h.hexdigest()[:20]
+
+
+def cache_path(dataroot: str, version: str, split: str, cache_dir: Optional[str] = None) -> str:
+    cache_dir = cache_dir or osp.join(dataroot, '.bevstack_cache')
+    return osp.join(cache_dir, f'gt_{version}_{split}_{cache_key(dataroot, version, split)}.npz')
+
+
+# ----------------------------------------------------------------------------- table loader
+def _load_table(dataroot: str, version: str, name: str) -> list:
+    with open(osp.join(dataroot, version, f'{name}.json')) as f:
+        return json.load(f)
+
+
+def _velocities(trans: np.ndarray, prev: np.ndarray, nxt: np.ndarray, ts: np.ndarray) -> np.ndarray:
+    """(A, 2) NuScenes.box_velocity[:2] for every annotation (prev/next: index or -1)."""
+    has_p, has_n = prev >= 0, nxt >= 0
+    first = np.where(has_p, prev, np.arange(len(prev)))
+    last = np.where(has_n, nxt, np.arange(len(nxt)))
+    pos_diff = trans[last] - trans[first]
+    time_diff = 1e-6 * ts[last] - 1e-6 * ts[first]
+    max_diff = np.where(has_p & has_n, 2 * MAX_TIME_DIFF, MAX_TIME_DIFF)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        vel = pos_diff / time_diff[:, None]
+    vel[(time_diff > max_diff) | ~(has_p | has_n)] = np.nan
+    return vel[:, :2]
+
+
+def build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
+    """Read the tables and build the split's GT (slow path; see load_ground_truth)."""
+    scene_names, predefined = split_scene_names(dataroot, version, split)
+    scenes = _load_table(dataroot, version, 'scene')
+    wanted = set(scene_names)
+    split_scenes = {s['token'] for s in scenes if s['name'] in wanted}
+    samples = _load_table(dataroot, version, 'sample')
+    all_tokens = [s['token'] for s in samples]
+    ts_of = {s['token']: s['timestamp'] for s in samples}
+    tokens = [s['token'] for s in samples if s['scene_token'] in split_scenes]
+    if not tokens:
+        raise ValueError(f"split '{split}' has no samples in {dataroot}/{version} "
+                         f'({len(scene_names)} scene names, none found in scene.json)')
+    index = {t: i for i, t in enumerate(tokens)}
+
+    # LIDAR_TOP key-frame sample_data -> ego pose (last key frame wins, as NuScenes' index).
+    sensor_channel = {s['token']: s['channel'] for s in _load_table(dataroot, version, 'sensor')}
+    cs_channel = {c['token']: sensor_channel[c['sensor_token']]
+                  for c in _load_table(dataroot, version, 'calibrated_sensor')}
+    pose_of = {}
+    for sd in _load_table(dataroot, version, 'sample_data'):
+        if sd['is_key_frame'] and sd['sample_token'] in index and \
+                cs_channel[sd['calibrated_sensor_token']] == LIDAR:
+            pose_of[sd['sample_token']] = sd['ego_pose_token']
+    missing = [t for t in tokens if t not in pose_of]
+    if missing:
+        raise ValueError(f'sample {missing[0]} (and {len(missing) - 1} more) has no key-frame '
+                         f'{LIDAR} sample_data in {dataroot}/{version}; its ego pose places the boxes')
+    need = set(pose_of.values())
+    poses = {p['token']: p['translation'] for p in _load_table(dataroot, version, 'ego_pose')
+             if p['token'] in need}
+    ego_xyz = np.array([poses[pose_of[t]] for t in tokens], dtype=np.float64).reshape(-1, 3)
+
+    cat_name = {c['token']: c['name'] for c in _load_table(dataroot, version, 'category')}
+    inst_cat = {i['token']: cat_name[i['category_token']]
+                for i in _load_table(dataroot, version, 'instance')}
+    attr_name = {a['token']: a['name'] for a in _load_table(dataroot, version, 'attribute')}
+    anns = _load_table(dataroot, version, 'sample_annotation')
+    ann_pos = {a['token']: k for k, a in enumerate(anns)}
+    trans = np.array([a['translation'] for a in anns], dtype=np.float64).reshape(-1, 3)
+    prev = np.array([ann_pos.get(a['prev'], -1) for a in anns], dtype=np.int64)
+    nxt = np.array([ann_pos.get(a['next'], -1) for a in anns], dtype=np.int64)
+    ts = np.array([ts_of[a['sample_token']] for a in anns], dtype=np.float64)
+    cats = [inst_cat[a['instance_token']] for a in anns]
+    in_split = np.array([a['sample_token'] in index for a in anns], dtype=bool)
+    det = np.array([CLASS_INDEX.get(CATEGORY_TO_DETECTION.get(c), -1) for c in cats])
+    sel = np.flatnonzero(in_split & (det >= 0))
+    ann_sample = np.array([index.get(anns[k]['sample_token'], -1) for k in sel], dtype=np.int64)
+    sel = sel[np.argsort(ann_sample, kind='stable')]  # by sample, table order inside (sample['anns'])
+    vel = _velocities(trans, prev, nxt, ts)[sel]
+
+    def attr_of(a):
+        toks = a['attribute_tokens']
+        if len(toks) > 1:
+            raise ValueError(f"sample_annotation {a['token']} has {len(toks)} attributes; "
+                             'detection GT allows at most one')
+        return ATTR_INDEX.get(attr_name[toks[0]], -1) if toks else -1
+
+    sel_anns = [anns[k] for k in sel]
+    boxes = DetBoxes.from_quaternions(
+        [index[a['sample_token']] for a in sel_anns], det[sel], trans[sel],
+        [a['size'] for a in sel_anns], [a['rotation'] for a in sel_anns], vel,
+        [attr_of(a) for a in sel_anns], None,
+        [a['num_lidar_pts'] + a['num_radar_pts'] for a in sel_anns])
+    rk = [k for k in np.flatnonzero(in_split) if cats[k] == BIKE_RACK]
+    racks = RackBoxes(np.array([index[anns[k]['sample_token']] for k in rk], dtype=np.int64),
+                      trans[rk].reshape(-1, 3),
+                      np.array([anns[k]['size'] for k in rk], dtype=np.float64).reshape(-1, 3),
+                      np.array([anns[k]['rotation'] for k in rk], dtype=np.float64).reshape(-1, 4))
+    return GroundTruth(version, split, tokens, all_tokens, ego_xyz, boxes, racks, predefined)
+
+
+# ----------------------------------------------------------------------------- npz cache
+_BOX_FIELDS = ('sample_idx', 'labels', 'translation', 'size', 'yaw', 'velocity', 'attrs', 'num_pts')
+_RACK_FIELDS = ('sample_idx', 'translation', 'size', 'rotation')
+
+
+def save_ground_truth(gt: GroundTruth, path: str) -> None:
+    os.makedirs(osp.dirname(path) or '.', exist_ok=True)
+    arrays = {f'box_{k}': getattr(gt.boxes, k) for k in _BOX_FIELDS}
+    arrays.update({f'rack_{k}': getattr(gt.racks, k) for k in _RACK_FIELDS})
+    arrays.update(ego_xyz=gt.ego_xyz, sample_tokens=np.array(gt.sample_tokens),
+                  all_sample_tokens=np.array(gt.all_sample_tokens))
+    meta = json.dumps({'format': CACHE_FORMAT, 'version': gt.version, 'split': gt.split,
+                       'predefined_split': gt.predefined_split})
+    tmp = f'{path}.tmp{os.getpid()}.npz'
+    np.savez(tmp, meta=np.array(meta), **arrays)
+    os.replace(tmp, path)
+
+
+def read_ground_truth(path: str) -> GroundTruth:
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z['meta']))
+        if meta.get('format') != CACHE_FORMAT:
+            raise ValueError(f'{path}: GT cache format {meta.get("format")} != {CACHE_FORMAT}')
+        boxes = DetBoxes(**{k: z[f'box_{k}'] for k in _BOX_FIELDS})
+        racks = RackBoxes(*(z[f'rack_{k}'] for k in _RACK_FIELDS))
+        return GroundTruth(meta['version'], meta['split'], z['sample_tokens'].tolist(),
+                           z['all_sample_tokens'].tolist(), z['ego_xyz'], boxes, racks,
+                           meta['predefined_split'])
+
+
+def load_ground_truth(dataroot: str, version: str, split: str, cache_dir: Optional[str] = None,
+                      use_cache: bool = True) -> GroundTruth:
+    """The split's GT from the cache, building (and caching) it from the tables on a miss."""
+    path = cache_path(dataroot, version, split, cache_dir)
+    if use_cache and osp.isfile(path):
+        return read_ground_truth(path)
+    gt = build_ground_truth(dataroot, version, split)
+    if use_cache:
+        save_ground_truth(gt, path)
+    return gt

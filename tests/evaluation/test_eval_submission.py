@@ -1,0 +1,138 @@
+"""Bad submissions get clear errors naming the sample token or field; a good one round-trips."""
+import copy
+import json
+import math
+import os
+
+import pytest
+
+from eval_tiny_world import noisy_submission, write_tiny_world
+from bevstack.evaluation.gt_cache import load_ground_truth
+from bevstack.evaluation.submission import SubmissionError, load_submission
+
+
+@pytest.fixture(scope='module')
+def world(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp('subworld'))
+    gt_boxes, tokens = write_tiny_world(root, samples_per_scene=3, agents=10, seed=3)
+    gt = load_ground_truth(root, 'v1.0-mini', 'mini_val')
+    sub = noisy_submission(gt_boxes, tokens, seed=2, fp_per_sample=2)
+    return gt, sub, root
+
+
+def _load(tmp_path, sub, gt):
+    path = str(tmp_path / 'sub.json')
+    with open(path, 'w') as f:
+        json.dump(sub, f)
+    return load_submission(path, gt)
+
+
+def _first_token(sub):
+    return next(t for t, v in sub['results'].items() if v)
+
+
+def test_good_submission_loads(world, tmp_path):
+    gt, sub, _ = world
+    pred, meta = _load(tmp_path, sub, gt)
+    assert len(pred) == sum(len(v) for v in sub['results'].values()) and meta['use_camera']
+
+
+def test_missing_sample_token(world, tmp_path):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    tok = gt.sample_tokens[2]
+    del bad['results'][tok]
+    with pytest.raises(SubmissionError, match=tok):
+        _load(tmp_path, bad, gt)
+
+
+def test_unknown_and_other_split_tokens(world, tmp_path):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    bad['results']['not_a_token'] = []
+    with pytest.raises(SubmissionError, match="'not_a_token'.*is not a sample"):
+        _load(tmp_path, bad, gt)
+
+
+@pytest.mark.parametrize('field,value,pattern', [
+    ('translation', [1.0, math.nan, 0.0], r'translation holds a non-finite'),
+    ('size', [1.0, math.inf, 1.0], r'size holds a non-finite'),
+    ('velocity', [math.inf, 0.0], r'velocity may be NaN, never inf'),
+    ('size', [1.0, 0.0, 1.0], r'size must be > 0'),
+    ('rotation', [1.0, 0.0], r'rotation must be 4 numbers'),
+    ('detection_score', math.nan, r'detection_score must be a finite number'),
+    ('detection_name', 'tram', r"detection_name 'tram' is not one of"),
+    ('attribute_name', 'vehicle.flying', r"attribute_name 'vehicle.flying'"),
+])
+def test_bad_box_values(world, tmp_path, field, value, pattern):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    tok = _first_token(bad)
+    bad['results'][tok][0][field] = value
+    with pytest.raises(SubmissionError, match=pattern) as err:
+        _load(tmp_path, bad, gt)
+    assert tok in str(err.value) and field in str(err.value)
+
+
+def test_nan_velocity_is_allowed(world, tmp_path):
+    gt, sub, _ = world
+    ok = copy.deepcopy(sub)
+    ok['results'][_first_token(ok)][0]['velocity'] = [math.nan, math.nan]
+    pred, _ = _load(tmp_path, ok, gt)
+    assert math.isnan(pred.velocity[0, 0])
+
+
+def test_missing_key_and_too_many_boxes(world, tmp_path):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    tok = _first_token(bad)
+    del bad['results'][tok][0]['attribute_name']
+    with pytest.raises(SubmissionError, match=rf"{tok}.*has no 'attribute_name'"):
+        _load(tmp_path, bad, gt)
+    bad = copy.deepcopy(sub)
+    bad['results'][tok] = bad['results'][tok][:1] * 501
+    with pytest.raises(SubmissionError, match=rf"sample '{tok}' has 501 boxes.*at most 500"):
+        _load(tmp_path, bad, gt)
+
+
+@pytest.mark.parametrize('meta,pattern', [
+    (None, r"no 'meta' field"), ({'use_camera': True}, r'meta.use_lidar is missing'),
+    ({'use_camera': 'yes', 'use_lidar': False, 'use_radar': False, 'use_map': False,
+      'use_external': False}, r'meta.use_camera must be true/false'),
+])
+def test_bad_meta(world, tmp_path, meta, pattern):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    if meta is None:
+        del bad['meta']
+    else:
+        bad['meta'] = meta
+    with pytest.raises(SubmissionError, match=pattern):
+        _load(tmp_path, bad, gt)
+
+
+def test_eval_nuscenes_cli(world, tmp_path):
+    import subprocess
+    import sys
+    gt, sub, root = world
+    path = str(tmp_path / 'sub.json')
+    with open(path, 'w') as f:
+        json.dump(sub, f)
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, os.path.join(repo, 'tools', 'eval_nuscenes.py'), path,
+                          '--dataroot', root, '--version', 'v1.0-mini', '--eval-set', 'mini_val',
+                          '--output-dir', str(tmp_path / 'o'), '--cache-dir', str(tmp_path / 'c')],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert 'NDS:' in out.stdout
+    summary = json.loads((tmp_path / 'o' / 'metrics_summary.json').read_text())
+    assert 0 <= summary['nd_score'] <= 1 and 'car' in summary['label_aps']
+    bad = copy.deepcopy(sub)
+    bad['results'].pop(gt.sample_tokens[0])
+    with open(path, 'w') as f:
+        json.dump(bad, f)
+    out = subprocess.run([sys.executable, os.path.join(repo, 'tools', 'eval_nuscenes.py'), path,
+                          '--dataroot', root, '--version', 'v1.0-mini', '--eval-set', 'mini_val',
+                          '--output-dir', str(tmp_path / 'o2')], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode != 0 and gt.sample_tokens[0] in out.stderr
