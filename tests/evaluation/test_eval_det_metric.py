@@ -1,43 +1,10 @@
 """NuScenesDetectionMetric: ego-frame batch predictions -> same numbers as the devkit on its file."""
-import json
-import os
-
-import numpy as np
 import pytest
 
 from eval_devkit_helpers import assert_summaries_equal
-from eval_tiny_world import noisy_submission, write_tiny_world
-from bevstack.constants import ATTRIBUTES, DETECTION_CLASSES
-from bevstack.geometry import boxes_transform, invert_transform, make_transform, quat_to_yaw
+from eval_tiny_world import ego_batches as _ego_batches, noisy_submission, write_tiny_world
 from bevstack.registry import METRICS
 import bevstack.evaluation  # noqa: F401  (registers the metrics)
-
-
-def _ego_batches(root, sub, batch_size=3):
-    """Turn a global-frame submission into contract-style (batch, predictions) pairs."""
-    with open(os.path.join(root, 'v1.0-mini', 'ego_pose.json')) as f:
-        poses = {p['token']: p for p in json.load(f)}
-    out, metas, preds = [], [], []
-    for tok, boxes in sub['results'].items():
-        pose = poses[f'ep_{tok}']
-        e2g = make_transform(pose['translation'], pose['rotation'])
-        g = np.array([b['translation'] + b['size'] + [quat_to_yaw(np.array(b['rotation']))]
-                      + b['velocity'] for b in boxes]).reshape(-1, 9)
-        ego = boxes_transform(np.nan_to_num(g), invert_transform(e2g))
-        attrs = np.array([ATTRIBUTES.index(b['attribute_name']) if b['attribute_name'] else -1
-                          for b in boxes], dtype=np.int64)
-        attrs[::4] = -1  # "no attribute" -> the class default
-        metas.append({'sample_token': tok, 'ego2global': e2g.tolist()})
-        preds.append({'sample_token': tok, 'boxes': ego.astype(np.float32),
-                      'scores': np.array([b['detection_score'] for b in boxes], np.float32),
-                      'labels': np.array([DETECTION_CLASSES.index(b['detection_name']) for b in boxes]),
-                      'attrs': attrs})
-        if len(metas) == batch_size:
-            out.append(({'metas': metas}, preds))
-            metas, preds = [], []
-    if metas:
-        out.append(({'metas': metas}, preds))
-    return out
 
 
 @pytest.fixture(scope='module')
