@@ -9,6 +9,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -20,7 +21,9 @@ from bevstack.engine import (CheckpointError, build_dataloader, build_dataset,  
                              build_metrics, build_model, default_device, init_dist,
                              load_checkpoint, load_model_weights, run_inference, setup_env)
 from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa: E402
+from bevstack.engine.evaluator import metric_task  # noqa: E402
 from bevstack.engine.logger import RunLogger  # noqa: E402
+from bevstack.evaluation import PredictionRecorder, format_leaderboard, save_predictions  # noqa: E402
 
 TASKS = ('det', 'map', 'motion')
 
@@ -41,25 +44,38 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def save_outputs(predictions, dataset, out_path: str, log) -> None:
-    """The submission JSON plus map / motion prediction files, in bevstack.evaluation's formats."""
-    try:
-        from bevstack.evaluation import save_predictions
-    except ImportError as err:
-        raise NotImplementedError(
-            'writing results_nusc.json needs bevstack.evaluation.save_predictions (the evaluator '
-            f'issue), which is not available: {err}') from None
-    written = save_predictions(predictions, dataset, out_path)
-    for path in (written or [out_path]):
-        log.info(f'wrote {path}')
+def detection_formatter(cfg, metrics, dataset):
+    """The NuScenesDetectionMetric that writes the submission: the scored one, else one built
+    from the config's det metric only to format (``--format-only`` / ``--eval map``)."""
+    for m in metrics:
+        if type(m).__name__ == 'NuScenesDetectionMetric':
+            return m, False
+    cfgs = [c for c in (cfg.get('evaluation') or {}).get('metrics', [])
+            if metric_task(c) == 'det']
+    if not cfgs:
+        return None, False
+    return build_metrics(cfgs[:1], dataset)[0], True
+
+
+def save_outputs(work_dir, recorder, det_metric, out_path, log) -> None:
+    """The nuScenes submission plus the map / motion prediction files (docs/evaluation.md)."""
+    written = save_predictions(work_dir, recorder.predictions, recorder.gts, det_metric)
+    if 'det' in written:
+        shutil.copyfile(written['det'], out_path)
+        written['submission'] = out_path
+    else:
+        log.info('no NuScenesDetectionMetric in evaluation.metrics: no nuScenes submission written')
+    for kind, path in written.items():
+        log.info(f'wrote {kind}: {path}')
 
 
 def leaderboard(results) -> str:
-    try:
-        from bevstack.evaluation import format_leaderboard
-    except ImportError:
-        return '\n'.join(f'{k:32s} {v:.4f}' for k, v in results.items())
-    return format_leaderboard(results)
+    """The paper's tables for the standard keys, then any other key one per line."""
+    known_keys = any(k.startswith(('det/', 'map/', 'motion/')) for k in results)
+    text = format_leaderboard(results) if known_keys else ''
+    known = ('det/', 'map/', 'motion/')
+    rest = [f'{k:32s} {v:.4f}' for k, v in results.items() if not k.startswith(known)]
+    return '\n'.join(([text] if text.strip() else []) + rest)
 
 
 def write_metrics(results, path: str) -> None:
@@ -95,23 +111,23 @@ def main(argv=None) -> int:
                                   int(data.get('workers_per_gpu', 0)), 0, train=False)
         metrics = [] if args.format_only else build_metrics(
             (cfg.get('evaluation') or {}).get('metrics', []), dataset, args.eval)
+        det_metric, format_only_det = detection_formatter(cfg, metrics, dataset)
+        recorder = PredictionRecorder()
+        sinks = [recorder] + ([det_metric] if format_only_det else [])
         log.info(f'inference on data.{args.split}: {len(dataset)} samples, checkpoint {args.checkpoint}')
-        results, predictions = run_inference(model, loader, metrics, device, collect=True, log=log)
+        results = run_inference(model, loader, metrics, device, sinks=sinks, log=log)
         if is_main_process():
             if not args.format_only:
                 write_metrics(results, os.path.join(work_dir, 'metrics.json'))
                 log.info(f'wrote {os.path.join(work_dir, "metrics.json")}')
                 print(leaderboard(results), flush=True)
-            save_outputs(predictions, dataset, args.out or os.path.join(work_dir, 'results_nusc.json'),
-                         log)
+            save_outputs(work_dir, recorder, det_metric,
+                         os.path.abspath(args.out or os.path.join(work_dir, 'results_nusc.json')), log)
         log.close()
         return 0
     except (CheckpointError, FileNotFoundError, KeyError) as err:
         print(f'error: {err}', file=sys.stderr)
         return 2
-    except NotImplementedError as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 4
     finally:
         destroy_dist()
 

@@ -7,7 +7,7 @@ are broadcast back so every rank returns the same dict.
 from __future__ import annotations
 
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence
 
 import torch
 from torch import nn
@@ -74,12 +74,12 @@ def _slim(batch: Dict[str, Any]) -> Dict[str, Any]:
 
 @torch.no_grad()
 def run_inference(model: nn.Module, loader, metrics: Sequence[Any], device: torch.device,
-                  collect: bool = False, log=None) -> Tuple[Dict[str, float], List[Dict[str, Any]]]:
-    """Predict over ``loader``; returns (merged metric dict, predictions on rank 0 if ``collect``)."""
+                  sinks: Sequence[Any] = (), log=None) -> Dict[str, float]:
+    """Predict over ``loader``; feed ``metrics`` (scored) and ``sinks`` (only ``process``d, e.g.
+    a prediction recorder) on rank 0; return the merged metric dict on every rank."""
     was_training = model.training
     model.eval()
     n_steps = max(all_gather_object(len(loader)))
-    collected: List[Dict[str, Any]] = []
     it = iter(loader)
     bar = None
     if log is not None and log.enabled and log.use_tqdm:
@@ -97,10 +97,8 @@ def run_inference(model: nn.Module, loader, metrics: Sequence[Any], device: torc
             for got in items:
                 if got is None:
                     continue
-                for metric in metrics:
-                    metric.process(got[0], got[1])
-                if collect:
-                    collected.extend(got[1])
+                for consumer in list(metrics) + list(sinks):
+                    consumer.process(got[0], got[1])
         if bar is not None:
             bar.update(1)
     if bar is not None:
@@ -117,4 +115,4 @@ def run_inference(model: nn.Module, loader, metrics: Sequence[Any], device: torc
             log.info(f'evaluated {len(loader.dataset)} samples in {time.time() - t0:.1f}s')
     results = broadcast_object(results)
     model.train(was_training)
-    return results, collected
+    return results

@@ -317,7 +317,7 @@ class Runner:
             self._val_loader = build_dataloader(val_set, self.samples_per_gpu, self.workers_per_gpu,
                                                 self.seed, train=False)
         metrics = build_metrics(self.eval_cfg['metrics'], self._val_loader.dataset.dataset)
-        results, _ = run_inference(unwrap_model(self.model), self._val_loader, metrics,
+        results = run_inference(unwrap_model(self.model), self._val_loader, metrics,
                                    self.device, log=self.log)
         self.log.record(dict(mode='val', iter=self.iter, epoch=self.epoch, **results), self.iter)
         self.log.info(f'epoch {self.epoch} val: ' +

@@ -98,8 +98,8 @@ def test_two_iteration_train_then_test_through_the_cli(tmp_path, capsys):
     assert "'embed_dims': 6" in ckpt['meta']['config'] and ckpt['meta']['iter'] == 2
     dumped = (wd / 'config.py').read_text()
     assert "'embed_dims': 6" in dumped
-    proc = run_tool('test.py', wd / 'config.py', wd / 'latest.pth', '--work-dir', tmp_path / 'test',
-                    check=False)
+    proc = run_tool('test.py', wd / 'config.py', wd / 'latest.pth', '--work-dir', tmp_path / 'test')
+    assert (tmp_path / 'test' / 'predictions' / 'map.npz').is_file()
     metrics = json.loads((tmp_path / 'test' / 'metrics.json').read_text())
     assert metrics['toy/num_samples'] == 5 and 0 <= metrics['toy/map_mae'] <= 1
     assert 'toy/map_score' in proc.stdout
