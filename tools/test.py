@@ -17,6 +17,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import torch  # noqa: E402
 
 from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
+from bevstack.engine.build import is_data_error, register_builtins  # noqa: E402
+from bevstack.registry import BuildError  # noqa: E402
 from bevstack.engine import (CheckpointError, build_dataloader, build_dataset,  # noqa: E402
                              build_metrics, build_model, default_device, init_dist,
                              load_checkpoint, load_model_weights, run_inference, setup_env)
@@ -87,6 +89,7 @@ def write_metrics(results, path: str) -> None:
 
 
 def main(argv=None) -> int:
+    register_builtins()
     args = parse_args(argv)
     try:
         cfg = Config.fromfile(args.config)
@@ -126,6 +129,11 @@ def main(argv=None) -> int:
         log.close()
         return 0
     except (CheckpointError, FileNotFoundError, KeyError) as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    except BuildError as err:
+        if not is_data_error(err):
+            raise
         print(f'error: {err}', file=sys.stderr)
         return 2
     finally:

@@ -8,6 +8,8 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
+from bevstack.engine.build import is_data_error, register_builtins  # noqa: E402
+from bevstack.registry import BuildError  # noqa: E402
 from bevstack.engine import (CheckpointError, NonFiniteLossError, Runner,  # noqa: E402
                              TrainingInterrupted, init_dist, setup_env)
 from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa: E402
@@ -56,6 +58,7 @@ def resume_path(arg: str | None, work_dir: str, log) -> str | None:
 
 
 def main(argv=None) -> int:
+    register_builtins()
     args = parse_args(argv)
     try:
         cfg = load_config(args)
@@ -84,6 +87,11 @@ def main(argv=None) -> int:
         print(f'interrupted: {err}', file=sys.stderr)
         return 130
     except (CheckpointError, FileNotFoundError) as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    except BuildError as err:
+        if not is_data_error(err):
+            raise
         print(f'error: {err}', file=sys.stderr)
         return 2
     finally:

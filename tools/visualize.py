@@ -24,7 +24,7 @@ from bevstack.config import Config, parse_cfg_options  # noqa: E402
 from bevstack.constants import CAMERAS, MAP_CLASSES  # noqa: E402
 from bevstack.engine import (build_dataset, build_model, default_device,  # noqa: E402
                              load_checkpoint, load_model_weights)
-from bevstack.engine.build import _collate_for  # noqa: E402
+from bevstack.engine.build import _collate_for, register_builtins  # noqa: E402
 from bevstack.engine.evaluator import to_cpu, to_device  # noqa: E402
 from bevstack.geometry import box_corners, project_points  # noqa: E402
 
@@ -159,6 +159,7 @@ def map_range_of(cfg):
 
 
 def main(argv=None) -> int:
+    register_builtins()
     p = argparse.ArgumentParser(description='Draw predictions vs GT as PNG files.')
     p.add_argument('config')
     p.add_argument('checkpoint')

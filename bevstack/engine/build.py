@@ -1,6 +1,7 @@
 """Builders the train and test commands share: environment, model, datasets, dataloaders."""
 from __future__ import annotations
 
+import importlib
 import os
 import random
 from typing import Any, Callable, Dict, Optional
@@ -10,15 +11,25 @@ import torch
 from torch.utils.data import DataLoader
 
 from ..registry import DATASETS, MODELS, BuildError
+from .dist import barrier, get_rank
 from .sampler import EpochSeededDataset, ResumableSampler
 
-__all__ = ['setup_env', 'set_seed', 'build_model', 'build_dataset', 'build_dataloader',
+__all__ = ['register_builtins', 'setup_env', 'set_seed', 'build_model', 'build_dataset', 'build_dataloader',
            'default_device', 'CREATE_DATA_HINT']
 
 CREATE_DATA_HINT = ('create the data first: `python tools/create_data.py synthetic --out '
                     'data/synthetic` for the synthetic world, or `python tools/create_data.py '
                     'nuscenes --dataroot data/nuscenes --version v1.0-trainval` for real nuScenes '
                     '(see docs/training.md)')
+
+
+BUILTIN_PACKAGES = ('bevstack.models', 'bevstack.datasets', 'bevstack.evaluation')
+
+
+def register_builtins() -> None:
+    """Import bevstack's model, dataset and metric packages so their registries are filled."""
+    for name in BUILTIN_PACKAGES:
+        importlib.import_module(name)
 
 
 def default_device() -> torch.device:
@@ -58,10 +69,32 @@ def _file_missing(err: BaseException) -> bool:
     return False
 
 
+def is_data_error(err: BaseException) -> bool:
+    """True when ``err`` (or its cause) is a missing file or a dataset's own ``DataError``:
+    the message says what to do, a traceback would only hide it."""
+    while err is not None:
+        if isinstance(err, FileNotFoundError) or type(err).__name__ in ('DataError', 'InfoCacheMismatch'):
+            return True
+        err = err.__cause__ or err.__context__
+    return False
+
+
 def build_dataset(data_cfg: Dict[str, Any], split: str):
-    """Build ``data.<split>``; a missing data root points to ``tools/create_data.py``."""
+    """Build ``data.<split>``; a missing data root points to ``tools/create_data.py``.
+
+    Distributed: rank 0 builds first (it may write a cache file), then the other ranks.
+    """
     if data_cfg is None or split not in data_cfg:
         raise KeyError(f"the config has no 'data.{split}' dataset (data=dict({split}=dict(type=...)))")
+    if get_rank() == 0:
+        dataset = _build_dataset(data_cfg, split)
+        barrier()
+        return dataset
+    barrier()
+    return _build_dataset(data_cfg, split)
+
+
+def _build_dataset(data_cfg: Dict[str, Any], split: str):
     try:
         return DATASETS.build(data_cfg[split], _path=f'data.{split}')
     except (FileNotFoundError, BuildError) as err:
