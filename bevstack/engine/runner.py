@@ -86,6 +86,9 @@ class Runner:
                              f'GPU on {self.world_size} GPU(s), fewer than accumulate_steps='
                              f'{self.accumulate_steps}: use a bigger data.train or a smaller batch')
         self.total_iters = self.iters_per_epoch * self.max_epochs
+        max_iters = (cfg.get('runner') or {}).get('max_iters')
+        if max_iters:  # a cap for smoke runs: stop (save, evaluate) after this many iterations
+            self.total_iters = min(self.total_iters, int(max_iters))
         self.optimizer = build_optimizer(self.model, cfg.get('optimizer') or dict(type='AdamW', lr=2e-4))
         self.scheduler = build_scheduler(self.optimizer, cfg.get('lr_config'), self.total_iters)
         self.amp = amp and self.device.type == 'cuda'
@@ -188,9 +191,10 @@ class Runner:
                       f'device {self.device}')
         self.log.start_bar(self.iter)
         try:
-            while self.epoch < self.max_epochs:
+            while self.epoch < self.max_epochs and self.iter < self.total_iters:
                 self._train_epoch()
-                self._end_epoch()
+                self._end_epoch(final=self.epoch + 1 == self.max_epochs or
+                                self.iter >= self.total_iters)
         finally:
             self.log.close_bar()
             for sig, old in previous.items():
@@ -204,7 +208,7 @@ class Runner:
         data_iter = iter(self.train_loader)
         self.ddp_model.train()
         window = dict(time=0.0, data_time=0.0, n=0)
-        while self.inner_iter < self.iters_per_epoch:
+        while self.inner_iter < self.iters_per_epoch and self.iter < self.total_iters:
             t0 = time.time()
             terms, data_time = self._train_step(data_iter)
             window['time'] += time.time() - t0
@@ -212,8 +216,9 @@ class Runner:
             window['n'] += 1
             self.iter += 1
             self.inner_iter += 1
-            self.log.update_bar(float(sum(terms.values())), self._lr())
-            if self.iter % self.log_interval == 0 or self.inner_iter == self.iters_per_epoch:
+            self.log.update_bar(float(sum(v for k, v in terms.items() if 'loss' in k)), self._lr())
+            if self.iter % self.log_interval == 0 or self.inner_iter == self.iters_per_epoch \
+                    or self.iter == self.total_iters:
                 self._log_train(terms, window)
                 window = dict(time=0.0, data_time=0.0, n=0)
             if any_across_ranks(self._stop_signal is not None):
@@ -297,17 +302,17 @@ class Runner:
                       f'mem {rec["memory_mb"]:.0f}MB eta {eta / 60:.1f}min')
 
     # ------------------------------------------------------- epoch boundary
-    def _end_epoch(self) -> None:
+    def _end_epoch(self, final: bool) -> None:
         self.epoch += 1
         self.inner_iter = 0
-        if self.epoch % self.ckpt_interval == 0 or self.epoch == self.max_epochs:
+        if self.epoch % self.ckpt_interval == 0 or final:
             path = self.save(os.path.join('checkpoints', f'epoch_{self.epoch}.pth'))
             self._link_or_save(path, 'latest.pth')
         else:
             self.save('latest.pth')
         interval = int(self.eval_cfg.get('interval', 1))
         if self.eval_cfg.get('metrics') and interval > 0 and \
-                (self.epoch % interval == 0 or self.epoch == self.max_epochs):
+                (self.epoch % interval == 0 or final):
             self.evaluate()
 
     def evaluate(self) -> Dict[str, float]:
@@ -320,8 +325,9 @@ class Runner:
         results = run_inference(unwrap_model(self.model), self._val_loader, metrics,
                                    self.device, log=self.log)
         self.log.record(dict(mode='val', iter=self.iter, epoch=self.epoch, **results), self.iter)
+        headline = {k: v for k, v in results.items() if k.count('/') == 1}  # all in metrics.jsonl
         self.log.info(f'epoch {self.epoch} val: ' +
-                      ', '.join(f'{k}: {v:.4f}' for k, v in results.items()))
+                      ', '.join(f'{k}: {v:.4f}' for k, v in (headline or results).items()))
         self._update_best(results)
         return results
 
