@@ -1,12 +1,13 @@
-# The demo's short schedule (2 CPU cores, minutes): a higher lr with a short warm-up, and
-# evaluation only at the end (docs/training.md).
+# The demo's short schedule (2 CPU cores, ~15 min of training on the default synthetic world:
+# 320 train samples, ~1 s per iteration of 2 samples): a higher lr with a short warm-up,
+# evaluation every 2 epochs (docs/training.md, docs/benchmarks_engine.md).
 optimizer = dict(
     type='AdamW', lr=1e-3, weight_decay=0.01,
     paramwise_cfg=dict(custom_keys={'img_backbone': dict(lr_mult=0.1)}))
-lr_config = dict(policy='cosine', warmup_iters=20, warmup_ratio=0.1, min_lr_ratio=0.05)
+lr_config = dict(policy='cosine', warmup_iters=50, warmup_ratio=0.1, min_lr_ratio=0.05)
 grad_clip = dict(max_norm=35, norm_type=2)
 accumulate_steps = 1
-runner = dict(max_epochs=12)
-evaluation = dict(interval=12)
-checkpoint_config = dict(interval=4, iter_interval=50)
-log_config = dict(interval=10)
+runner = dict(max_epochs=6)
+evaluation = dict(interval=2)
+checkpoint_config = dict(interval=2, iter_interval=100)
+log_config = dict(interval=20)
