@@ -146,3 +146,19 @@ def test_demo_verdict_needs_every_bar():
     assert not demo.check_targets(dict(good, **{'motion/minADE': 0.9}))[1]
     assert not demo.check_targets(dict(good, **{'det/mAP': 0.1}))[1]
     assert not demo.check_targets({k: v for k, v in good.items() if k != 'map/mIoU'})[1]
+
+
+def test_logger_bar_and_records(tmp_path, capsys):
+    import json
+    from bevstack.engine.logger import RunLogger
+    log = RunLogger(str(tmp_path), total_iters=3, use_tqdm=True)
+    log.start_bar(0)
+    for i in range(3):
+        log.update_bar(loss=1.0 / (i + 1), lr=1e-3)
+        log.record(dict(mode='train', iter=i + 1, loss=float('nan') if i == 2 else 1.0), i + 1)
+    log.info('a line above the bar')
+    log.close()
+    lines = [json.loads(x) for x in (tmp_path / 'metrics.jsonl').read_text().splitlines()]
+    assert [r['iter'] for r in lines] == [1, 2, 3] and lines[2]['loss'] == 'nan'  # strict JSON
+    assert 'a line above the bar' in (tmp_path / 'log.txt').read_text()
+    assert '3/3' in capsys.readouterr().err  # tqdm's bar
