@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -20,7 +20,7 @@ from bevstack.geometry import (boxes_transform, camera_ego2img, invert_transform
 
 from .errors import DataError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: matrices as arrays, header as UTF-8 bytes
 FUT_STEPS, PAST_STEPS = 12, 4  # 6 s and 2 s at the 2 Hz key-frame rate
 TABLES = ('attribute', 'calibrated_sensor', 'category', 'ego_pose', 'instance', 'log', 'map',
           'sample', 'sample_annotation', 'sample_data', 'scene', 'sensor', 'visibility')
@@ -144,7 +144,7 @@ def _scene_trajectories(records: List[dict]) -> None:
             pts = table[idx[:, None], cur[:, None] + offsets[None]]  # (n, T, 3) global
             mask = ~np.isnan(pts[..., 0])
             here = transform_points(g2e, pos[start:start + n])[:, None, :2]
-            ego = transform_points(g2e, np.nan_to_num(pts).reshape(-1, 3)).reshape(n, -1, 3)
+            ego = transform_points(g2e, np.nan_to_num(pts).reshape(-1, 3)).reshape(pts.shape)
             traj = np.where(mask[..., None], ego[..., :2] - here, 0.0)
             rec[f'gt_{key}_traj'], rec[f'gt_{key}_mask'] = traj, mask
         start += n

@@ -13,7 +13,7 @@ from bevstack.constants import CAMERAS, DETECTION_CLASSES
 from bevstack.registry import DATASETS
 
 from .errors import DataError, SampleLoadError
-from .info_cache import (InfoCacheMismatch, check_tables, create_info_cache, default_info_path,
+from .info_cache import (check_tables, create_info_cache, default_info_path,
                          load_info_cache)
 from .transforms import Compose
 from .transforms.filters import check_classes
@@ -81,11 +81,17 @@ class NuScenesDataset(Dataset):
         if os.path.isfile(path):
             try:
                 return load_info_cache(path, self.data_root, self.version)
-            except InfoCacheMismatch as err:
+            except DataError as err:  # stale, other root/version, old format or unreadable
                 print(f'NuScenesDataset: {err}. Rebuilding it.')
         else:
             print(f'NuScenesDataset: no info cache at {path}; building it (once).')
-        create_info_cache(self.data_root, self.version)
+        try:
+            create_info_cache(self.data_root, self.version)
+        except PermissionError as err:
+            raise DataError(f'cannot write the info cache into {self.data_root} ({err}); run '
+                            f'`python tools/create_data.py nuscenes --dataroot {self.data_root} '
+                            f'--version {self.version} --out DIR` and pass info_path='
+                            f'DIR/bevstack_infos_{self.version}.npz') from err
         return load_info_cache(path, self.data_root, self.version)
 
     def __len__(self) -> int:

@@ -17,7 +17,7 @@ def rand_uniform(lo: float, hi: float) -> float:
     return lo if lo == hi else random.uniform(lo, hi)
 
 
-def resize_crop_flip_matrix(src_hw, out_hw, scale: float, crop_xy, flip: bool,
+def resize_crop_flip_matrix(out_hw, scale: float, crop_xy, flip: bool,
                             rotation: float = 0.0) -> np.ndarray:
     """3x3 pixel affine (integer coordinates = pixel centres): scale, crop at ``crop_xy`` of the
     scaled image, rotate about the output centre, then mirror left-right if ``flip``."""
@@ -60,7 +60,7 @@ class ResizeCropFlipImage:
         scale = max(out_h / src_hw[0], out_w / src_hw[1]) * draw['scale']
         spare_w, spare_h = src_hw[1] * scale - out_w, src_hw[0] * scale - out_h
         crop_xy = (spare_w * draw['cx'], spare_h * draw['cy'])
-        return resize_crop_flip_matrix(src_hw, self.final_size, scale, crop_xy, draw['flip'],
+        return resize_crop_flip_matrix(self.final_size, scale, crop_xy, draw['flip'],
                                        draw['rot'])
 
     def __call__(self, results: Dict[str, Any]) -> Dict[str, Any]:
@@ -70,8 +70,11 @@ class ResizeCropFlipImage:
         for img in results['img']:
             draw = self._draw() if self.per_camera else shared
             mat = self._matrix(img.shape[:2], draw)
-            imgs.append(cv2.warpAffine(img, mat[:2], (out_w, out_h), flags=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_CONSTANT, borderValue=0))
+            if img.shape[:2] == (out_h, out_w) and np.allclose(mat, np.eye(3), atol=1e-9):
+                imgs.append(img)  # identity (e.g. full-resolution test time): no resampling
+            else:
+                imgs.append(cv2.warpAffine(img, mat[:2], (out_w, out_h), flags=cv2.INTER_LINEAR,
+                                           borderMode=cv2.BORDER_CONSTANT, borderValue=0))
             mats.append(mat)
             aug.append(dict(draw, matrix=mat.tolist()))
         mats = np.stack(mats)  # (N_cam, 3, 3)
@@ -133,8 +136,12 @@ class NormalizeImages:
             raise ValueError(f'NormalizeImages: mean and std need 3 values (std > 0), got '
                              f'mean={list(mean)}, std={list(std)}')
 
+    def normalize(self, img: np.ndarray) -> np.ndarray:
+        # cv2's per-channel scalar arithmetic: ~3x faster than numpy broadcasting over (H, W, 3)
+        out = cv2.subtract(img.astype(np.float32), tuple(self.mean.tolist()) + (0.0,))
+        return cv2.multiply(out, tuple((1.0 / self.std).tolist()) + (0.0,))
+
     def __call__(self, results: Dict[str, Any]) -> Dict[str, Any]:
-        results['img'] = [(img.astype(np.float32) - self.mean) / self.std
-                          for img in results['img']]
+        results['img'] = [self.normalize(img) for img in results['img']]
         results['img_norm'] = dict(mean=self.mean.tolist(), std=self.std.tolist())
         return results
