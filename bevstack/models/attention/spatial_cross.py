@@ -1,5 +1,6 @@
 """Spatial cross-attention (paper Eq. 3, as in BEVFormer): BEV queries read the camera features
 around the projections of their pillar's 3D reference points, averaged over the cameras hit."""
+import contextlib
 import math
 from typing import Sequence, Tuple
 
@@ -16,12 +17,16 @@ def project_reference_points(ref_points: torch.Tensor, ego2img: torch.Tensor,
     """Project ego-frame points into every camera.
 
     ref_points (B, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4) -> (u d, v d, d, 1).
-    Returns normalised image locations (B, N_cam, Nq, D, 2) as (u / W, v / H) and
+    Returns float32 normalised image locations (B, N_cam, Nq, D, 2) as (u / W, v / H) and
     ``valid`` (B, N_cam, Nq, D): in front of the camera (d > eps) and inside the image.
     """
     height, width = float(img_shape[0]), float(img_shape[1])
+    ref_points = ref_points.float()  # u*d reaches ~1e5: never project in half precision
     hom = torch.cat([ref_points, torch.ones_like(ref_points[..., :1])], dim=-1)  # (B, Nq, D, 4)
-    cam = torch.einsum('bcij,bqdj->bcqdi', ego2img.to(hom.dtype), hom)  # (B, N_cam, Nq, D, 4)
+    no_autocast = (torch.autocast(device_type=hom.device.type, enabled=False)
+                   if hom.device.type in ('cpu', 'cuda') else contextlib.nullcontext())
+    with no_autocast:
+        cam = torch.einsum('bcij,bqdj->bcqdi', ego2img.float(), hom)  # (B, N_cam, Nq, D, 4)
     depth = cam[..., 2]
     uv = cam[..., :2] / depth.clamp(min=eps)[..., None]
     locs = uv / uv.new_tensor([width, height])
@@ -39,17 +44,18 @@ class SpatialCrossAttention(nn.Module):
     with learned softmax weights.  Offsets and weights come from the query alone, so one set is
     shared by all cameras; anchors outside a camera get weight 0 there, and the result is the
     mean over the cameras hit (Eq. 3).  Returns (B, Nq, C) after the output projection.
+    ``gather_hits`` samples, per camera, only the queries that hit it (same result, less work).
     """
 
     def __init__(self, embed_dims: int = 256, num_cams: int = 6, num_levels: int = 4,
                  num_points: int = 4, num_heads: int = 8, num_z_anchors: int = 4,
-                 dropout: float = 0.1, eps: float = 1e-5):
+                 dropout: float = 0.1, eps: float = 1e-5, gather_hits: bool = True):
         super().__init__()
         if embed_dims % num_heads:
             raise ValueError(f'embed_dims={embed_dims} must be divisible by num_heads={num_heads}')
         self.embed_dims, self.num_cams, self.num_levels = embed_dims, num_cams, num_levels
         self.num_points, self.num_heads, self.num_z_anchors = num_points, num_heads, num_z_anchors
-        self.eps = eps
+        self.eps, self.gather_hits = eps, gather_hits
         n_samples = num_heads * num_levels * num_z_anchors * num_points
         self.sampling_offsets = nn.Linear(embed_dims, n_samples * 2)
         self.attention_weights = nn.Linear(embed_dims, n_samples)
@@ -96,6 +102,43 @@ class SpatialCrossAttention(nn.Module):
             values.append(v.view(b, n_cam, h, w, self.num_heads, -1).permute(0, 1, 4, 5, 2, 3))
         return values
 
+    @staticmethod
+    def _sample(cam_values, ref_locs, cam_valid, offsets, weights) -> torch.Tensor:
+        """ref_locs (B, Q, D, 2), cam_valid (B, Q, D), offsets (B, Q, M, L, D, P, 2), weights
+        (B, Q, M, L, D, P) -> (B, Q, C); anchors the camera does not see get weight 0."""
+        locs = ref_locs[:, :, None, None, :, None, :] + offsets  # (B, Q, M, L, D, P, 2)
+        w = weights * cam_valid[:, :, None, None, :, None].to(weights.dtype)
+        return ms_deform_sample(cam_values, locs.flatten(4, 5), w.flatten(4, 5))
+
+    def _read_camera(self, cam_values, ref_locs, cam_valid, offsets, weights) -> torch.Tensor:
+        """One camera's reads for every query (B, Nq, C): zero for queries it does not see.
+
+        Only the queries that hit the camera are sampled: they are gathered (hits first, padded
+        to the batch's largest count), sampled, and scattered back.  On the meta device (FLOP
+        counting, no data) or with ``gather_hits=False``, every query is sampled and masked.
+        """
+        hit = cam_valid.any(-1)  # (B, Nq)
+        if hit.device.type == 'meta' or not self.gather_hits:
+            return self._sample(cam_values, ref_locs, cam_valid, offsets, weights)
+        b, n_q = hit.shape
+        counts = hit.sum(1)  # (B,)
+        max_hits = int(counts.max())
+        if max_hits == 0:
+            return cam_values[0].new_zeros(b, n_q, self.embed_dims)
+        order = torch.argsort((~hit).to(torch.int8), dim=1, stable=True)[:, :max_hits]  # (B, K)
+        keep = torch.arange(max_hits, device=hit.device)[None] < counts[:, None]  # (B, K) padding
+
+        def take(x: torch.Tensor) -> torch.Tensor:  # (B, Nq, ...) -> (B, K, ...)
+            idx = order.view(b, max_hits, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
+            return torch.gather(x, 1, idx)
+
+        sel_valid = take(cam_valid) & keep[..., None]  # padded rows read nothing
+        sampled = self._sample(cam_values, take(ref_locs), sel_valid, take(offsets),
+                               take(weights))  # (B, K, C)
+        index = order[..., None].expand(-1, -1, self.embed_dims)
+        out = sampled.new_zeros(b, n_q, self.embed_dims)
+        return out.scatter_add(1, index, sampled * keep[..., None].to(sampled.dtype))
+
     def forward(self, query: torch.Tensor, mlvl_feats: Sequence[torch.Tensor],
                 ref_points_3d: torch.Tensor, ego2img: torch.Tensor, img_shape,
                 query_pos: torch.Tensor = None) -> torch.Tensor:
@@ -115,10 +158,8 @@ class SpatialCrossAttention(nn.Module):
         values = self._camera_values(mlvl_feats)
         total = query.new_zeros(b, n_q, self.embed_dims)
         for cam in range(ego2img.shape[1]):  # a loop over cameras; queries/points are vectorised
-            cam_valid = valid[:, cam]  # (B, Nq, D)
-            locs = ref_locs[:, cam, :, None, None, :, None, :] + offsets  # (B, Nq, M, L, D, P, 2)
-            w = weights * cam_valid[:, :, None, None, :, None].to(weights.dtype)
-            total = total + ms_deform_sample(
-                [v[:, cam] for v in values], locs.flatten(4, 5), w.flatten(4, 5))  # (B, Nq, C)
+            cam_values = [v[:, cam] for v in values]  # per level (B, M, d_h, H_l, W_l)
+            total = total + self._read_camera(cam_values, ref_locs[:, cam], valid[:, cam],
+                                              offsets, weights)
         hits = valid.any(-1).sum(1).clamp(min=1).to(total.dtype)  # (B, Nq) cameras hit
         return self.dropout(self.output_proj(total / hits[..., None]))
