@@ -310,7 +310,7 @@ class Runner:
             self._link_or_save(path, 'latest.pth')
         else:
             self.save('latest.pth')
-        interval = int(self.eval_cfg.get('interval', 1))
+        interval = int(self.eval_cfg.get('interval', self.cfg.get('val_interval', 1)))
         if self.eval_cfg.get('metrics') and interval > 0 and \
                 (self.epoch % interval == 0 or final):
             self.evaluate()

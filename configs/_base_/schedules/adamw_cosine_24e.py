@@ -7,3 +7,4 @@ lr_config = dict(policy='cosine', warmup_iters=500, warmup_ratio=1.0 / 3, min_lr
 grad_clip = dict(max_norm=35, norm_type=2)
 accumulate_steps = 1
 runner = dict(max_epochs=24)
+val_interval = 1

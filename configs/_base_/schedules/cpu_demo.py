@@ -8,6 +8,4 @@ lr_config = dict(policy='cosine', warmup_iters=50, warmup_ratio=0.1, min_lr_rati
 grad_clip = dict(max_norm=35, norm_type=2)
 accumulate_steps = 1
 runner = dict(max_epochs=6)
-evaluation = dict(interval=2)
-checkpoint_config = dict(interval=2, iter_interval=100)
-log_config = dict(interval=20)
+val_interval = 2  # evaluate every 2 epochs (and after the last)
