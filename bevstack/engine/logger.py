@@ -45,6 +45,7 @@ class RunLogger:
         self._bar = None
         self._tb = None
         self._txt = self._jsonl = None
+        self._console = True
         if not self.enabled:
             return
         os.makedirs(work_dir, exist_ok=True)
@@ -63,10 +64,14 @@ class RunLogger:
         if not is_main_process():
             return
         line = f'{time.strftime("%Y-%m-%d %H:%M:%S")} {msg}'
-        if self._bar is not None:
-            self._bar.write(line)
-        else:
-            print(line, flush=True)
+        if self._console:
+            try:
+                if self._bar is not None:
+                    self._bar.write(line)
+                else:
+                    print(line, flush=True)
+            except (BrokenPipeError, OSError):  # the reader of stdout went away: keep the file log
+                self._console = False
         if self._txt is not None:
             self._txt.write(line + '\n')
             self._txt.flush()
