@@ -1,0 +1,46 @@
+"""NuScenesDetectionMetric: ego-frame batch predictions -> same numbers as the devkit on its file."""
+import pytest
+
+from eval_devkit_helpers import assert_summaries_equal
+from eval_tiny_world import ego_batches as _ego_batches, noisy_submission, write_tiny_world
+from bevstack.registry import METRICS
+import bevstack.evaluation  # noqa: F401  (registers the metrics)
+
+
+@pytest.fixture(scope='module')
+def world(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp('metricworld'))
+    gt_boxes, tokens = write_tiny_world(root, samples_per_scene=4, agents=30, seed=5)
+    return root, noisy_submission(gt_boxes, tokens, seed=4)
+
+
+def test_metric_equals_devkit_on_its_submission(world, tmp_path):
+    from nuscenes import NuScenes
+    from nuscenes.eval.detection.config import config_factory
+    from nuscenes.eval.detection.evaluate import DetectionEval
+    root, sub = world
+    metric = METRICS.build(dict(type='NuScenesDetectionMetric', data_root=root, version='v1.0-mini',
+                                eval_set='mini_val', cache_dir=str(tmp_path / 'cache')))
+    for batch, preds in _ego_batches(root, sub):
+        metric.process(batch, preds)
+    flat = metric.compute()
+    path = metric.format_results(str(tmp_path / 'results.json'))
+    nusc = NuScenes(version='v1.0-mini', dataroot=root, verbose=False)
+    theirs = DetectionEval(nusc, config_factory('detection_cvpr_2019'), path, 'mini_val',
+                           str(tmp_path / 'dk'), verbose=False).main(render_curves=False)
+    assert_summaries_equal(metric.result.summary(), theirs)
+    assert abs(flat['det/NDS'] - theirs['nd_score']) < 1e-6
+    assert abs(flat['det/AP/car'] - theirs['mean_dist_aps']['car']) < 1e-6
+    assert {'det/mAP', 'det/mATE', 'det/mASE', 'det/mAOE', 'det/mAVE', 'det/mAAE'} <= set(flat)
+
+
+def test_metric_errors_on_missing_samples(world, tmp_path):
+    root, sub = world
+    metric = METRICS.build(dict(type='NuScenesDetectionMetric', data_root=root, version='v1.0-mini',
+                                eval_set='mini_val', cache_dir=str(tmp_path / 'cache')))
+    batch, preds = _ego_batches(root, sub)[0]
+    metric.process(batch, preds)
+    with pytest.raises(ValueError, match='no predictions processed for sample'):
+        metric.compute()
+    metric.allow_missing = True
+    assert 0 <= metric.compute()['det/NDS'] <= 1
