@@ -1,0 +1,68 @@
+"""Ego-motion alignment: warp a previous BEV feature map into the current ego frame.
+
+A BEV raster is indexed ``[row, col]`` with row along +x from ``x_min`` and col along +y from
+``y_min`` (docs/architecture.md).  The features of frame t-s live in that frame's (augmented) ego
+frame; to compare them with frame t they are resampled at the current cells' centres moved into
+the previous frame, so a static world point keeps its BEV cells.  The poses are the torch
+counterparts of ``geometry.make_transform`` matrices (ego -> global, 4x4) and the BEV
+augmentation ``meta['bev_aug']`` (ego -> augmented ego, ``geometry.bev_aug_matrix``).
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence, Tuple
+
+import torch
+import torch.nn.functional as F
+
+from ..heads.bev_sampling import ego_xy_to_grid
+
+__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev']
+
+
+def aug_ego2global(ego2global: torch.Tensor, bev_aug: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """(..., 4, 4) ego->global and ego->augmented-ego -> augmented-ego -> global (float64)."""
+    ego2global = ego2global.to(torch.float64)
+    if bev_aug is None:
+        return ego2global
+    return ego2global @ torch.linalg.inv(bev_aug.to(torch.float64))
+
+
+def relative_pose(prev_ego2global: torch.Tensor, cur_ego2global: torch.Tensor,
+                  prev_bev_aug: Optional[torch.Tensor] = None,
+                  cur_bev_aug: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """(..., 4, 4) prev (augmented) ego frame -> current (augmented) ego frame, float64."""
+    prev = aug_ego2global(prev_ego2global, prev_bev_aug)
+    cur = aug_ego2global(cur_ego2global, cur_bev_aug)
+    return torch.linalg.inv(cur) @ prev
+
+
+def bev_cell_centers(bev_range: Sequence[float], shape: Tuple[int, int], device=None,
+                     dtype=torch.float64) -> torch.Tensor:
+    """(H, W, 2) ego (x, y) of each cell centre; torch twin of ``geometry.bev_grid_to_ego``."""
+    x_min, y_min, x_max, y_max = (float(v) for v in bev_range)
+    rows, cols = shape
+    xs = x_min + (torch.arange(rows, device=device, dtype=dtype) + 0.5) * (x_max - x_min) / rows
+    ys = y_min + (torch.arange(cols, device=device, dtype=dtype) + 0.5) * (y_max - y_min) / cols
+    return torch.stack(torch.meshgrid(xs, ys, indexing='ij'), dim=-1)
+
+
+def warp_bev(prev_bev: torch.Tensor, prev2cur: torch.Tensor, bev_range: Sequence[float],
+             mode: str = 'bilinear') -> Tuple[torch.Tensor, torch.Tensor]:
+    """Resample prev_bev (B, C, H, W) on the current grid given prev2cur (B, 4, 4).
+
+    Returns the aligned features (B, C, H, W) (zeros where the current cell was outside the
+    previous raster) and that validity as a (B, 1, H, W) float mask.  Only the planar part of
+    the pose is used (BEV has no height axis).
+    """
+    if prev_bev.ndim != 4 or prev2cur.shape[-2:] != (4, 4) or prev2cur.shape[0] != prev_bev.shape[0]:
+        raise ValueError(f'warp_bev: expected prev_bev (B, C, H, W) and prev2cur (B, 4, 4), got '
+                         f'{tuple(prev_bev.shape)} and {tuple(prev2cur.shape)}')
+    b, _, h, w = prev_bev.shape
+    cur2prev = torch.linalg.inv(prev2cur.to(torch.float64))  # (B, 4, 4)
+    centers = bev_cell_centers(bev_range, (h, w), device=prev_bev.device).reshape(1, -1, 2)
+    rot, trans = cur2prev[:, None, :2, :2], cur2prev[:, None, :2, 3]  # (B, 1, 2, 2), (B, 1, 2)
+    prev_xy = (rot @ centers[..., None])[..., 0] + trans  # (B, H*W, 2) in the previous frame
+    grid = ego_xy_to_grid(prev_xy, bev_range).reshape(b, h, w, 2).to(prev_bev.dtype)
+    aligned = F.grid_sample(prev_bev, grid, mode=mode, padding_mode='zeros', align_corners=False)
+    inside = (grid.abs() <= 1.0).all(-1)[:, None].to(prev_bev.dtype)  # (B, 1, H, W)
+    return aligned, inside

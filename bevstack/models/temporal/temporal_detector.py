@@ -1,0 +1,85 @@
+"""TemporalMultiTaskBEVDetector: MultiTaskBEVDetector whose BEV is fused with the aligned history.
+
+With a clip batch (``hist_img`` from ``datasets.clips.ClipDataset``) the history BEVs are
+recomputed from the history images; without one, in eval mode, they come from the encoder's
+streaming cache.  The heads see the fused BEV (the detection head's velocity regression
+included) and ``batch['temporal']`` = ``dict(hist_bev (B, k, C, H, W) aligned, hist_valid (B, k))``
+for heads that read the past (``TemporalGRUMotionHead``).
+"""
+from __future__ import annotations
+
+from typing import Dict, List
+
+import torch
+
+from ...registry import DETECTORS
+from ..detectors.multitask_bev import MultiTaskBEVDetector
+
+__all__ = ['TemporalMultiTaskBEVDetector']
+
+
+def _metas_matrix(metas, key: str, device) -> torch.Tensor:
+    """(B, 4, 4) float64 from ``metas[i][key]`` (identity for an absent ``bev_aug``)."""
+    mats = []
+    for meta in metas:
+        if key not in meta and key != 'bev_aug':
+            raise KeyError(f"TemporalMultiTaskBEVDetector: meta of {meta.get('sample_token')} has no '{key}'")
+        mats.append(torch.as_tensor(meta.get(key, torch.eye(4)), dtype=torch.float64).reshape(4, 4))
+    return torch.stack(mats).to(device)
+
+
+@DETECTORS.register_module()
+class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
+    """Same heads and outputs as MultiTaskBEVDetector; ``bev_encoder`` must be a TemporalBEVEncoder."""
+
+    def __init__(self, *args, history_grad: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        if not all(hasattr(self.bev_encoder, a) for a in ('align', 'fuse', 'stream_history')):
+            raise TypeError(f'TemporalMultiTaskBEVDetector needs bev_encoder=dict(type="TemporalBEVEncoder", '
+                            f'...), got {type(self.bev_encoder).__name__}')
+        self.history_grad = history_grad  # backpropagate through the history frames (k x the cost)
+
+    def spatial_bev(self, batch: dict) -> torch.Tensor:
+        """The single-frame BEV of ``batch['img']`` (B, C, H, W)."""
+        return super().extract_bev(batch)
+
+    def _clip_history(self, batch: dict, cur: torch.Tensor):
+        """Spatial BEVs of the valid history frames of a clip batch -> (B, k, C, H, W)."""
+        img, valid = batch['hist_img'], batch['hist_valid'].to(cur.device).bool()  # (B, k, N, 3, H, W), (B, k)
+        hist = cur.new_zeros(*valid.shape, *cur.shape[1:])
+        if valid.any():
+            metas = batch.get('metas')
+            sub = dict(img=img[valid], ego2img=batch['hist_ego2img'][valid],
+                       metas=[metas[0]] * int(valid.sum()) if metas else None)
+            with torch.set_grad_enabled(self.history_grad and torch.is_grad_enabled()):
+                hist[valid] = self.spatial_bev(sub).to(hist.dtype)
+        return (hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid)
+
+    def extract_bev(self, batch: dict) -> torch.Tensor:
+        """Fused BEV (B, C, H, W); also writes ``batch['temporal']`` (see module doc)."""
+        cur = self.spatial_bev(batch)
+        metas = batch.get('metas')
+        if not metas:
+            raise KeyError('TemporalMultiTaskBEVDetector needs batch["metas"] (ego2global, scene_token, timestamp)')
+        if 'hist_img' in batch:
+            hist, poses, augs, valid = self._clip_history(batch, cur)
+        elif not self.training:
+            hist, poses, augs, valid = self.bev_encoder.stream_history(cur, metas)
+        else:
+            raise KeyError('TemporalMultiTaskBEVDetector in training needs clip batches (hist_img, hist_valid, '
+                           'hist_ego2global, ...): wrap the dataset in dict(type="ClipDataset", dataset=...)')
+        aligned = self.bev_encoder.align(hist, poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
+                                         _metas_matrix(metas, 'bev_aug', cur.device))
+        aligned = aligned * valid[:, :, None, None, None].to(aligned.dtype)
+        batch['temporal'] = dict(hist_bev=aligned, hist_valid=valid)
+        return self.bev_encoder.fuse(cur, aligned, valid)
+
+    # the batch is copied so that ``batch['temporal']`` never leaks into the caller's dict
+    def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
+        return super().loss(dict(batch))
+
+    def predict(self, batch: dict) -> List[dict]:
+        return super().predict(dict(batch))
+
+    def forward_tensor(self, batch: dict) -> Dict[str, object]:
+        return super().forward_tensor(dict(batch))

@@ -1,0 +1,132 @@
+"""TemporalBEVEncoder: a spatial BEV encoder plus a fusion with k ego-aligned previous BEVs.
+
+History is a sliding window: frame t fuses its own spatial BEV with the spatial BEVs of the
+previous ``num_history`` key frames of the same scene that lie within ``history_seconds``
+(oldest first, missing ones masked).  In training the frames come from a clip
+(``datasets.clips.ClipDataset``); at test time ``stream_history`` keeps those BEVs in a cache,
+so each frame costs one spatial pass plus the fusion, and the result equals recomputing the
+window from scratch.  The cache is cleared when the scene changes, when time runs backwards
+(a new pass over the data) and on ``train()`` / ``eval()``.
+"""
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+import torch.nn as nn
+
+from ...registry import ENCODERS
+from .bev_warp import relative_pose, warp_bev
+
+__all__ = ['TemporalBEVEncoder', 'history_window_us']
+
+
+def history_window_us(history_seconds: float) -> int:
+    """Largest key-frame age (µs) kept in the window: ``history_seconds`` plus half a 2 Hz step
+    of slack for timestamp jitter.  One rule for clips and the streaming cache."""
+    return int(round((float(history_seconds) + 0.25) * 1e6))
+
+
+def _meta_matrix(meta: dict, key: str) -> torch.Tensor:
+    if key not in meta:
+        raise KeyError(f"TemporalBEVEncoder: meta of sample {meta.get('sample_token')} has no '{key}' "
+                       f'(keys: {sorted(meta)}); the temporal model needs the pose of every frame')
+    return torch.as_tensor(meta[key], dtype=torch.float64).reshape(4, 4)
+
+
+@ENCODERS.register_module()
+class TemporalBEVEncoder(nn.Module):
+    """``forward`` = the spatial encoder; ``align`` + ``fuse`` add the history (see module doc)."""
+
+    def __init__(self, spatial: dict, fusion: dict, num_history: int = 4, history_seconds: float = 2.0):
+        super().__init__()
+        self.spatial = ENCODERS.build(spatial)
+        embed = getattr(self.spatial, 'embed_dims', None)
+        fusion = dict(fusion)
+        fusion.setdefault('num_history', num_history)
+        if embed is not None:
+            fusion.setdefault('embed_dims', embed)
+        if fusion['num_history'] != num_history:
+            raise ValueError(f"TemporalBEVEncoder: fusion num_history={fusion['num_history']} but the "
+                             f'encoder keeps num_history={num_history}; drop one of them')
+        self.fusion = ENCODERS.build(fusion)
+        self.num_history, self.history_seconds = int(num_history), float(history_seconds)
+        pc = getattr(self.spatial, 'pc_range', None)
+        if pc is None or len(pc) != 6:
+            raise ValueError(f'TemporalBEVEncoder: the spatial encoder {type(self.spatial).__name__} must '
+                             f'expose pc_range (x_min, y_min, z_min, x_max, y_max, z_max)')
+        self.bev_range = (pc[0], pc[1], pc[3], pc[4])
+        self._cache: Dict[str, List[Tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]] = {}
+        self._last_scene: Optional[str] = None
+
+    # ----------------------------------------------------------------- pieces
+    def forward(self, mlvl_feats, ego2img, img_shape) -> torch.Tensor:
+        """The spatial BEV (B, C, H, W) of one frame."""
+        return self.spatial(mlvl_feats, ego2img, img_shape)
+
+    def bev_pos(self) -> torch.Tensor:
+        return self.spatial.bev_pos()
+
+    def align(self, hist_bev: torch.Tensor, hist_ego2global: torch.Tensor, hist_bev_aug: torch.Tensor,
+              cur_ego2global: torch.Tensor, cur_bev_aug: torch.Tensor) -> torch.Tensor:
+        """hist_bev (B, k, C, H, W), poses (B, k, 4, 4) / (B, 4, 4) -> warped into the current frame."""
+        b, k = hist_bev.shape[:2]
+        prev2cur = relative_pose(hist_ego2global, cur_ego2global[:, None].expand(-1, k, -1, -1),
+                                 hist_bev_aug, cur_bev_aug[:, None].expand(-1, k, -1, -1))  # (B, k, 4, 4)
+        aligned, inside = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range)
+        return (aligned * inside).view_as(hist_bev)
+
+    def fuse(self, cur_bev: torch.Tensor, aligned: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) + aligned (B, k, C, H, W) + valid (B, k) -> fused (B, C, H, W)."""
+        return self.fusion(cur_bev, aligned * valid[:, :, None, None, None].to(aligned.dtype), valid)
+
+    # --------------------------------------------------------------- streaming
+    def reset_cache(self) -> None:
+        self._cache.clear()
+        self._last_scene = None
+
+    def train(self, mode: bool = True):
+        self.reset_cache()  # a cache never outlives a switch between training and inference
+        return super().train(mode)
+
+    def stream_history(self, cur_bev: torch.Tensor, metas: Sequence[dict]):
+        """History of each sample from the cache, then push the current BEVs (in batch order).
+
+        Returns hist (B, k, C, H, W), hist_ego2global (B, k, 4, 4), hist_bev_aug (B, k, 4, 4),
+        valid (B, k); samples of one scene may share a batch (they are taken in order).
+        """
+        b = cur_bev.shape[0]
+        k = self.num_history
+        hist = cur_bev.new_zeros(b, k, *cur_bev.shape[1:])
+        poses = torch.eye(4, dtype=torch.float64).repeat(b, k, 1, 1)
+        augs = poses.clone()
+        valid = torch.zeros(b, k, dtype=torch.bool, device=cur_bev.device)
+        for i, meta in enumerate(metas):  # loop over the B samples only
+            entries = self._entries_for(meta)
+            for slot, (_, bev, pose, aug) in zip(range(k - len(entries), k), entries):
+                hist[i, slot], poses[i, slot], augs[i, slot], valid[i, slot] = bev, pose, aug, True
+            self._push(meta, cur_bev[i].detach())
+        return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid
+
+    def _entries_for(self, meta: dict):
+        scene, ts = meta.get('scene_token'), meta.get('timestamp')
+        if scene is None or ts is None:
+            raise KeyError(f"TemporalBEVEncoder streaming needs meta['scene_token'] and meta['timestamp'] "
+                           f"(sample {meta.get('sample_token')}, keys {sorted(meta)})")
+        if scene != self._last_scene:
+            self.reset_cache()  # a new scene starts a fresh history
+        entries = self._cache.get(scene, [])
+        if entries and int(ts) <= entries[-1][0]:
+            self.reset_cache()  # time ran backwards: a new pass over the scene
+            entries = []
+        window = history_window_us(self.history_seconds)
+        entries = [e for e in entries if int(ts) - e[0] <= window][-self.num_history:]
+        self._cache[scene] = entries
+        self._last_scene = scene
+        return entries
+
+    def _push(self, meta: dict, bev: torch.Tensor) -> None:
+        entry = (int(meta['timestamp']), bev, _meta_matrix(meta, 'ego2global'),
+                 _meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64))
+        self._cache.setdefault(meta['scene_token'], []).append(entry)
+        del self._cache[meta['scene_token']][:-self.num_history]
