@@ -58,6 +58,7 @@ class TemporalBEVEncoder(nn.Module):
         self.bev_range = (pc[0], pc[1], pc[3], pc[4])
         self._cache: Dict[str, List[Tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]] = {}
         self._last_scene: Optional[str] = None
+        self._last_frame_idx: Dict[str, int] = {}
 
     # ----------------------------------------------------------------- pieces
     def forward(self, mlvl_feats, ego2img, img_shape) -> torch.Tensor:
@@ -83,6 +84,7 @@ class TemporalBEVEncoder(nn.Module):
     # --------------------------------------------------------------- streaming
     def reset_cache(self) -> None:
         self._cache.clear()
+        self._last_frame_idx.clear()
         self._last_scene = None
 
     def train(self, mode: bool = True):
@@ -119,13 +121,24 @@ class TemporalBEVEncoder(nn.Module):
         if entries and int(ts) <= entries[-1][0]:
             self.reset_cache()  # time ran backwards: a new pass over the scene
             entries = []
+        self._check_consecutive(meta, scene)
         window = history_window_us(self.history_seconds)
         entries = [e for e in entries if int(ts) - e[0] <= window][-self.num_history:]
         self._cache[scene] = entries
         self._last_scene = scene
         return entries
 
+    def _check_consecutive(self, meta: dict, scene: str) -> None:
+        """A skipped key frame would silently change the history: refuse it (needs ``frame_idx``)."""
+        idx, last = meta.get('frame_idx'), self._last_frame_idx.get(scene)
+        if idx is not None and last is not None and int(idx) != last + 1 and self._cache.get(scene):
+            raise RuntimeError(f'TemporalBEVEncoder streaming: scene {scene} went from key frame {last} to '
+                               f'{idx}; the loader skips frames (DDP sharding by sample?). Use '
+                               f'bevstack.models.temporal.streaming.SceneShardSampler / build_streaming_loader')
+
     def _push(self, meta: dict, bev: torch.Tensor) -> None:
+        if meta.get('frame_idx') is not None:
+            self._last_frame_idx[meta['scene_token']] = int(meta['frame_idx'])
         entry = (int(meta['timestamp']), bev, _meta_matrix(meta, 'ego2global'),
                  _meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64))
         self._cache.setdefault(meta['scene_token'], []).append(entry)

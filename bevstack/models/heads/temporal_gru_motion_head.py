@@ -1,0 +1,148 @@
+"""TemporalGRUMotionHead: Eq. (5) first over the k observed steps, then the future cascade (Eq. 6).
+
+Per agent and observed step s (oldest first, the current frame last) the input is
+y_s = concat(F_det, F_bev,s(p_s)) (Eq. 4): the detection query and the aligned history BEV
+``batch['temporal']['hist_bev'][:, s]`` sampled at the agent's position p_s at that step (the
+fused BEV at the centre for the current step).  An observation GRU runs over the valid steps
+(a masked step leaves the hidden state untouched), and its state seeds the cascaded per-step
+GRU cells and decoders of :class:`GRUMotionHead` (reused by composition, same losses).
+Past positions: in training the matched GT's ``gt_past`` offsets (teacher forcing, masked with
+``gt_past_mask``); at inference the constant-velocity backtrack of the predicted box.
+"""
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+import torch.nn as nn
+
+from ...registry import HEADS
+from .bev_sampling import sample_bev
+from .gru_motion_head import GRUMotionHead
+
+__all__ = ['TemporalGRUMotionHead']
+
+
+@HEADS.register_module()
+class TemporalGRUMotionHead(nn.Module):
+    """Agents' (query, positions over k past steps + now) -> (A, K, T, 2) trajectories + (A, K) logits."""
+
+    requires = ('det',)
+
+    def __init__(self, pc_range: Sequence[float], query_dims: int = 256, bev_channels: int = 256,
+                 hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
+                 step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
+                 loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
+        super().__init__()
+        if train_past not in ('gt', 'velocity'):
+            raise ValueError(f"TemporalGRUMotionHead: train_past must be 'gt' or 'velocity', got {train_past!r}")
+        self.base = GRUMotionHead(pc_range, query_dims, bev_channels, hidden_dims, num_modes, fut_steps,
+                                  share_gru, loss_reg_weight, loss_cls_weight)
+        self.past_steps, self.step_seconds, self.train_past = int(past_steps), float(step_seconds), train_past
+        self.step_embed = nn.Embedding(past_steps + 1, hidden_dims)
+        self.obs_gru = nn.GRUCell(hidden_dims, hidden_dims)  # Eq. (5) over the observed steps
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """y_steps (A, S, Cq + C_bev), step_mask (A, S) bool (S = past_steps + 1, current last)
+        -> trajectories (A, K, T, 2) and mode logits (A, K)."""
+        a, s = y_steps.shape[:2]
+        if s != self.past_steps + 1 or tuple(step_mask.shape) != (a, s):
+            raise ValueError(f'TemporalGRUMotionHead: expected y_steps (A, {self.past_steps + 1}, C) and a '
+                             f'matching mask, got {tuple(y_steps.shape)} and {tuple(step_mask.shape)}')
+        x = self.base.input_proj(y_steps) + self.step_embed.weight[None]  # (A, S, D)
+        h = x.new_zeros(a, self.base.hidden_dims)
+        for t in range(s):  # the k observed steps, then now
+            h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
+        return self._rollout(h)
+
+    def _rollout(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D)."""
+        base, a, k = self.base, x.shape[0], self.base.num_modes
+        h = (torch.tanh(base.init_hidden(x))[:, None] + base.mode_embed.weight[None]).reshape(a * k, -1)
+        x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
+        pos = x.new_zeros(a * k, 2)
+        steps = []
+        for t in range(base.fut_steps):
+            h = base.grus[min(t, len(base.grus) - 1)](x + base.pos_proj(pos), h)
+            pos = pos + base.decoders[t](h)
+            steps.append(pos)
+        return torch.stack(steps, 1).view(a, k, base.fut_steps, 2), base.mode_cls(h).view(a, k)
+
+    # ----------------------------------------------------------------- features
+    def step_features(self, bev: torch.Tensor, temporal: dict, queries: List[torch.Tensor],
+                      centers: List[torch.Tensor], past_xy: List[torch.Tensor],
+                      past_mask: List[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Per sample queries (A_b, Cq), centres (A_b, 2), past positions (A_b, k, 2) and masks
+        (A_b, k) -> y_steps (sum A_b, k + 1, Cq + C) and step_mask (sum A_b, k + 1)."""
+        hist, valid = temporal['hist_bev'], temporal['hist_valid']  # (B, k, C, H, W), (B, k)
+        rng, ys, masks = self.base._bev_range(), [], []
+        for i, (q, c, p, m) in enumerate(zip(queries, centers, past_xy, past_mask)):  # over the B samples
+            f_past = sample_bev(hist[i], p.detach().transpose(0, 1), rng).transpose(0, 1)  # (A, k, C)
+            f_now = sample_bev(bev[i:i + 1], c[None].detach(), rng)[0]  # (A, C)
+            f_bev = torch.cat([f_past, f_now[:, None]], 1)  # (A, k + 1, C)
+            ys.append(torch.cat([q[:, None].expand(-1, f_bev.shape[1], -1), f_bev], -1))
+            ok = m.bool() & valid[i][None].bool()
+            masks.append(torch.cat([ok, ok.new_ones(ok.shape[0], 1)], 1))
+        return torch.cat(ys), torch.cat(masks)
+
+    def _temporal(self, batch: dict) -> dict:
+        temporal = (batch or {}).get('temporal')
+        if temporal is None:
+            raise KeyError("TemporalGRUMotionHead needs batch['temporal'] (aligned history BEVs): use "
+                           "model.type='TemporalMultiTaskBEVDetector' with a TemporalBEVEncoder")
+        if temporal['hist_bev'].shape[1] != self.past_steps:
+            raise ValueError(f"TemporalGRUMotionHead: past_steps={self.past_steps} but the encoder keeps "
+                             f"{temporal['hist_bev'].shape[1]} history frames; set them equal")
+        return temporal
+
+    def _backtrack(self, boxes: torch.Tensor) -> torch.Tensor:
+        """(A, 9) boxes -> (A, k, 2) constant-velocity positions at the k past steps (oldest first)."""
+        ago = torch.arange(self.past_steps, 0, -1, device=boxes.device, dtype=boxes.dtype) * self.step_seconds
+        return boxes[:, None, :2] - ago[None, :, None] * boxes[:, None, 7:9]
+
+    # --------------------------------------------------------------------- loss
+    def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """GRUMotionHead's winner-takes-all losses on the matched agents."""
+        ctx = self.base._need(context, ('det.queries', 'det.boxes', 'det.assign'))
+        temporal = self._temporal(batch)
+        for key in ('gt_traj', 'gt_traj_mask', 'gt_past', 'gt_past_mask'):
+            if key not in batch:
+                raise KeyError(f"TemporalGRUMotionHead.loss: batch has no '{key}' (keys: {sorted(batch)})")
+        assign = ctx['det.assign']
+        boxes = [ctx['det.boxes'][i, p] for i, (p, _) in enumerate(assign)]
+        queries = [ctx['det.queries'][i, p] for i, (p, _) in enumerate(assign)]
+        centers = [b[:, :2] for b in boxes]
+        if self.train_past == 'gt':
+            past = [c.detach()[:, None] + batch['gt_past'][i][g][:, -self.past_steps:].to(c)
+                    for i, (c, (_, g)) in enumerate(zip(centers, assign))]
+            pmask = [batch['gt_past_mask'][i][g][:, -self.past_steps:] for i, (_, g) in enumerate(assign)]
+        else:
+            past = [self._backtrack(b.detach()) for b in boxes]
+            pmask = [torch.ones(p.shape[:2], dtype=torch.bool, device=p.device) for p in past]
+        gt = torch.cat([batch['gt_traj'][i][g] for i, (_, g) in enumerate(assign)])  # (A, T, 2)
+        mask = torch.cat([batch['gt_traj_mask'][i][g] for i, (_, g) in enumerate(assign)]).to(gt.dtype)
+        if gt.shape[1] != self.base.fut_steps:
+            raise ValueError(f'TemporalGRUMotionHead: gt_traj has {gt.shape[1]} future steps, the head '
+                             f'predicts {self.base.fut_steps}; set heads.motion.fut_steps to match')
+        y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
+        trajs, logits = self(y, step_mask)
+        return self.base._wta_losses(trajs, logits, gt, mask)
+
+    # ------------------------------------------------------------------ predict
+    @torch.no_grad()
+    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
+                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
+        """Per sample ``trajs`` (K, n_modes, T, 2) and ``traj_scores`` (K, n_modes) of the kept boxes."""
+        ctx = self.base._need(context, ('det.queries', 'det.boxes', 'det.keep'))
+        temporal = self._temporal(batch)
+        keep = ctx['det.keep']
+        boxes = [ctx['det.boxes'][i, q] for i, q in enumerate(keep)]
+        queries = [ctx['det.queries'][i, q] for i, q in enumerate(keep)]
+        past = [self._backtrack(b) for b in boxes]
+        pmask = [torch.ones(p.shape[:2], dtype=torch.bool, device=p.device) for p in past]
+        y, step_mask = self.step_features(bev, temporal, queries, [b[:, :2] for b in boxes], past, pmask)
+        trajs, logits = self(y, step_mask)
+        sizes = [q.numel() for q in keep]
+        return [dict(trajs=t.float(), traj_scores=s.float())
+                for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]

@@ -1,0 +1,27 @@
+# The demo-size model (quantify_r18_synthetic_tiny.py) with 2 s of history (docs/temporal.md): the current
+# BEV attends over the 4 previous key frames' BEVs warped into the current ego frame (BEVFormer-style
+# temporal self-attention), the detection head regresses velocity from the fused BEV and the motion
+# head runs its GRU over the observed steps before the future cascade.  Training reads clips
+# (ClipDataset: key frame + up to 4 previous key frames of its scene, same augmentation); val/test
+# stream the scenes in order and keep the previous BEVs in a cache (one backbone pass per frame).
+# Swap the fusion for the aligned-concat + conv baseline: --cfg-options model.bev_encoder.fusion.type=ConcatConvFusion
+_base_ = ['./quantify_r18_synthetic_tiny.py']
+
+custom_imports = dict(imports=['bevstack.models.temporal', 'bevstack.datasets.clips'])
+
+model = dict(
+    type='TemporalMultiTaskBEVDetector',
+    history_grad=False,  # history BEVs are recomputed without gradients (as BEVFormer's prev_bev)
+    bev_encoder=dict(
+        _delete_=True, type='TemporalBEVEncoder', num_history=4, history_seconds=2.0,
+        spatial=dict(
+            type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
+            pc_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 3.0), num_layers=1, num_points_in_pillar=2,
+            self_attn=dict(type='QuantifyAttention', num_heads=4),
+            cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
+            ffn_dims=128, num_cams=6, num_levels=2, dropout=0.0),
+        fusion=dict(type='TemporalSelfAttention')),  # defaults: 4 heads x 4 points per frame
+    heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5)),
+)
+
+data = dict(train=dict(type='ClipDataset', num_history=4, history_seconds=2.0))

@@ -1,0 +1,160 @@
+"""Temporal detector: streaming = recompute from scratch, new scene clears the cache, training on
+clips, the GRU over observed steps (mask), single-frame checkpoint loading, configs."""
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+import bevstack.models  # noqa: F401
+import bevstack.models.temporal  # noqa: F401
+import test_heads_detector as hd  # the heads area's config/shrink/batch helpers
+from bevstack import geometry
+from bevstack.models.heads.temporal_gru_motion_head import TemporalGRUMotionHead
+from bevstack.models.temporal.checkpoint import load_single_frame_weights
+from bevstack.models.temporal.streaming import SceneShardSampler, is_streaming_model, reset_streaming
+from bevstack.registry import DETECTORS
+
+TINY = 'configs/quantify/quantify_r18_synthetic_tiny.py'
+TINY_T = 'configs/quantify/quantify_r18_synthetic_tiny_temporal.py'
+K = 2  # history frames in these tests
+
+
+def _shrink_temporal(cfg, fusion='TemporalSelfAttention'):
+    cfg = copy.deepcopy(cfg)
+    enc = cfg['bev_encoder']
+    spatial = hd.shrink(dict(cfg, bev_encoder=enc['spatial']))
+    cfg.update({k: v for k, v in spatial.items() if k != 'bev_encoder'})
+    enc.update(spatial=spatial['bev_encoder'], num_history=K,
+               fusion=dict(enc['fusion'], type=fusion) if fusion == 'TemporalSelfAttention' else dict(type=fusion))
+    cfg['heads']['motion']['past_steps'] = K
+    return cfg
+
+
+def build(fusion='TemporalSelfAttention', seed=0):
+    torch.manual_seed(seed)
+    model = DETECTORS.build(_shrink_temporal(hd.model_section(TINY_T)['model'], fusion))
+    for p in model.bev_encoder.fusion.parameters():  # let the history matter (fresh fusion = identity)
+        torch.nn.init.normal_(p, std=0.2)
+    return model.eval()
+
+
+def _frame(t, scene='scA', seed=0):
+    """One frame of a scene driving forward and turning: (B=1) batch with metas."""
+    batch = hd.tiny_batch(b=1)
+    g = torch.Generator().manual_seed(1000 * seed + t)
+    batch['img'] = torch.randn(batch['img'].shape, generator=g)
+    pose = geometry.make_transform([3.0 * t, 0.5 * t, 0.0], geometry.yaw_to_quat(0.1 * t))
+    batch['metas'] = [dict(sample_token=f'{scene}-{t}', scene_token=scene, timestamp=10 ** 9 + 500_000 * t,
+                           frame_idx=t, ego2global=pose.tolist(), bev_aug=np.eye(4).tolist(), img_shape=(32, 64))]
+    return batch
+
+
+def _clip(frames, t):
+    """Frame t with its history (the previous K frames) as a ClipDataset batch would carry it."""
+    batch = dict(frames[t])
+    hist = [frames[j] if j >= 0 else None for j in range(t - K, t)]
+    ref = frames[t]
+    batch['hist_img'] = torch.stack([h['img'][0] if h else torch.zeros_like(ref['img'][0]) for h in hist])[None]
+    batch['hist_ego2img'] = torch.stack([h['ego2img'][0] if h else ref['ego2img'][0] for h in hist])[None]
+    batch['hist_ego2global'] = torch.stack([torch.tensor(h['metas'][0]['ego2global'] if h else np.eye(4))
+                                            for h in hist]).double()[None]
+    batch['hist_bev_aug'] = torch.eye(4, dtype=torch.float64).repeat(1, K, 1, 1)
+    batch['hist_valid'] = torch.tensor([[h is not None for h in hist]])
+    return batch
+
+
+def test_streaming_equals_recompute_and_a_new_scene_clears_the_cache():
+    model = build()
+    assert is_streaming_model(model)
+    frames = [_frame(t) for t in range(4)]
+    with torch.no_grad():
+        streamed = [model.extract_bev(dict(f)) for f in frames]
+        recomputed = [model.extract_bev(_clip(frames, t)) for t in range(4)]
+        for s, r in zip(streamed, recomputed):
+            assert torch.allclose(s, r, atol=1e-5)
+        alone = model.extract_bev(_clip([frames[3]], 0))  # frame 3 without history
+        assert not torch.allclose(streamed[3], alone, atol=1e-3)  # the history is really used
+        other = _frame(0, scene='scB', seed=1)
+        assert torch.allclose(model.extract_bev(dict(other)), model.extract_bev(_clip([other], 0)), atol=1e-5)
+        reset_streaming(model)  # frames of one scene may also share a batch (taken in order)
+        model.extract_bev(dict(frames[0]))
+        pair = dict(frames[1], img=torch.cat([frames[1]['img'], frames[2]['img']]),
+                    ego2img=torch.cat([frames[1]['ego2img'], frames[2]['ego2img']]),
+                    metas=frames[1]['metas'] + frames[2]['metas'])
+        assert torch.allclose(model.extract_bev(pair), torch.cat(recomputed[1:3]), atol=1e-5)
+        preds = [model.predict(_clip(frames, t)) for t in (3,)] + [None]
+        reset_streaming(model)
+        for f in frames:
+            preds[1] = model.predict(dict(f))
+    for key in ('boxes', 'scores', 'map_probs', 'trajs'):
+        assert torch.allclose(preds[0][0][key], preds[1][0][key], atol=1e-4), key
+
+
+def test_streaming_refuses_skipped_frames():
+    model = build()
+    frames = [_frame(t) for t in range(3)]
+    with torch.no_grad():
+        model.extract_bev(dict(frames[0]))
+        with pytest.raises(RuntimeError, match='SceneShardSampler'):
+            model.extract_bev(dict(frames[2]))
+
+
+@pytest.mark.parametrize('fusion', ['TemporalSelfAttention', 'ConcatConvFusion'])
+def test_trains_on_clips_and_the_history_gets_gradients_through_the_fusion(fusion):
+    model = build(fusion).train()
+    frames = [_frame(t) for t in range(3)]
+    batch = _clip(frames, 2)
+    batch.update(hd.make_targets([3]))
+    batch['gt_past'] = [torch.randn(3, 4, 2)]  # 4 past steps, the head reads the last K
+    batch['gt_past_mask'] = [torch.tensor([[True] * 4, [False, False, True, True], [False] * 4])]
+    losses = model(batch, mode='loss')
+    assert 'temporal' not in batch and any(k.startswith('motion.') for k in losses)
+    sum(v for k, v in losses.items() if 'loss' in k).backward()
+    assert model.bev_encoder.fusion.parameters().__next__().grad is not None
+    assert model.heads['motion'].obs_gru.weight_ih.grad.abs().sum() > 0
+    with pytest.raises(KeyError, match='ClipDataset'):
+        model(dict(frames[0]), mode='loss')
+
+
+def test_gru_consumes_exactly_the_valid_observed_steps():
+    torch.manual_seed(0)
+    head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8,
+                                 hidden_dims=16, num_modes=3, fut_steps=5, past_steps=4)
+    y = torch.randn(3, 5, 16)
+    mask = torch.tensor([[True] * 5, [False, False, True, True, True], [False] * 4 + [True]])
+    trajs, logits = head(y, mask)
+    assert trajs.shape == (3, 3, 5, 2) and logits.shape == (3, 3)
+    y2 = y.clone()
+    y2[~mask] = torch.randn(int((~mask).sum()), 16) * 5  # change only masked steps
+    t2, l2 = head(y2, mask)
+    assert torch.allclose(t2, trajs) and torch.allclose(l2, logits)
+    y3 = y.clone()
+    y3[1, 2] += 1.0  # a valid observed step of agent 1
+    t3, _ = head(y3, mask)
+    assert torch.allclose(t3[[0, 2]], trajs[[0, 2]]) and not torch.allclose(t3[1], trajs[1])
+
+
+def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
+    torch.manual_seed(0)
+    single = DETECTORS.build(hd.shrink(hd.model_section(TINY)['model']))
+    model = build()
+    report = load_single_frame_weights(model, dict(state_dict=single.state_dict()), source='single.pth')
+    new = report['newly_initialised']
+    assert report['unexpected'] == [] and report['mismatched'] == []
+    assert new and all(k.startswith(('bev_encoder.fusion.', 'heads.motion.obs_gru.', 'heads.motion.step_embed.'))
+                       for k in new)
+    assert any(k.startswith('bev_encoder.fusion.') for k in new) and 'heads.motion.obs_gru.weight_ih' in new
+    sd, ref = model.state_dict(), single.state_dict()
+    assert torch.equal(sd['bev_encoder.spatial.bev_queries.weight'], ref['bev_encoder.bev_queries.weight'])
+    assert torch.equal(sd['heads.motion.base.decoders.0.weight'], ref['heads.motion.decoders.0.weight'])
+    assert 'newly initialised' in caplog.text
+
+
+def test_scene_shard_sampler_gives_whole_scenes_in_time_order():
+    class _DS:
+        infos = [dict(scene_token=s, timestamp=t) for s, t in
+                 [('a', 2), ('a', 1), ('b', 5), ('c', 1), ('b', 6), ('c', 2)]]
+    ranks = [[i for _, i in SceneShardSampler(_DS(), 2, r)] for r in range(2)]
+    assert ranks == [[1, 0, 3, 5], [2, 4]]
+    assert sorted(ranks[0] + ranks[1]) == list(range(6))
