@@ -87,7 +87,7 @@ def test_fresh_fusion_is_identity_then_uses_only_valid_frames(cls):
 
 def test_temporal_self_attention_reads_its_own_cell_of_each_valid_frame():
     cur, hist, valid = _inputs()
-    tsa = TemporalSelfAttention(embed_dims=8, num_history=3, num_heads=2, num_points=2)
+    tsa = TemporalSelfAttention(embed_dims=8, num_history=3, num_heads=2, num_points=2, value_dims=8)
     with torch.no_grad():
         tsa.sampling_offsets.bias.zero_()  # every point on the query's own cell centre
         for lin in (tsa.value_proj, tsa.output_proj):
@@ -104,3 +104,13 @@ def test_fusion_checks_num_history():
     cur, hist, valid = _inputs()
     with pytest.raises(ValueError, match='num_history=4'):
         ConcatConvFusion(embed_dims=8, num_history=4)(cur, hist, valid)
+
+
+def test_sample_frames_equals_the_deformable_sampler():
+    from bevstack.models.attention.deformable import ms_deform_sample
+    from bevstack.models.temporal.fusion import sample_frames
+    g = torch.Generator().manual_seed(0)
+    values = torch.randn(3, 2, 2, 4, 6, 5, generator=g)  # (L, B, M, D, H, W)
+    loc = torch.rand(2, 7, 2, 3, 2, 2, generator=g) * 1.2 - 0.1
+    w = torch.rand(2, 7, 2, 3, 2, generator=g)
+    assert torch.allclose(sample_frames(values, loc, w), ms_deform_sample(list(values), loc, w), atol=1e-5)

@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import ENCODERS
-from ..attention.deformable import ms_deform_sample
+import torch.nn.functional as F
 
 __all__ = ['TemporalSelfAttention', 'ConcatConvFusion']
 
@@ -28,6 +28,23 @@ def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch
                          f'{tuple(valid.shape)}; set the fusion num_history to the encoder\'s')
 
 
+def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Deformable sampling over L same-size frames in one ``grid_sample`` call.
+
+    values (L, B, M, D, H, W); locations (B, Q, M, L, P, 2) normalised (x=col, y=row) in [0, 1];
+    weights (B, Q, M, L, P) -> (B, Q, M * D).  Equal to ``attention.deformable.ms_deform_sample``
+    with the frames as levels, but with contiguous inputs (a strided grid is ~5x slower on CPU).
+    """
+    lv, b, m, d, h, w = values.shape
+    q, p = locations.shape[1], locations.shape[4]
+    grid = (2.0 * locations - 1.0).permute(3, 0, 2, 1, 4, 5).reshape(lv * b * m, q, p, 2).contiguous()
+    sampled = F.grid_sample(values.reshape(lv * b * m, d, h, w), grid, mode='bilinear', padding_mode='zeros',
+                            align_corners=False).view(lv, b, m, d, q, p)  # (L, B, M, D, Q, P)
+    wts = weights.permute(3, 0, 2, 1, 4).to(sampled.dtype)  # (L, B, M, Q, P)
+    out = torch.einsum('lbmdqp,lbmqp->bqmd', sampled, wts)
+    return out.reshape(b, q, m * d)
+
+
 @ENCODERS.register_module()
 class TemporalSelfAttention(nn.Module):
     """BEVFormer-style temporal self-attention: each current BEV query samples a few learned
@@ -39,19 +56,20 @@ class TemporalSelfAttention(nn.Module):
     """
 
     def __init__(self, embed_dims: int = 256, num_history: int = 4, num_heads: int = 4,
-                 num_points: int = 4, dropout: float = 0.0):
+                 num_points: int = 2, value_dims: int = 0, dropout: float = 0.0):
         super().__init__()
-        if embed_dims % num_heads:
-            raise ValueError(f'TemporalSelfAttention: embed_dims={embed_dims} is not divisible by '
+        value_dims = value_dims or embed_dims // 2  # sampled channels: the cost of grid_sample
+        if value_dims % num_heads:
+            raise ValueError(f'TemporalSelfAttention: value_dims={value_dims} is not divisible by '
                              f'num_heads={num_heads}')
-        self.embed_dims, self.num_history = embed_dims, num_history
+        self.embed_dims, self.num_history, self.value_dims = embed_dims, num_history, value_dims
         self.num_heads, self.num_points = num_heads, num_points
         self.num_levels = num_history + 1  # the history frames, then the current BEV
         n_samples = num_heads * self.num_levels * num_points
         self.sampling_offsets = nn.Linear(2 * embed_dims, n_samples * 2)
         self.attention_weights = nn.Linear(2 * embed_dims, n_samples)
-        self.value_proj = nn.Linear(embed_dims, embed_dims)
-        self.output_proj = nn.Linear(embed_dims, embed_dims)
+        self.value_proj = nn.Linear(embed_dims, value_dims)
+        self.output_proj = nn.Linear(value_dims, embed_dims)
         self.drop = nn.Dropout(dropout)
         self._reset_parameters()
 
@@ -74,24 +92,30 @@ class TemporalSelfAttention(nn.Module):
         _check_inputs(type(self).__name__, cur, hist, valid, self.num_history)
         b, c, h, w = cur.shape
         m, lv, p = self.num_heads, self.num_levels, self.num_points
-        frames = torch.cat([hist, cur[:, None]], 1)  # (B, L, C, H, W)
+        n = h * w
         query = cur.flatten(2).transpose(1, 2)  # (B, N, C)
-        newest = hist[:, -1].flatten(2).transpose(1, 2)  # (B, N, C)
-        q_in = torch.cat([query, newest], -1)  # (B, N, 2C)
-        n = query.shape[1]
+        q_in = torch.cat([query, hist[:, -1].flatten(2).transpose(1, 2)], -1)  # (B, N, 2C): query + newest
         offsets = self.sampling_offsets(q_in).view(b, n, m, lv, p, 2)  # (x=col, y=row) in cells
         logits = self.attention_weights(q_in).view(b, n, m, lv, p)
         level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
-        logits = logits.masked_fill(~level_ok[:, None, None, :, None], float('-inf'))
+        mask_bias = torch.zeros(level_ok.shape, dtype=logits.dtype, device=logits.device)
+        logits = logits + mask_bias.masked_fill(~level_ok, float('-inf'))[:, None, None, :, None]
         weights = logits.flatten(3).softmax(-1).view(b, n, m, lv, p)
         ref = self._reference(h, w, cur)  # (N, 2) normalised (x=col, y=row)
         scale = cur.new_tensor([1.0 / w, 1.0 / h])
         locations = ref[None, :, None, None, None] + offsets * scale  # (B, N, M, L, P, 2)
-        values = self.value_proj(frames.flatten(3).transpose(2, 3))  # (B, L, N, C)
-        values = values.view(b, lv, h, w, m, c // m).permute(1, 0, 4, 5, 2, 3)  # (L, B, M, D, H, W)
-        sampled = ms_deform_sample(list(values), locations, weights)  # (B, N, C)
+        values = self._project_values(hist, cur)  # (L, B, M, D, H, W)
+        sampled = sample_frames(values, locations, weights)  # (B, N, Cv)
         out = self.drop(self.output_proj(sampled))
         return cur + out.transpose(1, 2).reshape(b, c, h, w)
+
+    def _project_values(self, hist: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
+        """value_proj as a 1x1 conv on the channel-first frames -> (L, B, M, D, H, W), no transposes."""
+        b, k, c, h, w = hist.shape
+        weight = self.value_proj.weight[:, :, None, None]
+        frames = torch.cat([hist, cur[:, None]], 1).transpose(0, 1).reshape((k + 1) * b, c, h, w)
+        values = F.conv2d(frames, weight, self.value_proj.bias)  # (L*B, Cv, H, W)
+        return values.view(k + 1, b, self.num_heads, -1, h, w)
 
     @staticmethod
     def _reference(h: int, w: int, like: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,111 @@
+"""Side-by-side streaming latency of a temporal config and its single-frame twin (one process).
+
+    PYTHONPATH=. python -m bevstack.models.temporal.bench [--single CFG] [--temporal CFG]
+        [--frames 6] [--rounds 3] [--threads N] [--device cpu|cuda] [--img-size H W]
+
+Both models (random init, eval) predict the same synthetic scene frame by frame (B=1: ego
+driving at 5 m/s, 2 Hz key frames, a 6-camera ring rig); the temporal model streams its history
+from the cache.  Rounds alternate the two models; each round drops its first frame (warm-up, and
+the temporal model's cache is empty there).  Prints one JSON line: per-model median per-frame
+latency, the ratio temporal / single, parameters and (CUDA) peak memory.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+from bevstack import geometry
+from bevstack.config import Config
+from bevstack.models.temporal.streaming import reset_streaming
+from bevstack.registry import MODELS
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+sys.path.insert(0, os.path.join(REPO, 'tools'))
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--single', default='configs/quantify/quantify_r18_synthetic_tiny.py')
+    p.add_argument('--temporal', default='configs/quantify/quantify_r18_synthetic_tiny_temporal.py')
+    p.add_argument('--frames', type=int, default=6, help='frames per round (the first is warm-up)')
+    p.add_argument('--rounds', type=int, default=3)
+    p.add_argument('--threads', type=int, default=None)
+    p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
+    p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), default=None,
+                   help="network input (default: the config's input_size)")
+    return p.parse_args(argv)
+
+
+def scene_frames(n: int, hw, device) -> list:
+    """n B=1 batches of one scene: noise images, ring rig, poses 2.5 m apart, 0.5 s apart."""
+    from benchmark import ring_rig  # tools/benchmark.py's 6-camera rig
+    g = torch.Generator().manual_seed(0)
+    rig = ring_rig(*hw)[None].to(device)
+    frames = []
+    for t in range(n):
+        pose = geometry.make_transform([2.5 * t, 0.0, 0.0], geometry.yaw_to_quat(0.02 * t))
+        frames.append(dict(img=torch.randn(1, 6, 3, *hw, generator=g).to(device), ego2img=rig,
+                           metas=[dict(sample_token=f'bench-{t}', scene_token='bench', frame_idx=t,
+                                       timestamp=1_000_000_000 + 500_000 * t, ego2global=pose.tolist(),
+                                       bev_aug=np.eye(4).tolist(), img_shape=tuple(hw))]))
+    return frames
+
+
+def time_round(model, frames, device) -> list:
+    reset_streaming(model)
+    times = []
+    with torch.inference_mode():
+        for batch in frames:
+            if device == 'cuda':
+                torch.cuda.synchronize()
+            start = time.perf_counter()
+            model(dict(batch), mode='predict')
+            if device == 'cuda':
+                torch.cuda.synchronize()
+            times.append((time.perf_counter() - start) * 1000)
+    return times[1:]
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfgs = {name: Config.fromfile(os.path.join(REPO, path)).to_dict()
+            for name, path in (('single', args.single), ('temporal', args.temporal))}
+    hw = tuple(args.img_size or cfgs['single'].get('input_size'))
+    models = {}
+    for name, cfg in cfgs.items():
+        torch.manual_seed(0)
+        models[name] = MODELS.build(cfg['model']).to(args.device).eval()
+    frames = scene_frames(args.frames, hw, args.device)
+    times = {name: [] for name in models}
+    peak = {}
+    for _ in range(args.rounds):
+        for name, model in models.items():
+            if args.device == 'cuda':
+                torch.cuda.reset_peak_memory_stats()
+            times[name] += time_round(model, frames, args.device)
+            if args.device == 'cuda':
+                peak[name] = round(torch.cuda.max_memory_allocated() / 2 ** 20, 1)
+    med = {name: statistics.median(t) for name, t in times.items()}
+    result = dict(single=args.single, temporal=args.temporal, input_hw=hw, device=args.device,
+                  threads=torch.get_num_threads(), frames_timed=len(times['single']),
+                  latency_ms_median={k: round(v, 2) for k, v in med.items()},
+                  latency_ms_all={k: [round(x, 1) for x in v] for k, v in times.items()},
+                  ratio_temporal_over_single=round(med['temporal'] / med['single'], 4),
+                  params_m={k: round(sum(p.numel() for p in m.parameters()) / 1e6, 3) for k, m in models.items()},
+                  peak_mem_mb=peak or 'CPU: see process max RSS (not separable per model in one process)',
+                  max_rss_mb=round(__import__('resource').getrusage(0).ru_maxrss / 1024, 1))
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == '__main__':
+    main()
