@@ -70,7 +70,6 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                            'hist_ego2global, ...): wrap the dataset in dict(type="ClipDataset", dataset=...)')
         aligned = self.bev_encoder.align(hist, poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
                                          _metas_matrix(metas, 'bev_aug', cur.device))
-        aligned = aligned * valid[:, :, None, None, None].to(aligned.dtype)
         batch['temporal'] = dict(hist_bev=aligned, hist_valid=valid)
         return self.bev_encoder.fuse(cur, aligned, valid)
 

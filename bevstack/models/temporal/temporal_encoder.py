@@ -74,12 +74,13 @@ class TemporalBEVEncoder(nn.Module):
         b, k = hist_bev.shape[:2]
         prev2cur = relative_pose(hist_ego2global, cur_ego2global[:, None].expand(-1, k, -1, -1),
                                  hist_bev_aug, cur_bev_aug[:, None].expand(-1, k, -1, -1))  # (B, k, 4, 4)
-        aligned, inside = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range)
-        return (aligned * inside).view_as(hist_bev)
+        aligned, _ = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range)
+        return aligned.view_as(hist_bev)  # zeros where a cell was outside the previous raster
 
     def fuse(self, cur_bev: torch.Tensor, aligned: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """(B, C, H, W) + aligned (B, k, C, H, W) + valid (B, k) -> fused (B, C, H, W)."""
-        return self.fusion(cur_bev, aligned * valid[:, :, None, None, None].to(aligned.dtype), valid)
+        """(B, C, H, W) + aligned (B, k, C, H, W) + valid (B, k) -> fused (B, C, H, W); every fusion
+        ignores the frames with ``valid`` False."""
+        return self.fusion(cur_bev, aligned, valid)
 
     # --------------------------------------------------------------- streaming
     def reset_cache(self) -> None:
