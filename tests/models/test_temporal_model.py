@@ -149,6 +149,12 @@ def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
     assert torch.equal(sd['bev_encoder.spatial.bev_queries.weight'], ref['bev_encoder.bev_queries.weight'])
     assert torch.equal(sd['heads.motion.base.decoders.0.weight'], ref['heads.motion.decoders.0.weight'])
     assert 'newly initialised' in caplog.text
+    torch.manual_seed(0)
+    fresh = DETECTORS.build(_shrink_temporal(hd.model_section(TINY_T)['model'])).eval()  # identity fusion
+    load_single_frame_weights(fresh, single.state_dict())
+    frames = [_frame(t) for t in range(3)]
+    with torch.no_grad():
+        assert torch.allclose(fresh.extract_bev(_clip(frames, 2)), single.eval().extract_bev(frames[2]), atol=1e-5)
 
 
 def test_scene_shard_sampler_gives_whole_scenes_in_time_order():

@@ -2,6 +2,7 @@
 
     PYTHONPATH=. python -m bevstack.models.temporal.bench [--single CFG] [--temporal CFG]
         [--frames 6] [--rounds 3] [--threads N] [--device cpu|cuda] [--img-size H W]
+        [--temporal-options model.bev_encoder.fusion.type=ConcatConvFusion]
 
 Both models (random init, eval) predict the same synthetic scene frame by frame (B=1: ego
 driving at 5 m/s, 2 Hz key frames, a 6-camera ring rig); the temporal model streams its history
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from bevstack import geometry
-from bevstack.config import Config
+from bevstack.config import Config, parse_cfg_options
 from bevstack.models.temporal.streaming import reset_streaming
 from bevstack.registry import MODELS
 
@@ -38,6 +39,8 @@ def parse_args(argv=None):
     p.add_argument('--rounds', type=int, default=3)
     p.add_argument('--threads', type=int, default=None)
     p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
+    p.add_argument('--temporal-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='overrides of the temporal config, e.g. model.bev_encoder.fusion.type=ConcatConvFusion')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), default=None,
                    help="network input (default: the config's input_size)")
     return p.parse_args(argv)
@@ -77,8 +80,11 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    cfgs = {name: Config.fromfile(os.path.join(REPO, path)).to_dict()
-            for name, path in (('single', args.single), ('temporal', args.temporal))}
+    cfgs = {}
+    for name, path, options in (('single', args.single, []), ('temporal', args.temporal, args.temporal_options)):
+        cfg = Config.fromfile(os.path.join(REPO, path))
+        cfg.merge_from_dict(parse_cfg_options(options))
+        cfgs[name] = cfg.to_dict()
     hw = tuple(args.img_size or cfgs['single'].get('input_size'))
     models = {}
     for name, cfg in cfgs.items():
@@ -95,7 +101,7 @@ def main(argv=None) -> dict:
             if args.device == 'cuda':
                 peak[name] = round(torch.cuda.max_memory_allocated() / 2 ** 20, 1)
     med = {name: statistics.median(t) for name, t in times.items()}
-    result = dict(single=args.single, temporal=args.temporal, input_hw=hw, device=args.device,
+    result = dict(single=args.single, temporal=args.temporal, temporal_options=args.temporal_options, input_hw=hw, device=args.device,
                   threads=torch.get_num_threads(), frames_timed=len(times['single']),
                   latency_ms_median={k: round(v, 2) for k, v in med.items()},
                   latency_ms_all={k: [round(x, 1) for x in v] for k, v in times.items()},
