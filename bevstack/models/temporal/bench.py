@@ -6,8 +6,8 @@
 
 Both models (random init, eval) predict the same synthetic scene frame by frame (B=1: ego
 driving at 5 m/s, 2 Hz key frames, a 6-camera ring rig); the temporal model streams its history
-from the cache.  Rounds alternate the two models; each round drops its first frame (warm-up, and
-the temporal model's cache is empty there).  Prints one JSON line: per-model median per-frame
+from the cache.  The two models alternate frame by frame on the same input; each round drops its
+first frame (warm-up, and the temporal model's cache is empty there).  Prints one JSON line: per-model median per-frame
 latency, the ratio temporal / single, parameters and (CUDA) peak memory.
 """
 from __future__ import annotations
@@ -61,19 +61,35 @@ def scene_frames(n: int, hw, device) -> list:
     return frames
 
 
-def time_round(model, frames, device) -> list:
-    reset_streaming(model)
-    times = []
+def _timed(model, batch, device) -> float:
+    if device == 'cuda':
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    model(dict(batch), mode='predict')
+    if device == 'cuda':
+        torch.cuda.synchronize()
+    return (time.perf_counter() - start) * 1000
+
+
+def time_rounds(models: dict, frames: list, device: str, rounds: int):
+    """Frame by frame, the models alternate on the same frame (machine-load drift hits both alike);
+    the first frame of each round is dropped.  Returns per-model times and (CUDA) peak memory."""
+    times = {name: [] for name in models}
+    peak = {}
     with torch.inference_mode():
-        for batch in frames:
-            if device == 'cuda':
-                torch.cuda.synchronize()
-            start = time.perf_counter()
-            model(dict(batch), mode='predict')
-            if device == 'cuda':
-                torch.cuda.synchronize()
-            times.append((time.perf_counter() - start) * 1000)
-    return times[1:]
+        for _ in range(rounds):
+            for model in models.values():
+                reset_streaming(model)
+            for i, batch in enumerate(frames):
+                for name, model in models.items():
+                    if device == 'cuda':
+                        torch.cuda.reset_peak_memory_stats()
+                    ms = _timed(model, batch, device)
+                    if device == 'cuda':
+                        peak[name] = max(peak.get(name, 0.0), round(torch.cuda.max_memory_allocated() / 2 ** 20, 1))
+                    if i:
+                        times[name].append(ms)
+    return times, peak
 
 
 def main(argv=None) -> dict:
@@ -91,21 +107,15 @@ def main(argv=None) -> dict:
         torch.manual_seed(0)
         models[name] = MODELS.build(cfg['model']).to(args.device).eval()
     frames = scene_frames(args.frames, hw, args.device)
-    times = {name: [] for name in models}
-    peak = {}
-    for _ in range(args.rounds):
-        for name, model in models.items():
-            if args.device == 'cuda':
-                torch.cuda.reset_peak_memory_stats()
-            times[name] += time_round(model, frames, args.device)
-            if args.device == 'cuda':
-                peak[name] = round(torch.cuda.max_memory_allocated() / 2 ** 20, 1)
+    times, peak = time_rounds(models, frames, args.device, args.rounds)
     med = {name: statistics.median(t) for name, t in times.items()}
+    pair = statistics.median(t / s for t, s in zip(times['temporal'], times['single']))
     result = dict(single=args.single, temporal=args.temporal, temporal_options=args.temporal_options, input_hw=hw, device=args.device,
                   threads=torch.get_num_threads(), frames_timed=len(times['single']),
                   latency_ms_median={k: round(v, 2) for k, v in med.items()},
                   latency_ms_all={k: [round(x, 1) for x in v] for k, v in times.items()},
                   ratio_temporal_over_single=round(med['temporal'] / med['single'], 4),
+                  ratio_median_of_frame_pairs=round(pair, 4),
                   params_m={k: round(sum(p.numel() for p in m.parameters()) / 1e6, 3) for k, m in models.items()},
                   peak_mem_mb=peak or 'CPU: see process max RSS (not separable per model in one process)',
                   max_rss_mb=round(__import__('resource').getrusage(0).ru_maxrss / 1024, 1))
