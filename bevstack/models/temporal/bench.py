@@ -41,6 +41,8 @@ def parse_args(argv=None):
     p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
     p.add_argument('--temporal-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='overrides of the temporal config, e.g. model.bev_encoder.fusion.type=ConcatConvFusion')
+    p.add_argument('--parts', action='store_true',
+                   help='time the fusion modules and the warp alone (100 x 100 x 64 BEV, 4 frames) instead')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), default=None,
                    help="network input (default: the config's input_size)")
     return p.parse_args(argv)
@@ -92,10 +94,39 @@ def time_rounds(models: dict, frames: list, device: str, rounds: int):
     return times, peak
 
 
+def time_parts(repeats: int = 7) -> dict:
+    """Median ms of each fusion and of warping 4 frames, on a (1, 64, 100, 100) BEV."""
+    from bevstack.models.temporal.bev_warp import warp_bev
+    from bevstack.models.temporal.fusion import ConcatConvFusion, TemporalSelfAttention
+    g = torch.Generator().manual_seed(0)
+    cur, hist = torch.randn(1, 64, 100, 100, generator=g), torch.randn(1, 4, 64, 100, 100, generator=g)
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    rel = torch.eye(4, dtype=torch.float64).repeat(4, 1, 1)
+    rel[:, 0, 3] = 2.0
+    calls = dict(TemporalSelfAttention=lambda f=TemporalSelfAttention(64, 4).eval(): f(cur, hist, valid),
+                 ConcatConvFusion=lambda f=ConcatConvFusion(64, 4).eval(): f(cur, hist, valid),
+                 warp_bev_4_frames=lambda: warp_bev(hist[0], rel, (-40.0, -40.0, 40.0, 40.0)))
+    out = {}
+    with torch.inference_mode():
+        for name, call in calls.items():
+            call()
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                call()
+                times.append((time.perf_counter() - start) * 1000)
+            out[name] = round(statistics.median(times), 1)
+    return out
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.parts:
+        result = dict(parts_ms_median=time_parts(), threads=torch.get_num_threads())
+        print(json.dumps(result))
+        return result
     cfgs = {}
     for name, path, options in (('single', args.single, []), ('temporal', args.temporal, args.temporal_options)):
         cfg = Config.fromfile(os.path.join(REPO, path))
