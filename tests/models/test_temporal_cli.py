@@ -55,7 +55,8 @@ def test_temporal_tiny_config_trains_two_iterations_and_tests_streaming(world_wi
         opts += [f'data.{split}.data_root={world_with_images}', f'data.{split}.pipeline.1.final_size={small}']
     opts += ['data.train.split=clip_train', 'model.bev_encoder.spatial.bev_h=40', 'model.bev_encoder.spatial.bev_w=40',
              'model.heads.det.num_query=30', 'model.heads.det.max_num=30',
-             'model.heads.map.map_size=(200,100)', 'model.heads.map.num_upsample=2']  # the tiny config's map head and dataset raster disagree (lead told)
+             # the tiny config's map head (400 x 200) and its dataset raster (200 x 100) disagree (lead told)
+             'model.heads.map.map_size=(200,100)', 'model.heads.map.num_upsample=2']
     wd = tmp_path / 'wd'
     _run('train.py', CONFIG, '--work-dir', wd, '--cfg-options', *opts)
     with open(wd / 'metrics.jsonl') as f:

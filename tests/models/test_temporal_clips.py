@@ -8,7 +8,6 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'datasets'))
 import data_tiny_world as tw  # noqa: E402  (the dataset area's hand-written 2-scene root)

@@ -141,7 +141,8 @@ def main(argv=None) -> dict:
     times, peak = time_rounds(models, frames, args.device, args.rounds)
     med = {name: statistics.median(t) for name, t in times.items()}
     pair = statistics.median(t / s for t, s in zip(times['temporal'], times['single']))
-    result = dict(single=args.single, temporal=args.temporal, temporal_options=args.temporal_options, input_hw=hw, device=args.device,
+    result = dict(single=args.single, temporal=args.temporal, temporal_options=args.temporal_options,
+                  input_hw=hw, device=args.device,
                   threads=torch.get_num_threads(), frames_timed=len(times['single']),
                   latency_ms_median={k: round(v, 2) for k, v in med.items()},
                   latency_ms_all={k: [round(x, 1) for x in v] for k, v in times.items()},
