@@ -16,7 +16,7 @@ model = dict(
         _delete_=True, type='TemporalBEVEncoder', num_history=4, history_seconds=2.0,
         spatial=dict(
             type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
-            pc_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 3.0), num_layers=1, num_points_in_pillar=2,
+            pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
             self_attn=dict(type='QuantifyAttention', num_heads=4),
             cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
             ffn_dims=128, num_cams=6, num_levels=2, dropout=0.0),

@@ -1,8 +1,8 @@
 """The temporal tiny config trains 2 iterations on clips and tests (streaming) through the CLI.
 
-The fixture world holds tables and maps only (no rendered images yet), so a copy of it gets
-noise JPEGs at every camera file of its key frames; one mini_train scene (4 key frames, batch 2)
-makes exactly 2 iterations, and mini_val (one scene) streams in batches of 2 frames.
+A copy of the fixture world (noise JPEGs fill in any camera file it lacks, e.g. when it is built
+without rendering) with a custom split: one mini_train scene (4 key frames, batch 2) makes exactly
+2 iterations, and mini_val (one scene) streams in batches of 2 frames.
 """
 import json
 import os
@@ -25,8 +25,8 @@ def world_with_images(synthetic_root, tmp_path_factory):
     rng = np.random.default_rng(0)
     with open(os.path.join(root, 'v1.0-mini', 'sample_data.json')) as f:
         for rec in json.load(f):
-            if rec['fileformat'] in ('jpg', 'png') and rec['is_key_frame']:
-                path = os.path.join(root, rec['filename'])
+            path = os.path.join(root, rec['filename'])
+            if rec['fileformat'] in ('jpg', 'png') and rec['is_key_frame'] and not os.path.isfile(path):
                 os.makedirs(os.path.dirname(path), exist_ok=True)
                 cv2.imwrite(path, rng.integers(0, 255, (rec['height'], rec['width'], 3), dtype=np.uint8))
     from nuscenes.utils.splits import create_splits_scenes
@@ -54,9 +54,7 @@ def test_temporal_tiny_config_trains_two_iterations_and_tests_streaming(world_wi
     for split in ('train', 'val', 'test'):
         opts += [f'data.{split}.data_root={world_with_images}', f'data.{split}.pipeline.1.final_size={small}']
     opts += ['data.train.split=clip_train', 'model.bev_encoder.spatial.bev_h=40', 'model.bev_encoder.spatial.bev_w=40',
-             'model.heads.det.num_query=30', 'model.heads.det.max_num=30',
-             # the tiny config's map head (400 x 200) and its dataset raster (200 x 100) disagree (lead told)
-             'model.heads.map.map_size=(200,100)', 'model.heads.map.num_upsample=2']
+             'model.heads.det.num_query=30', 'model.heads.det.max_num=30']
     wd = tmp_path / 'wd'
     _run('train.py', CONFIG, '--work-dir', wd, '--cfg-options', *opts)
     with open(wd / 'metrics.jsonl') as f:

@@ -44,7 +44,7 @@ def parse_args(argv=None):
     p.add_argument('--parts', action='store_true',
                    help='time the fusion modules and the warp alone (100 x 100 x 64 BEV, 4 frames) instead')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), default=None,
-                   help="network input (default: the config's input_size)")
+                   help="network input (default: the config's img_size / input_size)")
     return p.parse_args(argv)
 
 
@@ -132,7 +132,7 @@ def main(argv=None) -> dict:
         cfg = Config.fromfile(os.path.join(REPO, path))
         cfg.merge_from_dict(parse_cfg_options(options))
         cfgs[name] = cfg.to_dict()
-    hw = tuple(args.img_size or cfgs['single'].get('input_size'))
+    hw = tuple(args.img_size or cfgs['single'].get('img_size') or cfgs['single'].get('input_size'))
     models = {}
     for name, cfg in cfgs.items():
         torch.manual_seed(0)
