@@ -20,7 +20,7 @@ model = dict(
             self_attn=dict(type='QuantifyAttention', num_heads=4),
             cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
             ffn_dims=128, num_cams=6, num_levels=2, dropout=0.0),
-        fusion=dict(type='TemporalSelfAttention')),  # defaults: 4 heads x 4 points per frame
+        fusion=dict(type='TemporalSelfAttention')),  # defaults: 4 heads x 1 point per frame, 32-ch values
     heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5)),
 )
 

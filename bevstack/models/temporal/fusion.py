@@ -56,7 +56,7 @@ class TemporalSelfAttention(nn.Module):
     """
 
     def __init__(self, embed_dims: int = 256, num_history: int = 4, num_heads: int = 4,
-                 num_points: int = 2, value_dims: int = 0, dropout: float = 0.0):
+                 num_points: int = 1, value_dims: int = 0, dropout: float = 0.0):
         super().__init__()
         value_dims = value_dims or embed_dims // 2  # sampled channels: the cost of grid_sample
         if value_dims % num_heads:
