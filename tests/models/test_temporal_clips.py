@@ -46,6 +46,9 @@ def test_history_walks_prev_links_within_the_window(root):
     assert clips.history == [[], [0], [0, 1], [0, 1, 2]]
     assert _clips(root, history_seconds=1.0).history[3] == [1, 2]  # frame 0 is 1.5 s old
     assert _clips(root, num_history=2).history[3] == [1, 2]
+    from bevstack.datasets.clips import _window_us
+    from bevstack.models.temporal import history_window_us
+    assert _window_us(1.0) == history_window_us(1.0) == 1_250_000  # one rule for clips and the cache
     sample = clips[3]
     assert sample['hist_valid'].tolist() == [False, True, True, True]
     assert sample['meta']['hist_sample_tokens'] == ['', 's0-0', 's0-1', 's0-2']
