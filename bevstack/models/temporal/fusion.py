@@ -1,0 +1,150 @@
+"""Temporal fusion of the current BEV with the ego-aligned previous BEVs (ENCODERS registry).
+
+Every fusion module has one signature: ``forward(cur (B, C, H, W), hist (B, k, C, H, W),
+valid (B, k) bool) -> fused (B, C, H, W)``; ``hist`` is already warped into the current frame
+(``bev_warp.warp_bev``), oldest first, zeros where a frame is missing.  Both modules are a
+residual on ``cur`` whose last projection starts at zero, so a freshly added fusion leaves a
+single-frame model's output unchanged until it learns to use the history.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+
+from ...registry import ENCODERS
+import torch.nn.functional as F
+
+__all__ = ['TemporalSelfAttention', 'ConcatConvFusion']
+
+
+def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor, k: int) -> None:
+    if cur.ndim != 4 or hist.ndim != 5 or hist.shape[0] != cur.shape[0] or hist.shape[2:] != cur.shape[1:]:
+        raise ValueError(f'{name}: expected cur (B, C, H, W) and hist (B, k, C, H, W), got '
+                         f'{tuple(cur.shape)} and {tuple(hist.shape)}')
+    if hist.shape[1] != k or tuple(valid.shape) != tuple(hist.shape[:2]):
+        raise ValueError(f'{name}: built for num_history={k}, got hist {tuple(hist.shape)} and valid '
+                         f'{tuple(valid.shape)}; set the fusion num_history to the encoder\'s')
+
+
+def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Deformable sampling over L same-size frames in one ``grid_sample`` call.
+
+    values (L, B, M, D, H, W); locations (B, Q, M, L, P, 2) normalised (x=col, y=row) in [0, 1];
+    weights (B, Q, M, L, P) -> (B, Q, M * D).  Equal to ``attention.deformable.ms_deform_sample``
+    with the frames as levels, but with contiguous inputs (a strided grid is ~5x slower on CPU).
+    """
+    lv, b, m, d, h, w = values.shape
+    q, p = locations.shape[1], locations.shape[4]
+    grid = (2.0 * locations - 1.0).permute(3, 0, 2, 1, 4, 5).reshape(lv * b * m, q, p, 2).contiguous()
+    sampled = F.grid_sample(values.reshape(lv * b * m, d, h, w), grid, mode='bilinear', padding_mode='zeros',
+                            align_corners=False).view(lv, b, m, d, q, p)  # (L, B, M, D, Q, P)
+    wts = weights.permute(3, 0, 2, 1, 4).to(sampled.dtype)  # (L, B, M, Q, P)
+    out = torch.einsum('lbmdqp,lbmqp->bqmd', sampled, wts)
+    return out.reshape(b, q, m * d)
+
+
+@ENCODERS.register_module()
+class TemporalSelfAttention(nn.Module):
+    """BEVFormer-style temporal self-attention: each current BEV query samples a few learned
+    offsets around its own cell in every aligned history frame and in the current BEV.
+
+    The k history frames and the current BEV are the "levels" of a deformable sampling;
+    offsets and weights come from the query concatenated with the newest aligned history.
+    Missing frames get zero weight (per sample), so a scene's first frame sees itself only.
+    """
+
+    def __init__(self, embed_dims: int = 256, num_history: int = 4, num_heads: int = 4,
+                 num_points: int = 1, value_dims: int = 0, dropout: float = 0.0):
+        super().__init__()
+        value_dims = value_dims or embed_dims // 2  # sampled channels: the cost of grid_sample
+        if value_dims % num_heads:
+            raise ValueError(f'TemporalSelfAttention: value_dims={value_dims} is not divisible by '
+                             f'num_heads={num_heads}')
+        self.embed_dims, self.num_history, self.value_dims = embed_dims, num_history, value_dims
+        self.num_heads, self.num_points = num_heads, num_points
+        self.num_levels = num_history + 1  # the history frames, then the current BEV
+        n_samples = num_heads * self.num_levels * num_points
+        self.sampling_offsets = nn.Linear(2 * embed_dims, n_samples * 2)
+        self.attention_weights = nn.Linear(2 * embed_dims, n_samples)
+        self.value_proj = nn.Linear(embed_dims, value_dims)
+        self.output_proj = nn.Linear(value_dims, embed_dims)
+        self.drop = nn.Dropout(dropout)
+        self._reset_parameters()
+
+    def _reset_parameters(self) -> None:
+        """Offsets start on rings of radius 1..P cells in M directions; zero output projection."""
+        nn.init.zeros_(self.sampling_offsets.weight)
+        angles = torch.arange(self.num_heads, dtype=torch.float32) * (2 * math.pi / self.num_heads)
+        ring = torch.stack([angles.cos(), angles.sin()], -1)  # (M, 2)
+        radius = torch.arange(1, self.num_points + 1, dtype=torch.float32)  # (P,)
+        bias = ring[:, None, None] * radius[None, None, :, None]  # (M, 1, P, 2)
+        self.sampling_offsets.bias.data.copy_(bias.expand(-1, self.num_levels, -1, -1).reshape(-1))
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        nn.init.xavier_uniform_(self.value_proj.weight)
+        nn.init.zeros_(self.value_proj.bias)
+        nn.init.zeros_(self.output_proj.weight)
+        nn.init.zeros_(self.output_proj.bias)
+
+    def forward(self, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        _check_inputs(type(self).__name__, cur, hist, valid, self.num_history)
+        b, c, h, w = cur.shape
+        m, lv, p = self.num_heads, self.num_levels, self.num_points
+        n = h * w
+        query = cur.flatten(2).transpose(1, 2)  # (B, N, C)
+        q_in = torch.cat([query, hist[:, -1].flatten(2).transpose(1, 2)], -1)  # (B, N, 2C): query + newest
+        offsets = self.sampling_offsets(q_in).view(b, n, m, lv, p, 2)  # (x=col, y=row) in cells
+        logits = self.attention_weights(q_in).view(b, n, m, lv, p)
+        level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
+        mask_bias = torch.zeros(level_ok.shape, dtype=logits.dtype, device=logits.device)
+        logits = logits + mask_bias.masked_fill(~level_ok, float('-inf'))[:, None, None, :, None]
+        weights = logits.flatten(3).softmax(-1).view(b, n, m, lv, p)
+        ref = self._reference(h, w, cur)  # (N, 2) normalised (x=col, y=row)
+        scale = cur.new_tensor([1.0 / w, 1.0 / h])
+        locations = ref[None, :, None, None, None] + offsets * scale  # (B, N, M, L, P, 2)
+        values = self._project_values(hist, cur)  # (L, B, M, D, H, W)
+        sampled = sample_frames(values, locations, weights)  # (B, N, Cv)
+        out = self.drop(self.output_proj(sampled))
+        return cur + out.transpose(1, 2).reshape(b, c, h, w)
+
+    def _project_values(self, hist: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
+        """value_proj as a 1x1 conv on the channel-first frames -> (L, B, M, D, H, W), no transposes."""
+        b, k, c, h, w = hist.shape
+        weight = self.value_proj.weight[:, :, None, None]
+        frames = torch.cat([hist, cur[:, None]], 1).transpose(0, 1).reshape((k + 1) * b, c, h, w)
+        values = F.conv2d(frames, weight, self.value_proj.bias)  # (L*B, Cv, H, W)
+        return values.view(k + 1, b, self.num_heads, -1, h, w)
+
+    @staticmethod
+    def _reference(h: int, w: int, like: torch.Tensor) -> torch.Tensor:
+        """(H*W, 2) normalised centre (col, row) of each cell, query order n = row * W + col."""
+        rows = (torch.arange(h, device=like.device, dtype=like.dtype) + 0.5) / h
+        cols = (torch.arange(w, device=like.device, dtype=like.dtype) + 0.5) / w
+        grid_r, grid_c = torch.meshgrid(rows, cols, indexing='ij')
+        return torch.stack([grid_c, grid_r], -1).reshape(-1, 2)
+
+
+@ENCODERS.register_module()
+class ConcatConvFusion(nn.Module):
+    """Baseline: concat(cur, aligned history, frame-valid planes) -> conv3x3 -> ReLU -> conv3x3, residual."""
+
+    def __init__(self, embed_dims: int = 256, num_history: int = 4, hidden_dims: int = 0):
+        super().__init__()
+        self.embed_dims, self.num_history = embed_dims, num_history
+        hidden = hidden_dims or embed_dims
+        in_ch = embed_dims * (num_history + 1) + num_history
+        self.conv1 = nn.Conv2d(in_ch, hidden, 3, padding=1)
+        self.conv2 = nn.Conv2d(hidden, embed_dims, 3, padding=1)
+        nn.init.zeros_(self.conv2.weight)
+        nn.init.zeros_(self.conv2.bias)
+
+    def forward(self, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        _check_inputs(type(self).__name__, cur, hist, valid, self.num_history)
+        b, k, c, h, w = hist.shape
+        v = valid.to(cur.dtype)  # (B, k)
+        hist = hist * v[:, :, None, None, None]
+        planes = v[:, :, None, None].expand(b, k, h, w)  # (B, k, H, W)
+        x = torch.cat([cur, hist.reshape(b, k * c, h, w), planes], 1)
+        return cur + self.conv2(torch.relu(self.conv1(x)))
