@@ -1,10 +1,10 @@
 """bevstack.datasets (see docs/architecture.md and docs/datasets.md): info cache,
 ``NuScenesDataset``, transforms and collate.  The synthetic world lives in ``.synthetic``."""
-from . import transforms
+from . import clips, transforms
 from .collate import collate
 from .errors import DataError, SampleLoadError
 from .info_cache import InfoCacheMismatch, create_info_cache, load_info_cache
 from .nuscenes_dataset import NuScenesDataset
 
-__all__ = ['transforms', 'collate', 'DataError', 'SampleLoadError', 'InfoCacheMismatch',
+__all__ = ['clips', 'transforms', 'collate', 'DataError', 'SampleLoadError', 'InfoCacheMismatch',
            'create_info_cache', 'load_info_cache', 'NuScenesDataset']

@@ -7,7 +7,6 @@
 # Swap the fusion for the aligned-concat + conv baseline: --cfg-options model.bev_encoder.fusion.type=ConcatConvFusion
 _base_ = ['./quantify_r18_synthetic_tiny.py']
 
-custom_imports = dict(imports=['bevstack.models.temporal', 'bevstack.datasets.clips'])
 
 model = dict(
     type='TemporalMultiTaskBEVDetector',

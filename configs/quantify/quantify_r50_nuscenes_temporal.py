@@ -4,7 +4,6 @@
 # so swapping it for ConcatConvFusion needs a config file with fusion=dict(_delete_=True, type='ConcatConvFusion').)
 _base_ = ['./quantify_r50_nuscenes.py']
 
-custom_imports = dict(imports=['bevstack.models.temporal', 'bevstack.datasets.clips'])
 
 model = dict(
     type='TemporalMultiTaskBEVDetector',

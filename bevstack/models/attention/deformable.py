@@ -30,7 +30,7 @@ def ms_deform_sample(values: Sequence[torch.Tensor], locations: torch.Tensor,
     out = None
     for lvl, value in enumerate(values):
         d = value.shape[2]
-        grid = grids[:, :, :, lvl].permute(0, 2, 1, 3, 4).reshape(b * m, q, p, 2)  # (BM, Q, P, 2)
+        grid = grids[:, :, :, lvl].permute(0, 2, 1, 3, 4).reshape(b * m, q, p, 2).contiguous()  # (BM, Q, P, 2)
         sampled = F.grid_sample(value.flatten(0, 1).to(out_dtype), grid, mode='bilinear',
                                 padding_mode='zeros', align_corners=False)  # (BM, D, Q, P)
         w = weights[:, :, :, lvl].permute(0, 2, 1, 3).reshape(b * m, 1, q, p)  # (BM, 1, Q, P)
