@@ -9,7 +9,10 @@ a changed table, version or split is never served stale.
 """
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
+import importlib.util
 import json
 import os
 import os.path as osp
@@ -53,10 +56,32 @@ class GroundTruth:
 
 
 # ----------------------------------------------------------------------------- splits
+@functools.lru_cache(maxsize=1)
+def predefined_splits() -> Dict[str, List[str]]:
+    """The devkit's split -> scene names (nuscenes/utils/splits.py), read from its source.
+
+    Importing that module imports ``NuScenes`` (matplotlib, scipy, ...: seconds of start-up), so
+    its list literals are parsed with ``ast`` instead; ``train`` is train_detect + train_track.
+    """
+    spec = importlib.util.find_spec('nuscenes')
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError('nuscenes-devkit is needed for the predefined split scene lists')
+    path = osp.join(list(spec.submodule_search_locations)[0], 'utils', 'splits.py')
+    with open(path) as f:
+        tree = ast.parse(f.read())
+    lists = {}
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.List) and \
+                len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            lists[node.targets[0].id] = ast.literal_eval(node.value)
+    lists['train'] = sorted(set(lists['train_detect'] + lists['train_track']))
+    return {k: lists[k] for k in ('train', 'val', 'test', 'mini_train', 'mini_val',
+                                  'train_detect', 'train_track')}
+
+
 def split_scene_names(dataroot: str, version: str, split: str):
     """(scene names, predefined?) with the devkit's version/split compatibility rules."""
-    from nuscenes.utils.splits import create_splits_scenes
-    splits = create_splits_scenes()
+    splits = predefined_splits()
     if split in splits:
         need = {'train': 'trainval', 'val': 'trainval', 'train_detect': 'trainval',
                 'train_track': 'trainval', 'mini_train': 'mini', 'mini_val': 'mini',

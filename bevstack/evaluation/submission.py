@@ -8,6 +8,7 @@ finite except velocity, which may be NaN (the devkit then leaves that box out of
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import warnings
@@ -77,6 +78,14 @@ def _explain_box(path: str, token: str, k: int, box) -> Optional[str]:
     return None
 
 
+def _numeric_column(values: list, n: int) -> np.ndarray:
+    """(N, n) float64 from N lists of n numbers (fromiter: ~5x faster than np.array)."""
+    if set(map(len, values)) - {n}:
+        raise ValueError('ragged')
+    flat = np.fromiter(itertools.chain.from_iterable(values), dtype=np.float64, count=n * len(values))
+    return flat.reshape(len(values), n)
+
+
 def _first_error(path, tokens, results, default):
     for tok in tokens:
         for k, box in enumerate(results[tok]):
@@ -127,8 +136,7 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
     flat = [b for tok in tokens for b in results[tok]]
     try:
         cols = {k: [b[k] for b in flat] for k in BOX_KEYS}
-        num = {k: np.array(cols[k], dtype=np.float64).reshape(len(flat), n)
-               for k, n in _LENGTHS.items()}
+        num = {k: _numeric_column(cols[k], n) for k, n in _LENGTHS.items()}
         scores = np.array(cols['detection_score'], dtype=np.float64)
         labels = np.array([CLASS_INDEX[n] for n in cols['detection_name']], dtype=np.int64)
         attrs = np.array([ATTR_INDEX[n] for n in cols['attribute_name']], dtype=np.int64)

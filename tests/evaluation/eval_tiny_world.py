@@ -130,8 +130,11 @@ def noisy_submission(gt_boxes, sample_tokens, seed=0, fp_per_sample=8, path=None
                 detection_name=g['detection_name'],
                 detection_score=float(np.round(rng.random(), 2)),
                 attribute_name=DEFAULT_ATTRIBUTE[g['detection_name']]))
+    anchors = {}
+    for g in gt_boxes:
+        anchors.setdefault(g['sample_token'], g['translation'])
     for s in sample_tokens:
-        anchor = next((g['translation'] for g in gt_boxes if g['sample_token'] == s), [0, 0, 0])
+        anchor = anchors.get(s, [0, 0, 0])
         for _ in range(fp_per_sample):
             c = classes[rng.integers(len(classes))]
             results[s].append(dict(

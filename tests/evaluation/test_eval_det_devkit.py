@@ -89,3 +89,9 @@ def test_gt_cache_invalidated_by_table_change(tiny_world, tmp_path):
     np.testing.assert_array_equal(fresh.boxes.translation, rebuilt.boxes.translation)
     with pytest.raises(ValueError, match='trainval'):
         load_ground_truth(root, 'v1.0-mini', 'val', cache)
+
+
+def test_split_lists_equal_devkit():
+    from nuscenes.utils.splits import create_splits_scenes
+    from bevstack.evaluation.gt_cache import predefined_splits
+    assert predefined_splits() == create_splits_scenes()
