@@ -28,8 +28,8 @@ from bevstack.evaluation.detection import DetBoxes, DetectionProtocol, evaluate_
 from bevstack.evaluation.detection.filters import filter_mask  # noqa: E402
 from bevstack.evaluation.gt_cache import build_ground_truth, cache_path, load_ground_truth, predefined_splits  # noqa: E402
 from bevstack.evaluation.nuscenes_eval import run_eval  # noqa: E402
-from bevstack.evaluation.submission import (boxes_to_results, default_meta, load_submission,  # noqa: E402
-                                            write_submission)
+from bevstack.evaluation.submission import (boxes_to_results, default_meta, gc_paused,  # noqa: E402
+                                            load_submission, write_submission)
 
 VERSION, SPLIT = 'v1.0-trainval', 'val'
 
@@ -126,7 +126,7 @@ def main(argv=None):
     ap.add_argument('--scale', type=float, default=1.0, help='fraction of the 150 val scenes')
     ap.add_argument('--cache-dir', default='/tmp/bevstack_bench_eval')
     ap.add_argument('--samples-per-scene', type=int, default=40)
-    ap.add_argument('--agents-per-scene', type=int, default=115)
+    ap.add_argument('--agents-per-scene', type=int, default=128)
     ap.add_argument('--repeats', type=int, default=3)
     ap.add_argument('--skip-devkit', action='store_true')
     ap.add_argument('--out', default=None, help='write the numbers as JSON here')
@@ -145,6 +145,11 @@ def main(argv=None):
         with open(result_path) as f:
             return json.load(f)
     _, t_parse, _ = timed(parse, args.repeats)
+
+    def parse_gc_paused():
+        with gc_paused():
+            return parse()
+    _, t_parse_nogc, _ = timed(parse_gc_paused, args.repeats)
 
     # (b) cold: no GT cache
     shutil.rmtree(gt_cache, ignore_errors=True)
@@ -173,7 +178,7 @@ def main(argv=None):
     stats = {'scale': args.scale, 'samples': len(gt.sample_tokens), 'gt_boxes': len(gt.boxes),
              'gt_after_filters': len(gt_f), 'predictions': len(pred),
              'predictions_after_filters': len(pred_f),
-             'json_parse_s': t_parse, 'ours_core_s': t_core, 'ours_filters_s': t_filter,
+             'json_parse_s': t_parse, 'json_parse_gc_paused_s': t_parse_nogc, 'ours_core_s': t_core, 'ours_filters_s': t_filter,
              'ours_file_warm_s': t_warm, 'ours_file_cold_s': t_cold}
     if not args.skip_devkit:
         theirs, dk = run_devkit(root, result_path, os.path.join(args.cache_dir, 'out_devkit'))

@@ -128,6 +128,13 @@ def _load_table(dataroot: str, version: str, name: str) -> list:
         return json.load(f)
 
 
+def build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
+    """Read the tables and build the split's GT (slow path; see load_ground_truth)."""
+    from .submission import gc_paused  # the tables are millions of acyclic objects
+    with gc_paused():
+        return _build_ground_truth(dataroot, version, split)
+
+
 def _velocities(trans: np.ndarray, prev: np.ndarray, nxt: np.ndarray, ts: np.ndarray) -> np.ndarray:
     """(A, 2) NuScenes.box_velocity[:2] for every annotation (prev/next: index or -1)."""
     has_p, has_n = prev >= 0, nxt >= 0
@@ -142,8 +149,7 @@ def _velocities(trans: np.ndarray, prev: np.ndarray, nxt: np.ndarray, ts: np.nda
     return vel[:, :2]
 
 
-def build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
-    """Read the tables and build the split's GT (slow path; see load_ground_truth)."""
+def _build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
     scene_names, predefined = split_scene_names(dataroot, version, split)
     scenes = _load_table(dataroot, version, 'scene')
     wanted = set(scene_names)

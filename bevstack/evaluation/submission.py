@@ -8,10 +8,12 @@ finite except velocity, which may be NaN (the devkit then leaves that box out of
 """
 from __future__ import annotations
 
-import itertools
+import contextlib
+import gc
 import json
 import math
 import warnings
+from operator import itemgetter
 from typing import List, Optional, Tuple
 
 import numpy as np
@@ -78,14 +80,6 @@ def _explain_box(path: str, token: str, k: int, box) -> Optional[str]:
     return None
 
 
-def _numeric_column(values: list, n: int) -> np.ndarray:
-    """(N, n) float64 from N lists of n numbers (fromiter: ~5x faster than np.array)."""
-    if set(map(len, values)) - {n}:
-        raise ValueError('ragged')
-    flat = np.fromiter(itertools.chain.from_iterable(values), dtype=np.float64, count=n * len(values))
-    return flat.reshape(len(values), n)
-
-
 def _first_error(path, tokens, results, default):
     for tok in tokens:
         for k, box in enumerate(results[tok]):
@@ -135,8 +129,14 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
         counts.append(len(boxes))
     flat = [b for tok in tokens for b in results[tok]]
     try:
-        cols = {k: [b[k] for b in flat] for k in BOX_KEYS}
-        num = {k: _numeric_column(cols[k], n) for k, n in _LENGTHS.items()}
+        cols = {k: [b[k] for b in flat] for k in ('sample_token', 'detection_name',
+                                                  'detection_score', 'attribute_name')}
+        for k, n in _LENGTHS.items():  # exact lengths per field (the concatenation hides them)
+            if set(map(len, map(itemgetter(k), flat))) - {n}:
+                raise ValueError(k)
+        vec = np.array([b['translation'] + b['size'] + b['rotation'] + b['velocity'] for b in flat],
+                       dtype=np.float64).reshape(len(flat), 12)
+        num = dict(zip(_LENGTHS, np.split(vec, [3, 6, 10], axis=1)))
         scores = np.array(cols['detection_score'], dtype=np.float64)
         labels = np.array([CLASS_INDEX[n] for n in cols['detection_name']], dtype=np.int64)
         attrs = np.array([ATTR_INDEX[n] for n in cols['attribute_name']], dtype=np.int64)
@@ -157,8 +157,26 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
                                      num['rotation'], num['velocity'], attrs, scores, num_pts)
 
 
+@contextlib.contextmanager
+def gc_paused():
+    """Pause the cyclic garbage collector: JSON parsing makes millions of objects, none cyclic,
+    and each collection would traverse all of them (about half of json.load's time)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def load_submission(path: str, gt: GroundTruth, max_boxes: int = 500) -> Tuple[DetBoxes, dict]:
     """Read and validate a results JSON against the split -> (predictions, meta)."""
+    with gc_paused():
+        return _load_submission(path, gt, max_boxes)
+
+
+def _load_submission(path, gt, max_boxes):
     try:
         with open(path) as f:
             data = json.load(f)

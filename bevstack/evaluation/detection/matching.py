@@ -21,8 +21,9 @@ _PAIR_CHUNK = 4_000_000  # candidate pairs generated per chunk (bounds memory)
 
 def prediction_order(pred: DetBoxes) -> np.ndarray:
     """Indices of predictions grouped by class, then by descending score, ties later-box-first."""
-    idx = np.arange(len(pred))
-    return np.lexsort((-idx, -pred.scores, pred.labels))
+    rev = np.arange(len(pred))[::-1]
+    by_score = rev[np.argsort(-pred.scores[::-1], kind='stable')]  # ties: later box first
+    return by_score[np.argsort(pred.labels[by_score], kind='stable')]
 
 
 def candidate_pairs(gt: DetBoxes, pred: DetBoxes, max_dist: float
@@ -92,7 +93,9 @@ def greedy_match(gt: DetBoxes, pred: DetBoxes, thresholds: Sequence[float]
     rank_of = np.empty(n_pred, dtype=np.int64)
     rank_of[order] = np.arange(n_pred)
     r = rank_of[p]
-    srt = np.lexsort((g, d, r))  # by rank, then distance, then GT order (first GT wins ties)
+    # by rank, then distance; lexsort is stable and pairs come in GT order, so the first GT
+    # wins a distance tie
+    srt = np.lexsort((d, r))
     r, g, d = r[srt], g[srt], d[srt]
     ranks, gts = [], []
     for k, th in enumerate(thresholds):
