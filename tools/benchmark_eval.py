@@ -131,7 +131,7 @@ def main(argv=None):
     ap.add_argument('--skip-devkit', action='store_true')
     ap.add_argument('--out', default=None, help='write the numbers as JSON here')
     args = ap.parse_args(argv)
-    root = os.path.join(args.cache_dir, f'world_s{args.scale:g}')
+    root = os.path.join(args.cache_dir, f'world_s{args.scale:g}_a{args.agents_per_scene}_n{args.samples_per_scene}')
     result_path = os.path.join(root, 'results.json')
     t0 = time.perf_counter()
     make_world(root, args.scale, args.samples_per_scene, args.agents_per_scene)
