@@ -28,50 +28,72 @@ def prediction_order(pred: DetBoxes) -> np.ndarray:
 
 def candidate_pairs(gt: DetBoxes, pred: DetBoxes, max_dist: float
                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """All same-sample, same-class (pred, gt) pairs with x-y center distance < max_dist."""
-    n_cls = int(max(gt.labels.max(initial=0), pred.labels.max(initial=0))) + 1
-    gkey = gt.sample_idx * n_cls + gt.labels
+    """Same-sample, same-class (pred, gt) pairs with x-y center distance < max_dist.
+
+    Boxes are binned in max_dist-sized cells; a pair can only join neighbouring cells.  The
+    result is grouped by prediction (ascending).
+    """
+    empty = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    if len(gt) == 0 or len(pred) == 0:
+        return empty
+    n_cls = int(max(gt.labels.max(), pred.labels.max())) + 1
+    gcell = np.floor(gt.translation[:, :2] / max_dist).astype(np.int64)
+    pcell = np.floor(pred.translation[:, :2] / max_dist).astype(np.int64)
+    lo = np.minimum(gcell.min(0), pcell.min(0)) - 1
+    gcell, pcell = gcell - lo, pcell - lo                 # >= 1, so cell - 1 stays >= 0
+    width = int(max(gcell.max(), pcell.max())) + 2
+    gkey = ((gt.sample_idx * n_cls + gt.labels) * width + gcell[:, 0]) * width + gcell[:, 1]
     gorder = np.argsort(gkey, kind='stable')
     gsorted = gkey[gorder]
-    pkey = pred.sample_idx * n_cls + pred.labels
-    start = np.searchsorted(gsorted, pkey, 'left')
-    count = np.searchsorted(gsorted, pkey, 'right') - start
+    pbase = ((pred.sample_idx * n_cls + pred.labels) * width + pcell[:, 0]) * width + pcell[:, 1]
     out_p, out_g, out_d = [], [], []
-    csum = np.cumsum(count)
-    total = int(csum[-1]) if len(csum) else 0
-    n_chunks = max(1, -(-total // _PAIR_CHUNK))
-    cuts = np.searchsorted(csum, np.linspace(0, total, n_chunks + 1)[1:-1], 'right')
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(pred)]):
-        cnt = count[lo:hi]
-        p = np.repeat(np.arange(lo, hi), cnt)
-        offs = np.arange(len(p)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        g = gorder[np.repeat(start[lo:hi], cnt) + offs]
-        diff = pred.translation[p, :2] - gt.translation[g, :2]
-        d = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
-        keep = d < max_dist
-        out_p.append(p[keep]), out_g.append(g[keep]), out_d.append(d[keep])
-    if not out_p:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    return np.concatenate(out_p), np.concatenate(out_g), np.concatenate(out_d)
+    for dx in (-1, 0, 1):                                 # the 3 cells dy = -1..1 are adjacent keys
+        first = pbase + dx * width - 1
+        start = np.searchsorted(gsorted, first, 'left')
+        count = np.searchsorted(gsorted, first + 2, 'right') - start
+        csum = np.cumsum(count)
+        total = int(csum[-1])
+        n_chunks = max(1, -(-total // _PAIR_CHUNK))
+        cuts = np.searchsorted(csum, np.linspace(0, total, n_chunks + 1)[1:-1], 'right')
+        for lo_p, hi_p in zip(np.r_[0, cuts], np.r_[cuts, len(pred)]):
+            cnt = count[lo_p:hi_p]
+            p = np.repeat(np.arange(lo_p, hi_p), cnt)
+            offs = np.arange(len(p)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            g = gorder[np.repeat(start[lo_p:hi_p], cnt) + offs]
+            diff = pred.translation[p, :2] - gt.translation[g, :2]
+            d = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
+            keep = d < max_dist
+            out_p.append(p[keep]), out_g.append(g[keep]), out_d.append(d[keep])
+    p, g, d = np.concatenate(out_p), np.concatenate(out_g), np.concatenate(out_d)
+    srt = np.argsort(p, kind='stable')                    # merges the three sorted runs
+    return p[srt], g[srt], d[srt]
 
 
-def _greedy_rounds(rank: np.ndarray, gidx: np.ndarray, n_rank: int, n_gt: int) -> np.ndarray:
-    """Resolve pairs sorted by (rank, distance, gt) -> (n_rank,) matched gt or -1."""
-    match = np.full(n_rank, -1, dtype=np.int64)
+def _greedy_rounds(pidx: np.ndarray, gidx: np.ndarray, dist: np.ndarray, rank: np.ndarray,
+                   n_pred: int, n_gt: int) -> np.ndarray:
+    """Resolve pairs grouped by prediction -> (n_pred,) matched gt or -1.
+
+    Each round, every open prediction picks its nearest free GT (lowest GT index on a distance
+    tie) and keeps it if no earlier-ranked open prediction still has that GT as a candidate.
+    """
+    match = np.full(n_pred, -1, dtype=np.int64)
     taken = np.zeros(n_gt, dtype=bool)
     big = np.iinfo(np.int64).max
     min_rank = np.full(n_gt, big, dtype=np.int64)
-    while len(rank):
-        first = np.ones(len(rank), dtype=bool)
-        first[1:] = rank[1:] != rank[:-1]
-        cand_r, cand_g = rank[first], gidx[first]      # nearest free GT of each open prediction
+    while len(pidx):
+        head = np.flatnonzero(np.r_[True, pidx[1:] != pidx[:-1]])
+        seg_len = np.diff(np.r_[head, len(pidx)])
+        dmin = np.minimum.reduceat(dist, head)
+        at_min = dist == np.repeat(dmin, seg_len)
+        cand_g = np.minimum.reduceat(np.where(at_min, gidx, big), head)
+        cand_p = pidx[head]
         np.minimum.at(min_rank, gidx, rank)            # earliest open prediction wanting each GT
-        ok = min_rank[cand_g] == cand_r
-        match[cand_r[ok]] = cand_g[ok]
+        ok = min_rank[cand_g] == rank[head]
+        match[cand_p[ok]] = cand_g[ok]
         taken[cand_g[ok]] = True
         min_rank[gidx] = big                           # reset only the touched entries
-        keep = (match[rank] < 0) & ~taken[gidx]
-        rank, gidx = rank[keep], gidx[keep]
+        keep = (match[pidx] < 0) & ~taken[gidx]
+        pidx, gidx, dist, rank = pidx[keep], gidx[keep], dist[keep], rank[keep]
     return match
 
 
@@ -93,23 +115,14 @@ def greedy_match(gt: DetBoxes, pred: DetBoxes, thresholds: Sequence[float]
     rank_of = np.empty(n_pred, dtype=np.int64)
     rank_of[order] = np.arange(n_pred)
     r = rank_of[p]
-    # by rank, then distance; lexsort is stable and pairs come in GT order, so the first GT
-    # wins a distance tie
-    srt = np.lexsort((d, r))
-    r, g, d = r[srt], g[srt], d[srt]
-    ranks, gts = [], []
-    for k, th in enumerate(thresholds):
-        sel = d < th
-        ranks.append(r[sel] + k * n_pred)
-        gts.append(g[sel] + k * n_gt)
-    # Concatenation keeps each threshold's block sorted, and blocks never share a GT id.
-    flat = _greedy_rounds(np.concatenate(ranks), np.concatenate(gts), n_th * n_pred, n_th * n_gt)
-    flat = flat.reshape(n_th, n_pred)                  # indexed by rank
-    for k in range(n_th):
-        m = flat[k]
-        ok = m >= 0
-        m = np.where(ok, m - k * n_gt, -1)
-        match[k, order] = m
+    blocks = [(d < th) for th in thresholds]
+    # One problem for all thresholds: block k uses prediction ids + k*n_pred, GT ids + k*n_gt.
+    flat = _greedy_rounds(np.concatenate([p[b] + k * n_pred for k, b in enumerate(blocks)]),
+                          np.concatenate([g[b] + k * n_gt for k, b in enumerate(blocks)]),
+                          np.concatenate([d[b] for b in blocks]),
+                          np.concatenate([r[b] for b in blocks]), n_th * n_pred, n_th * n_gt)
+    flat = flat.reshape(n_th, n_pred)
+    match[:] = np.where(flat >= 0, flat - np.arange(n_th)[:, None] * n_gt, -1)
     hit = match >= 0
     rows = np.nonzero(hit)
     diff = pred.translation[rows[1], :2] - gt.translation[match[hit], :2]
