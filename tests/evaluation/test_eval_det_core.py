@@ -70,3 +70,23 @@ def test_boxes_right_at_thresholds():
 
 def test_protocol_matches_devkit_config():
     assert DetectionProtocol.from_devkit() == DetectionProtocol()
+
+
+def test_dense_grid_with_distance_and_score_ties():
+    """GT and predictions on a 0.5 m lattice: many exactly equal distances and scores."""
+    rng = np.random.default_rng(21)
+    tokens = ['g0', 'g1']
+    gts, preds = [], []
+    for tok in tokens:
+        for _ in range(60):
+            c = ('car', 'pedestrian', 'barrier')[rng.integers(3)]
+            xy = rng.integers(-8, 8, 2) * 0.5
+            gts.append(dict(sample_token=tok, translation=np.r_[xy, 1.0], size=np.array([1.0, 2.0, 1.5]),
+                            yaw=0.0, velocity=np.zeros(2), detection_name=c,
+                            attribute_name='' if c == 'barrier' else
+                            {'car': 'vehicle.parked', 'pedestrian': 'pedestrian.moving'}[c]))
+        for _ in range(90):
+            g = gts[-rng.integers(1, 61)]
+            preds.append(dict(g, translation=g['translation'] + np.r_[rng.integers(-4, 5, 2) * 0.5, 0],
+                              detection_score=float(rng.integers(1, 5)) / 4))
+    _compare(gts, preds, tokens)
