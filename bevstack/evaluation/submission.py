@@ -131,8 +131,9 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
     try:
         cols = {k: [b[k] for b in flat] for k in ('sample_token', 'detection_name',
                                                   'detection_score', 'attribute_name')}
-        for k, n in _LENGTHS.items():  # exact lengths per field (the concatenation hides them)
-            if set(map(len, map(itemgetter(k), flat))) - {n}:
+        # Exact lengths of three fields; the (N, 12) concatenation then fixes the fourth.
+        for k in ('translation', 'size', 'rotation'):
+            if set(map(len, map(itemgetter(k), flat))) - {_LENGTHS[k]}:
                 raise ValueError(k)
         vec = np.array([b['translation'] + b['size'] + b['rotation'] + b['velocity'] for b in flat],
                        dtype=np.float64).reshape(len(flat), 12)
@@ -151,7 +152,8 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
         ok = ok and not any(type(s) is bool for s in cols['detection_score'])
     if not ok:
         raise _first_error(path, tokens, results, 'malformed boxes')
-    num_pts = np.array([b.get('num_pts', -1) for b in flat], dtype=np.int64)
+    num_pts = np.array([b.get('num_pts', -1) for b in flat], dtype=np.int64) \
+        if any('num_pts' in b for b in flat) else None  # optional; the devkit drops num_pts == 0
     sample_idx = np.repeat(np.array([gt.token_index[t] for t in tokens], dtype=np.int64), counts)
     return DetBoxes.from_quaternions(sample_idx, labels, num['translation'], num['size'],
                                      num['rotation'], num['velocity'], attrs, scores, num_pts)

@@ -60,6 +60,8 @@ def test_unknown_and_other_split_tokens(world, tmp_path):
     ('velocity', [math.inf, 0.0], r'velocity may be NaN, never inf'),
     ('size', [1.0, 0.0, 1.0], r'size must be > 0'),
     ('rotation', [1.0, 0.0], r'rotation must be 4 numbers'),
+    ('velocity', [0.0], r'velocity must be 2 numbers'),
+    ('translation', [1.0, 2.0, 'x'], r'translation must be 3 numbers'),
     ('detection_score', math.nan, r'detection_score must be a finite number'),
     ('detection_name', 'tram', r"detection_name 'tram' is not one of"),
     ('attribute_name', 'vehicle.flying', r"attribute_name 'vehicle.flying'"),
