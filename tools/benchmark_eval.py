@@ -126,7 +126,7 @@ def main(argv=None):
     ap.add_argument('--scale', type=float, default=1.0, help='fraction of the 150 val scenes')
     ap.add_argument('--cache-dir', default='/tmp/bevstack_bench_eval')
     ap.add_argument('--samples-per-scene', type=int, default=40)
-    ap.add_argument('--agents-per-scene', type=int, default=140)
+    ap.add_argument('--agents-per-scene', type=int, default=230)
     ap.add_argument('--repeats', type=int, default=3)
     ap.add_argument('--skip-devkit', action='store_true')
     ap.add_argument('--out', default=None, help='write the numbers as JSON here')
