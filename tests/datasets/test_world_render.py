@@ -81,3 +81,8 @@ def test_tiled_caster_matches_brute_force():
     assert (brute[1] >= 0).mean() > 0.02
     assert np.array_equal(brute[1], tiled[1]) and np.allclose(brute[0], tiled[0])
     assert np.array_equal(brute[3], tiled[3])
+    # z-culling the last 20 boxes (as buildings are) changes no winner, only their crossing counts
+    culled = raycast.cast_boxes_grid(origin, dirs, (96, 160), boxes,
+                                     pixel_bounds(boxes, origin, rot, cal['intrinsic'], (160, 96)), n_exact=20)
+    assert np.array_equal(brute[1], culled[1]) and np.array_equal(brute[3][:20], culled[3][:20])
+    assert (culled[3][20:] <= brute[3][20:]).all()

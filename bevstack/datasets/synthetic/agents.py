@@ -18,7 +18,7 @@ from .paths import PathBank, route_polyline
 from .town import DIRS, LANE_WIDTH, PARK_WIDTH, SIDEWALK_WIDTH, Town, random_route
 
 SIM_DT = 0.1
-ACCEL, DECEL, MAX_DECEL = 1.5, 2.0, 4.0
+ACCEL, DECEL, MAX_DECEL = 1.5, 2.0, 5.0
 
 
 @dataclass
@@ -85,8 +85,30 @@ def _mover(town: Town, rng, cls: int, start, direction: int, n_moves: int, s_fra
     return (xy, head, s), s0, cruise, cons, (nodes, dirs, approach)
 
 
-def simulate(bank: PathBank, s0, cruise, constraints, duration: float, half_len):
-    """Integrate the speed controller for all movers: returns times (T,), s (A, T), v (A, T)."""
+def _follow_speed(bank: PathBank, s, half_len, half_wid, follows):
+    """Speed limit (A,) from the nearest agent ahead in each follower's corridor (1 s headway).
+
+    Mutual conflicts (crossing paths) are resolved by index: the lower index keeps going."""
+    n = len(s)
+    xy, head = bank.lookup(np.arange(n), s)
+    fwd = np.stack([np.cos(head), np.sin(head)], axis=1)
+    rel = xy[None, :, :] - xy[:, None, :]                      # (A, A, 2): j seen from i
+    along = (rel * fwd[:, None, :]).sum(-1)
+    lateral = np.abs(rel[..., 0] * fwd[:, None, 1] - rel[..., 1] * fwd[:, None, 0])
+    gap = along - half_len[:, None] - half_len[None, :]
+    blocked = (along > 0) & (lateral < half_wid[:, None] + half_wid[None, :] + 0.4) & (gap < 12.0)
+    np.fill_diagonal(blocked, False)
+    mutual = blocked & blocked.T
+    blocked &= ~(mutual & (np.arange(n)[:, None] < np.arange(n)[None, :]))
+    limit = np.where(blocked, np.maximum(gap - 2.0, 0.0) / 1.0, np.inf).min(axis=1)
+    return np.where(follows, limit, np.inf)
+
+
+def simulate(bank: PathBank, s0, cruise, constraints, duration: float, half_len, half_wid=None,
+             follows=None):
+    """Integrate the speed controller for all movers: returns times (T,), s (A, T), v (A, T).
+
+    Agents with `follows` brake for any agent ahead in their corridor (no collision otherwise)."""
     n = len(s0)
     k_max = max([len(c) for c in constraints] + [1])
     cs = np.full((n, k_max + 1), np.inf)
@@ -98,6 +120,8 @@ def simulate(bank: PathBank, s0, cruise, constraints, duration: float, half_len)
     cv[:, -1] = 1e9
     s = np.asarray(s0, dtype=np.float64).copy()
     cruise = np.asarray(cruise, dtype=np.float64)
+    half_len = np.asarray(half_len, dtype=np.float64)
+    half_wid = None if half_wid is None else np.asarray(half_wid, dtype=np.float64)
     # skip constraints already behind the start
     k = (ce < s[:, None]).sum(axis=1)
     v = cruise.copy()
@@ -122,6 +146,8 @@ def simulate(bank: PathBank, s0, cruise, constraints, duration: float, half_len)
         inside = (dist <= 0) & ~is_stop
         envelope = np.sqrt(np.minimum(c_v, 1e3) ** 2 + 2 * DECEL * np.maximum(dist - 0.3, 0.0))
         target = np.minimum(cruise, np.where(inside, c_v, envelope))
+        if follows is not None and n > 1:
+            target = np.minimum(target, _follow_speed(bank, s, half_len, half_wid, follows))
         target = np.where(is_stop & (dist <= 0.3), 0.0, target)
         v_new = np.maximum(v + np.clip(target - v, -MAX_DECEL * SIM_DT, ACCEL * SIM_DT), 0.0)
         s_new = s + 0.5 * (v + v_new) * SIM_DT

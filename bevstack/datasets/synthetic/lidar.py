@@ -55,9 +55,11 @@ def cast_lidar(raster: GroundRaster, origin: np.ndarray, lidar_yaw: float, boxes
     t_ground = cast_ground(origin, dirs, MAX_RANGE)
     near = np.nonzero(np.linalg.norm(boxes[:, :2] - origin[:2], axis=1)
                       < MAX_RANGE + 0.5 * np.linalg.norm(boxes[:, 3:5], axis=1))[0]
+    near = np.r_[near[kinds[near] != BUILDING], near[kinds[near] == BUILDING]]  # agents exact, then buildings
     bounds = _azimuth_bounds(boxes[near], origin, lidar_yaw)
     t_box, box_local, _, _ = cast_boxes_grid(origin, dirs, (len(ELEVATIONS), N_AZIMUTH), boxes[near], bounds,
-                                             tile=(8, 16))
+                                             tile=(8, 16), n_exact=int((kinds[near] != BUILDING).sum()),
+                                             t_init=t_ground)
     box_first = t_box < t_ground
     t = np.where(box_first, t_box, t_ground)
     ok = t < MAX_RANGE

@@ -94,8 +94,11 @@ def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes,
     dirs = rays_cam @ rot_c2g.T  # (P, 3) global, camera-z = 1
     t_ground = cast_ground(origin, dirs, MAX_GROUND)
     keep = cull_boxes(boxes, origin, rot_c2g, intrinsic, size, max_dist)
+    keep = np.r_[keep[kinds[keep] != BUILDING], keep[kinds[keep] == BUILDING]]  # agents first
     bounds = pixel_bounds(boxes[keep], origin, rot_c2g, intrinsic, size)
-    t_box, box_local, face, crossing_local = cast_boxes_grid(origin, dirs, (height, width), boxes[keep], bounds)
+    t_box, box_local, face, crossing_local = cast_boxes_grid(
+        origin, dirs, (height, width), boxes[keep], bounds, n_exact=int((kinds[keep] != BUILDING).sum()),
+        t_init=t_ground)
     box_first = t_box < t_ground
     n_pix = len(dirs)
     rgb = np.empty((n_pix, 3))

@@ -112,14 +112,15 @@ def make_scene(town: Town, rng, duration: float, n_agents: int):
     path, s0, cruise, cons, (nodes, dirs, approach) = _mover(
         town, rng, C.class_index('car'), start, int(rng.integers(4)), n_moves, rng.uniform(0.1, 0.5))
     cruise = rng.uniform(6.5, 9.5)
+    ego_len = 4.08
     ego_bank = PathBank([path])
-    t, s, v = simulate(ego_bank, [s0], [cruise], [cons], duration, [2.3])
-    ego = _tracks(np.array([0]), np.array([[1.73, 4.08, 1.56]]), ego_bank, s0=None, sim=(t, s, v))
+    _, s_free, _ = simulate(ego_bank, [s0], [cruise], [cons], duration, [ego_len / 2])  # for placement
+    s = s_free
     # Edges the ego drives along during the scene (plus one either side).
     bounds = np.concatenate([[0.0], approach, [np.inf]])
     used = [m for m in range(len(dirs)) if bounds[m] < s[0, -1] + 40.0]
     edges = [(nodes[m], dirs[m]) for m in used] + [(nodes[m + 1], (dirs[m] + 2) % 4) for m in used]
-    ego_xy0 = ego.state_at(0.0)[0][0]
+    ego_xy0 = ego_bank.lookup(np.array([0]), np.array([s0]))[0][0]
     p0, a, _, _, _ = _edge_frame(town, nodes[0], dirs[0])
     counts = C.agent_counts(n_agents, rng)
     names, moving = [], []
@@ -144,28 +145,24 @@ def make_scene(town: Town, rng, duration: float, n_agents: int):
         paths.append(out[0]), s_start.append(out[1]), speeds.append(out[2])
         constraints.append(out[3]), mv_cls.append(c)
     mv_cls = np.asarray(mv_cls, dtype=np.int64)
-    bank, sim = None, None
-    if paths:
-        bank = PathBank(paths)
-        sim = simulate(bank, s_start, speeds, constraints, duration, C.CLASS_SIZE[mv_cls, 1] / 2)
+    # simulate the ego (row 0) and all movers together so they keep their distance
+    bank = PathBank([path] + paths)
+    half_len = np.r_[ego_len / 2, C.CLASS_SIZE[mv_cls, 1] / 2]
+    half_wid = np.r_[0.9, C.CLASS_SIZE[mv_cls, 0] / 2]
+    follows = np.r_[True, mv_cls != C.class_index('pedestrian')]
+    sim_t, sim_s, sim_v = simulate(bank, [s0] + s_start, [cruise] + speeds, [cons] + constraints, duration,
+                                   half_len, half_wid, follows)
+    ego = Tracks(cls=np.array([0]), size=np.array([[1.73, ego_len, 1.56]]), moving=np.ones(1, bool), bank=bank,
+                 path_row=np.zeros(1, np.int64), static_pose=np.zeros((1, 3)), sim_t=sim_t, sim_s=sim_s[:1],
+                 sim_v=sim_v[:1])
     cls = np.concatenate([st_cls, mv_cls])
+    n_st = len(st_cls)
     size = C.CLASS_SIZE[cls] * rng.uniform(0.92, 1.08, (len(cls), 1)) * rng.uniform(0.97, 1.03, (len(cls), 3))
-    tracks = Tracks(cls=cls, size=size, moving=np.r_[np.zeros(len(st_cls), bool), np.ones(len(mv_cls), bool)],
-                    bank=bank, path_row=np.r_[np.full(len(st_cls), -1), np.arange(len(mv_cls))],
-                    static_pose=np.concatenate([st_pose, np.zeros((len(mv_cls), 3))]),
-                    sim_t=sim[0] if sim else np.zeros(2), sim_s=_pad_rows(sim, len(st_cls), 1),
-                    sim_v=_pad_rows(sim, len(st_cls), 2))
+    tracks = Tracks(cls=cls, size=size, moving=np.r_[np.zeros(n_st, bool), np.ones(len(mv_cls), bool)],
+                    bank=bank, path_row=np.r_[np.full(n_st, -1), 1 + np.arange(len(mv_cls))],
+                    static_pose=np.concatenate([st_pose, np.zeros((len(mv_cls), 3))]), sim_t=sim_t,
+                    sim_s=np.concatenate([np.zeros((n_st, len(sim_t))), sim_s[1:]]),
+                    sim_v=np.concatenate([np.zeros((n_st, len(sim_t))), sim_v[1:]]))
     return ego, tracks
 
 
-def _pad_rows(sim, n_static, which):
-    if sim is None:
-        return np.zeros((n_static, 2))
-    arr = sim[which]
-    return np.concatenate([np.zeros((n_static, arr.shape[1])), arr])
-
-
-def _tracks(cls, size, bank, s0, sim):
-    t, s, v = sim
-    return Tracks(cls=cls, size=size, moving=np.ones(1, bool), bank=bank, path_row=np.zeros(1, np.int64),
-                  static_pose=np.zeros((1, 3)), sim_t=t, sim_s=s, sim_v=v)
