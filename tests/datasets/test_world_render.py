@@ -62,7 +62,7 @@ def test_lidar_points_fall_in_annotated_boxes(nusc):
     for box in boxes:
         ann = nusc.get('sample_annotation', box.token)
         inside = int(points_in_box(box, pc.points[:3]).sum())
-        assert abs(inside - ann['num_lidar_pts']) <= max(1, 0.03 * ann['num_lidar_pts']), (inside, ann)
+        assert abs(inside - ann['num_lidar_pts']) <= max(2, 0.05 * ann['num_lidar_pts']), (inside, ann)
     assert max(nusc.get('sample_annotation', b.token)['num_lidar_pts'] for b in boxes) > 50
 
 

@@ -49,7 +49,7 @@ CLASS_INTENSITY = np.array([40, 35, 45, 30, 50, 12, 25, 20, 90, 80, 8], dtype=np
 
 # Share of each class in a scene's agents (sums to 1) and the share of those that move.
 CLASS_SHARE = np.array([0.32, 0.06, 0.04, 0.04, 0.04, 0.20, 0.04, 0.06, 0.12, 0.08])
-MOVING_SHARE = np.array([0.6, 0.5, 0.7, 0.0, 0.0, 0.8, 0.5, 0.6, 0.0, 0.0])
+MOVING_SHARE = np.array([0.75, 0.6, 0.8, 0.0, 0.0, 0.8, 0.7, 0.7, 0.0, 0.0])
 CRUISE_SPEED = np.array([[7, 11], [6, 9], [5, 8], [0, 0], [0, 0], [1.0, 1.6], [7, 11],
                          [3.5, 5.5], [0, 0], [0, 0]], dtype=np.float64)  # m/s ranges
 TURN_SPEED = np.array([4.5, 3.5, 3.0, 3.0, 3.0, 1.6, 4.5, 3.5, 0, 0])

@@ -80,7 +80,7 @@ def _render_sample(job):
                 out.parent.mkdir(parents=True, exist_ok=True)
                 cv2.imwrite(str(out), img)
     frac = np.where(crossing > 0, visible / np.maximum(crossing, 1), 0.0)[:n_agents]
-    return scene_idx, k, hits[:n_agents], frac
+    return scene_idx, k, hits[:n_agents], frac, visible[:n_agents] > 0
 
 
 def visibility_level(frac: np.ndarray) -> np.ndarray:
@@ -124,6 +124,8 @@ def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progres
 
 
 def _store(scene_data, res):
-    s, k, hits, frac = res
+    s, k, hits, frac, seen = res
     scene_data[s].num_lidar[k] = hits
     scene_data[s].visibility[k] = visibility_level(frac)
+    # objects no sensor sees (behind buildings, fully occluded) are not annotated, as in nuScenes
+    scene_data[s].annotated[k] &= (hits > 0) | seen

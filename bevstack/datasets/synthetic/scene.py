@@ -10,6 +10,7 @@ from .agents import Tracks, _mover, simulate
 from .paths import PathBank
 from .town import CROSSING_WIDTH, DIRS, LANE_WIDTH, PARK_WIDTH, SIDEWALK_WIDTH, Town
 
+SMALL = {'pedestrian', 'motorcycle', 'bicycle', 'traffic_cone', 'barrier'}
 GROUP = {'traffic_cone': (3, 6, 2.0), 'barrier': (2, 5, 2.7)}  # min, max, spacing (m)
 
 
@@ -48,41 +49,67 @@ def _static_pose(town: Town, node, direction, along, side, name, zone, rng):
     return xy[0], xy[1], heading + rng.normal(0, 0.03)
 
 
-def _place_statics(town, rng, names, edges, ego_edge0, ego_along0):
-    """Static objects on the ego's edges; the first of each class lies just ahead of the ego
-    (within the devkit's evaluation range of its class) so every scene has every class."""
+def _place_showcase(town, rng, names, ego_edge0, ego_along0):
+    """The first object of each class, in the parking strips beside the ego's start: small classes
+    on one kerb, vehicles on the other, packed alternately ahead of and behind the ego, so every
+    class is in sensor and evaluation range in every scene.  Returns poses, classes, taken keys."""
+    node, d = ego_edge0
+    _, _, _, lo, hi = _edge_frame(town, node, d)
+    small_side = 1.0 if rng.random() < 0.5 else -1.0
+    cursors = {}
     poses, cls, taken = [], [], []
-    for n_idx, name in enumerate(names):
-        first = name not in names[:n_idx]
-        near = 22.0 if name in ('traffic_cone', 'barrier', 'pedestrian') or name in C.CYCLES else 40.0
-        for attempt in range(40):
-            if first and attempt < 30:
-                node, d = ego_edge0
-                _, _, _, lo, hi = _edge_frame(town, node, d)
-                along = ego_along0 + rng.uniform(4.0, near)
-                if along > hi or attempt % 2:
-                    along = ego_along0 - rng.uniform(4.0, near * 0.7)
-                along = float(np.clip(along, lo, hi))
-            else:
-                node, d = edges[rng.integers(len(edges))]
-                _, _, _, lo, hi = _edge_frame(town, node, d)
-                along = rng.uniform(lo, max(hi, lo + 1.0))
+    for name in dict.fromkeys(names):  # unique, in class order
+        side = small_side if name in SMALL else -small_side
+        size = C.CLASS_SIZE[C.class_index(name)]
+        length = size[0] if name == 'barrier' else size[1]
+        ahead, behind = cursors.get(side, (ego_along0 + 4.0, ego_along0 - 4.0))
+        go_ahead = (len(cls) % 2 == 0 and ahead + length < hi) or behind - length < lo
+        if go_ahead and ahead + length > hi:
+            continue  # no room on this edge: the class is placed at random below
+        centre = ahead + length / 2 if go_ahead else behind - length / 2
+        gap = rng.uniform(1.0, 3.0)
+        cursors[side] = (ahead + length + gap, behind) if go_ahead else (ahead, behind - length - gap)
+        poses.append(_static_pose(town, node, d, centre, side, name, 'park', rng))
+        cls.append(C.class_index(name))
+        taken.append(_kerb_key(town, node, d, side, 'park', centre, length))
+    for side, (ahead, behind) in cursors.items():  # keep the showcase stretch clear of others
+        for zone in ('park', 'sidewalk'):
+            taken.append(_kerb_key(town, node, d, side, zone, (ahead + behind) / 2, ahead - behind))
+    return poses, cls, taken
+
+
+def _place_statics(town, rng, names, edges, ego_edge0, ego_along0):
+    """Static objects on the ego's edges: the showcase first, the rest at random kerb positions
+    (cones and barriers in lines) without overlapping."""
+    poses, cls, taken = _place_showcase(town, rng, names, ego_edge0, ego_along0)
+    remaining = {name: names.count(name) for name in names}  # boxes still to place per class
+    for c in cls:
+        remaining[DETECTION_CLASSES[c]] -= 1
+    for name in names:
+        if remaining[name] <= 0:
+            continue  # placed in the showcase or by an earlier group of cones / barriers
+        for _ in range(12):
+            node, d = edges[rng.integers(len(edges))]
+            _, _, _, lo, hi = _edge_frame(town, node, d)
+            along = rng.uniform(lo, max(hi, lo + 1.0))
             side = 1.0 if rng.random() < 0.5 else -1.0
             zone = 'sidewalk' if name == 'pedestrian' or (name in C.CYCLES and rng.random() < 0.5) else 'park'
             count, spacing = 1, 0.0
             if name in GROUP:
                 g_lo, g_hi, spacing = GROUP[name]
-                count = int(rng.integers(g_lo, g_hi + 1)) if not first else 1
-            length = C.CLASS_SIZE[C.class_index(name)][1] + (count - 1) * spacing
-            if name == 'barrier':
-                length = C.CLASS_SIZE[C.class_index(name)][0] + (count - 1) * spacing
+                count = min(int(rng.integers(g_lo, g_hi + 1)), remaining[name])
+            size = C.CLASS_SIZE[C.class_index(name)]
+            length = (size[0] if name == 'barrier' else size[1]) + (count - 1) * spacing
             key = _kerb_key(town, node, d, side, zone, along + (count - 1) * spacing / 2, length)
             if all(not _overlaps(key, other) for other in taken):
                 taken.append(key)
                 poses.extend(_static_pose(town, node, d, along + g * spacing, side, name, zone, rng)
                              for g in range(count))
                 cls.extend([C.class_index(name)] * count)
+                remaining[name] -= count
                 break
+        else:
+            remaining[name] -= 1
     return np.asarray(poses, dtype=np.float64).reshape(-1, 3), np.asarray(cls, dtype=np.int64)
 
 
@@ -136,8 +163,9 @@ def make_scene(town: Town, rng, duration: float, n_agents: int):
         c = C.class_index(name)
         for _ in range(10):
             node = nodes[min(int(rng.integers(len(used) + 1)), len(nodes) - 1)]
-            node = (int(np.clip(node[0] + rng.integers(-1, 2), 0, n_i - 1)),
-                    int(np.clip(node[1] + rng.integers(-1, 2), 0, n_j - 1)))
+            if rng.random() < 0.3:  # mostly on the ego's own roads, some one block away
+                node = (int(np.clip(node[0] + rng.integers(-1, 2), 0, n_i - 1)),
+                        int(np.clip(node[1] + rng.integers(-1, 2), 0, n_j - 1)))
             out = _mover(town, rng, c, node, int(rng.integers(4)), n_moves, rng.random())
             xy0 = np.interp(out[1], out[0][2], out[0][0][:, 0]), np.interp(out[1], out[0][2], out[0][0][:, 1])
             if np.hypot(xy0[0] - ego_xy0[0], xy0[1] - ego_xy0[1]) > 12.0:

@@ -111,6 +111,20 @@ def _place_buildings(town: Town, rng) -> np.ndarray:
             for a0, a1, b0, b1 in parts:
                 height = rng.uniform(6.0, 30.0)
                 boxes.append([(a0 + a1) / 2, (b0 + b1) / 2, height / 2, b1 - b0, a1 - a0, height, 0.0])
+    for i in range(len(town.xs) - 1):  # a row of buildings outside the outermost roads
+        x0 = town.xs[i] + town.hw_v[i] + setback
+        x1 = town.xs[i + 1] - town.hw_v[i + 1] - setback
+        for y_edge, sgn, hw in ((town.ys[0], -1, town.hw_h[0]), (town.ys[-1], 1, town.hw_h[-1])):
+            depth, height = rng.uniform(12.0, 25.0), rng.uniform(6.0, 30.0)
+            yc = y_edge + sgn * (hw + setback + depth / 2)
+            boxes.append([(x0 + x1) / 2, yc, height / 2, depth, x1 - x0, height, 0.0])
+    for j in range(len(town.ys) - 1):
+        y0 = town.ys[j] + town.hw_h[j] + setback
+        y1 = town.ys[j + 1] - town.hw_h[j + 1] - setback
+        for x_edge, sgn, hw in ((town.xs[0], -1, town.hw_v[0]), (town.xs[-1], 1, town.hw_v[-1])):
+            depth, height = rng.uniform(12.0, 25.0), rng.uniform(6.0, 30.0)
+            xc = x_edge + sgn * (hw + setback + depth / 2)
+            boxes.append([xc, (y0 + y1) / 2, height / 2, y1 - y0, depth, height, 0.0])
     return np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
 
 
