@@ -51,12 +51,12 @@ def _static_pose(town: Town, node, direction, along, side, name, zone, rng):
 
 def _place_showcase(town, rng, names, ego_edge0, ego_along0):
     """The first object of each class, in the parking strips beside the ego's start: small classes
-    on one kerb, vehicles on the other, packed alternately ahead of and behind the ego, so every
+    on its kerb, vehicles on the far kerb, packed alternately ahead of and behind the ego, so every
     class is in sensor and evaluation range in every scene.  Returns poses, classes, taken keys."""
     node, d = ego_edge0
     _, _, _, lo, hi = _edge_frame(town, node, d)
-    small_side = 1.0 if rng.random() < 0.5 else -1.0
-    cursors = {}
+    small_side = 1.0  # the ego's own kerb; vehicles on the far kerb, a bit away from the ego
+    cursors = {-1.0: (ego_along0 + 8.0, ego_along0 - 8.0)}
     poses, cls, taken = [], [], []
     for name in dict.fromkeys(names):  # unique, in class order
         side = small_side if name in SMALL else -small_side
