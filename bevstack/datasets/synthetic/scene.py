@@ -58,14 +58,19 @@ def _place_showcase(town, rng, names, ego_edge0, ego_along0):
     small_side = 1.0  # the ego's own kerb; vehicles on the far kerb, a bit away from the ego
     cursors = {-1.0: (ego_along0 + 8.0, ego_along0 - 8.0)}
     poses, cls, taken = [], [], []
-    for name in dict.fromkeys(names):  # unique, in class order
-        side = small_side if name in SMALL else -small_side
+    unique = list(dict.fromkeys(names))
+    for name in [n for n in unique if n in SMALL] + [n for n in unique if n not in SMALL]:
         size = C.CLASS_SIZE[C.class_index(name)]
         length = size[0] if name == 'barrier' else size[1]
-        ahead, behind = cursors.get(side, (ego_along0 + 4.0, ego_along0 - 4.0))
-        go_ahead = (len(cls) % 2 == 0 and ahead + length < hi) or behind - length < lo
-        if go_ahead and ahead + length > hi:
+        preferred = small_side if name in SMALL else -small_side
+        for side in (preferred, -preferred):  # the other kerb when this one is full
+            ahead, behind = cursors.get(side, (ego_along0 + 4.0, ego_along0 - 4.0))
+            fits_ahead, fits_behind = ahead + length <= hi, behind - length >= lo
+            if fits_ahead or fits_behind:
+                break
+        else:
             continue  # no room on this edge: the class is placed at random below
+        go_ahead = fits_ahead and (len(cls) % 2 == 0 or not fits_behind)
         centre = ahead + length / 2 if go_ahead else behind - length / 2
         gap = rng.uniform(1.0, 3.0)
         cursors[side] = (ahead + length + gap, behind) if go_ahead else (ahead, behind - length - gap)
