@@ -101,10 +101,10 @@ def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes,
         t_init=t_ground)
     box_first = t_box < t_ground
     n_pix = len(dirs)
-    rgb = np.empty((n_pix, 3))
+    rgb = np.empty((n_pix, 3), dtype=np.float32)
     sem = np.zeros(n_pix, dtype=np.uint8)
     # sky
-    elev = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0, 1)[:, None]
+    elev = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0, 1).astype(np.float32)[:, None]
     rgb[:] = SKY_HORIZON * (1 - elev) + SKY_TOP * elev
     # ground
     g = np.isfinite(t_ground) & ~box_first
@@ -120,9 +120,10 @@ def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes,
     rgb[b] = _object_colors(boxes, kinds, idx, face[b], hit, sun)
     sem[b] = np.where(kinds[idx] == BUILDING, 20, 10 + kinds[idx])
     depth = np.where(b, t_box, np.where(g, t_ground, 0.0))
-    fog = (1 - np.exp(-depth / 600.0))[:, None]
-    rgb = rgb * (1 - fog) + SKY_HORIZON * fog
-    rgb = rgb * rng.uniform(0.85, 1.15) + rng.normal(0, 3.0, rgb.shape)
+    fog = (1 - np.exp(-depth.astype(np.float32) / 600.0))[:, None]
+    rgb = rgb * (1 - fog) + SKY_HORIZON.astype(np.float32) * fog
+    rgb *= np.float32(rng.uniform(0.85, 1.15))
+    rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(3.0)
     visible = np.bincount(idx, minlength=len(boxes))
     crossing = np.zeros(len(boxes), dtype=np.int64)
     crossing[keep] = crossing_local
