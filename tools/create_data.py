@@ -53,7 +53,13 @@ def main(argv=None) -> int:
                        seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
                        agents_per_scene=args.agents_per_scene)
     else:
-        from bevstack.datasets.info_cache import create_info_cache
+        try:
+            from bevstack.datasets.info_cache import create_info_cache
+        except ModuleNotFoundError as err:
+            if err.name != 'bevstack.datasets.info_cache':
+                raise
+            raise SystemExit('create_data.py nuscenes: bevstack.datasets.info_cache is not in this checkout '
+                             '(the info-cache builder of the dataset area); merge it first') from err
         create_info_cache(dataroot=args.dataroot, version=args.version, out_dir=args.out or args.dataroot)
     return 0
 

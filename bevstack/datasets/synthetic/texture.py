@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .town import CROSSING_WIDTH, LANE_WIDTH, SIDEWALK_WIDTH, Town
+from .town import CROSSING_WIDTH, DIRS, LANE_WIDTH, SIDEWALK_WIDTH, Town
 
 RES = 0.1  # m per texel
 # semantic ids of the ground (objects use 10 + detection class index, buildings 20, sky 0)
@@ -59,6 +59,7 @@ class GroundRaster:
                 for sgn in (-1, 1):
                     self._crossing(x + sgn * hv, x + sgn * (hv + CROSSING_WIDTH), y - hh, y + hh, along_x=True)
                     self._crossing(x - hv, x + hv, y + sgn * hh, y + sgn * (hh + CROSSING_WIDTH), along_x=False)
+                self._stop_lines(town, i, j)
 
     def _road(self, axis, c, hw, lanes, lo, hi):
         """A straight road along y (axis=0, centre x=c) or x (axis=1, centre y=c)."""
@@ -82,6 +83,21 @@ class GroundRaster:
         for sgn in (-1, 1):  # solid edge line between lanes and parking strip
             off = sgn * lanes * LANE_WIDTH
             box(off - 0.07, off + 0.07, lo, hi, LANE_MARK)
+
+    def _stop_lines(self, town: Town, i: int, j: int):
+        """A 0.5 m stop line across the incoming lanes of every arm, just before its crossing."""
+        node = town.node_xy(i, j)
+        for arm in range(4):
+            a = DIRS[arm]
+            if not (0 <= i + int(a[0]) < len(town.xs) and 0 <= j + int(a[1]) < len(town.ys)):
+                continue
+            incoming = (arm + 2) % 4
+            _, lanes, _ = town.road_of_move(i, j, arm)
+            h_cross = town.hw_v[i] if arm in (0, 2) else town.hw_h[j]
+            n = town.side_normal(incoming)
+            p0 = node + a * (h_cross + CROSSING_WIDTH)
+            p1 = node + a * (h_cross + CROSSING_WIDTH + 0.5) + n * lanes * LANE_WIDTH
+            self._box(p0[0], p1[0], p0[1], p1[1], STOP_LINE)
 
     def _crossing(self, x0, x1, y0, y1, along_x: bool):
         """Zebra stripes (0.5 m on, 0.5 m off) across the road between the given bounds."""
