@@ -82,3 +82,13 @@ def test_scene_names_fill_splits_in_proportion():
     assert names == splits.mini_train + splits.mini_val
     names = split_scene_names('v1.0-trainval', 20)
     assert sum(n in splits.val for n in names) == 4 and len(set(names)) == 20  # 20 * 150 / 850
+
+
+def test_parallel_simulation_matches_serial(tmp_path, monkeypatch):
+    kwargs = dict(scenes=8, samples_per_scene=2, render=False, agents_per_scene=12, progress=False)
+    tables = []
+    for workers in ('1', '2'):
+        monkeypatch.setenv('BEVSTACK_RENDER_WORKERS', workers)
+        root = generate_world(tmp_path / workers, **kwargs)
+        tables.append((root / 'v1.0-mini' / 'sample_annotation.json').read_bytes())
+    assert tables[0] == tables[1]

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
 import time
 from pathlib import Path
 
@@ -95,6 +97,27 @@ def _scene_data(idx, name, town, rng, samples, n_agents, logfile):
         visibility=np.full(dist.shape, 4, dtype=np.int64)), (ego, tracks, cal_rng)
 
 
+def _workers(n_jobs: int) -> int:
+    """Worker processes: BEVSTACK_RENDER_WORKERS or all cores, at most n_jobs, 1 without fork."""
+    if 'fork' not in mp.get_all_start_methods():
+        return 1
+    return max(1, min(int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1)), n_jobs))
+
+
+def _simulate_scene(job):
+    """One scene's tables data and simulation (a worker job; seeded per scene)."""
+    idx, name, town, seed, samples, n_agents, size = job
+    rng = np.random.default_rng([seed, idx, 1])
+    logfile = f'synth{seed}-{idx:04d}-{town.location}'
+    data, sim = _scene_data(idx, name, town, rng, samples, n_agents, logfile)
+    for c in CAMERAS:
+        data.calib[c] = camera_calibration(c, size, sim[2])
+    for ch in (LIDAR,) + CAMERAS:
+        stamps = data.timestamps if ch == LIDAR else data.cam_timestamps[:, CAMERAS.index(ch)]
+        data.files[ch] = [file_name(logfile, ch, ts) for ts in stamps]
+    return data, sim
+
+
 def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, samples_per_scene: int = 40,
                    image_size=(800, 450), seed: int = 0, with_depth: bool = False, render: bool = True,
                    agents_per_scene: int | None = None, scene_names=None, progress: bool = True) -> Path:
@@ -105,22 +128,19 @@ def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, sample
         raise ValueError(f'samples_per_scene={samples_per_scene}: need at least 2 key frames per scene')
     width, height = (int(v) for v in image_size)
     n_agents = int(agents_per_scene) if agents_per_scene is not None else 50
-    towns, scene_data, sims = {}, [], []
     start = time.time()
-    for idx, name in enumerate(tqdm(names, desc='simulate scenes', disable=not progress)):
-        location = MAP_LOCATIONS[idx % len(MAP_LOCATIONS)]
-        if location not in towns:
-            towns[location] = build_town(location, seed)
-        rng = np.random.default_rng([seed, idx, 1])
-        logfile = f'synth{seed}-{idx:04d}-{location}'
-        data, sim = _scene_data(idx, name, towns[location], rng, samples_per_scene, n_agents, logfile)
-        for c in CAMERAS:
-            data.calib[c] = camera_calibration(c, (width, height), sim[2])
-        for ch in (LIDAR,) + CAMERAS:
-            stamps = data.timestamps if ch == LIDAR else data.cam_timestamps[:, CAMERAS.index(ch)]
-            data.files[ch] = [file_name(logfile, ch, ts) for ts in stamps]
-        scene_data.append(data)
-        sims.append(sim)
+    locations = [MAP_LOCATIONS[idx % len(MAP_LOCATIONS)] for idx in range(len(names))]
+    towns = {loc: build_town(loc, seed) for loc in dict.fromkeys(locations)}
+    jobs = [(idx, name, towns[locations[idx]], seed, samples_per_scene, n_agents, (width, height))
+            for idx, name in enumerate(names)]
+    workers = _workers(len(jobs) // 4)
+    bar = dict(total=len(jobs), desc='simulate scenes', disable=not progress)
+    if workers > 1:
+        with mp.get_context('fork').Pool(workers) as pool:
+            results = list(tqdm(pool.imap(_simulate_scene, jobs, chunksize=4), **bar))
+    else:
+        results = [_simulate_scene(job) for job in tqdm(jobs, **bar)]
+    scene_data, sims = [r[0] for r in results], [r[1] for r in results]
     if render:
         from .render_world import render_scenes
         render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress, seed)
