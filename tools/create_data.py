@@ -7,6 +7,7 @@
 import argparse
 import os
 import sys
+from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -35,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument('--agents-per-scene', type=int, default=None, help='agents placed per scene (50)')
     syn.add_argument('--no-render', action='store_true', help='tables and map only, no sensor files')
     syn.add_argument('--workers', type=int, default=None, help='rendering processes (default: all cores)')
+    syn.add_argument('--preview', action='store_true',
+                     help='write DIR/preview.png: the cameras of the first key frame with GT boxes and a BEV map')
     nus = sub.add_parser('nuscenes', help='build the info cache of a nuScenes-format root')
     nus.add_argument('--dataroot', required=True)
     nus.add_argument('--version', required=True)
@@ -52,6 +55,9 @@ def main(argv=None) -> int:
                        samples_per_scene=args.samples_per_scene, image_size=args.image_size,
                        seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
                        agents_per_scene=args.agents_per_scene)
+        if args.preview and not args.no_render:
+            from bevstack.datasets.synthetic.preview import save_preview
+            print('preview:', save_preview(args.out, args.version, Path(args.out) / 'preview.png'))
     else:
         try:
             from bevstack.datasets.info_cache import create_info_cache

@@ -35,8 +35,11 @@ def test_projected_box_centre_lands_on_its_object(nusc, synthetic_root):
         for cam in CAMERAS:
             path, boxes, intrinsic = nusc.get_sample_data(sample['data'][cam], box_vis_level=BoxVisibility.ALL)
             img = cv2.imread(path)[:, :, ::-1].astype(np.float64)
-            sem = cv2.imread(str(_semantic_path(Path(synthetic_root), nusc.get('sample_data', sample['data'][cam])
-                                                ['filename'])), cv2.IMREAD_UNCHANGED)
+            fname = nusc.get('sample_data', sample['data'][cam])['filename']
+            sem = cv2.imread(str(_semantic_path(Path(synthetic_root), fname)), cv2.IMREAD_UNCHANGED)
+            depth = cv2.imread(str(_semantic_path(Path(synthetic_root), fname)).replace('/semantic/', '/depth/'),
+                               cv2.IMREAD_UNCHANGED)
+            assert depth.dtype == np.uint16 and depth.shape == sem.shape == img.shape[:2]
             for box in boxes:
                 ann = nusc.get('sample_annotation', box.token)
                 if ann['visibility_token'] != '4' or box.center[2] > 40:
@@ -45,6 +48,9 @@ def test_projected_box_centre_lands_on_its_object(nusc, synthetic_root):
                 cls = DETECTION_CLASSES.index(category_to_detection_name(ann['category_name']))
                 n_checked += 1
                 n_sem += sem[v, u] == 10 + cls
+                if sem[v, u] == 10 + cls:  # depth (mm) of the visible surface: in front of the centre
+                    surface = depth[v, u] / 1000.0
+                    assert box.center[2] - 0.5 * np.hypot(*box.wlh[:2]) - 0.1 <= surface <= box.center[2] + 0.05
                 rgb = img[v, u] / np.linalg.norm(img[v, u])
                 palette = CLASS_COLOR / np.linalg.norm(CLASS_COLOR, axis=1, keepdims=True)
                 n_color += int(np.argmax(palette @ rgb) == cls)
@@ -86,3 +92,11 @@ def test_tiled_caster_matches_brute_force():
                                      pixel_bounds(boxes, origin, rot, cal['intrinsic'], (160, 96)), n_exact=20)
     assert np.array_equal(brute[1], culled[1]) and np.array_equal(brute[3][:20], culled[3][:20])
     assert (culled[3][20:] <= brute[3][20:]).all()
+
+
+def test_preview_contact_sheet(synthetic_root, synthetic_version, tmp_path):
+    from bevstack.datasets.synthetic.preview import save_preview
+    out = save_preview(synthetic_root, synthetic_version, tmp_path / 'preview.png')
+    img = cv2.imread(str(out))
+    assert img.shape == (2 * 112, 3 * 200 + 2 * 112, 3)
+    assert img[:, 3 * 200:].std() > 10  # the BEV panel shows the map
