@@ -10,6 +10,7 @@ from .agents import Tracks, _mover, simulate
 from .paths import PathBank
 from .town import CROSSING_WIDTH, DIRS, LANE_WIDTH, PARK_WIDTH, SIDEWALK_WIDTH, Town
 
+SMALL = {'pedestrian', 'motorcycle', 'bicycle', 'traffic_cone', 'barrier'}
 GROUP = {'traffic_cone': (3, 6, 2.0), 'barrier': (2, 5, 2.7)}  # min, max, spacing (m)
 
 
@@ -48,41 +49,72 @@ def _static_pose(town: Town, node, direction, along, side, name, zone, rng):
     return xy[0], xy[1], heading + rng.normal(0, 0.03)
 
 
-def _place_statics(town, rng, names, edges, ego_edge0, ego_along0):
-    """Static objects on the ego's edges; the first of each class lies just ahead of the ego
-    (within the devkit's evaluation range of its class) so every scene has every class."""
+def _place_showcase(town, rng, names, ego_edge0, ego_along0):
+    """The first object of each class, in the parking strips beside the ego's start: small classes
+    on its kerb, vehicles on the far kerb, packed alternately ahead of and behind the ego, so every
+    class is in sensor and evaluation range in every scene.  Returns poses, classes, taken keys."""
+    node, d = ego_edge0
+    _, _, _, lo, hi = _edge_frame(town, node, d)
+    small_side = 1.0  # the ego's own kerb; vehicles on the far kerb, a bit away from the ego
+    cursors = {-1.0: (ego_along0 + 8.0, ego_along0 - 8.0)}
     poses, cls, taken = [], [], []
-    for n_idx, name in enumerate(names):
-        first = name not in names[:n_idx]
-        near = 22.0 if name in ('traffic_cone', 'barrier', 'pedestrian') or name in C.CYCLES else 40.0
-        for attempt in range(40):
-            if first and attempt < 30:
-                node, d = ego_edge0
-                _, _, _, lo, hi = _edge_frame(town, node, d)
-                along = ego_along0 + rng.uniform(4.0, near)
-                if along > hi or attempt % 2:
-                    along = ego_along0 - rng.uniform(4.0, near * 0.7)
-                along = float(np.clip(along, lo, hi))
-            else:
-                node, d = edges[rng.integers(len(edges))]
-                _, _, _, lo, hi = _edge_frame(town, node, d)
-                along = rng.uniform(lo, max(hi, lo + 1.0))
+    unique = list(dict.fromkeys(names))
+    for name in [n for n in unique if n in SMALL] + [n for n in unique if n not in SMALL]:
+        size = C.CLASS_SIZE[C.class_index(name)]
+        length = size[0] if name == 'barrier' else size[1]
+        preferred = small_side if name in SMALL else -small_side
+        for side in (preferred, -preferred):  # the other kerb when this one is full
+            ahead, behind = cursors.get(side, (ego_along0 + 4.0, ego_along0 - 4.0))
+            fits_ahead, fits_behind = ahead + length <= hi, behind - length >= lo
+            if fits_ahead or fits_behind:
+                break
+        else:
+            continue  # no room on this edge: the class is placed at random below
+        go_ahead = fits_ahead and (len(cls) % 2 == 0 or not fits_behind)
+        centre = ahead + length / 2 if go_ahead else behind - length / 2
+        gap = rng.uniform(1.0, 3.0)
+        cursors[side] = (ahead + length + gap, behind) if go_ahead else (ahead, behind - length - gap)
+        poses.append(_static_pose(town, node, d, centre, side, name, 'park', rng))
+        cls.append(C.class_index(name))
+        taken.append(_kerb_key(town, node, d, side, 'park', centre, length))
+    for side, (ahead, behind) in cursors.items():  # keep the showcase stretch clear of others
+        for zone in ('park', 'sidewalk'):
+            taken.append(_kerb_key(town, node, d, side, zone, (ahead + behind) / 2, ahead - behind))
+    return poses, cls, taken
+
+
+def _place_statics(town, rng, names, edges, ego_edge0, ego_along0):
+    """Static objects on the ego's edges: the showcase first, the rest at random kerb positions
+    (cones and barriers in lines) without overlapping."""
+    poses, cls, taken = _place_showcase(town, rng, names, ego_edge0, ego_along0)
+    remaining = {name: names.count(name) for name in names}  # boxes still to place per class
+    for c in cls:
+        remaining[DETECTION_CLASSES[c]] -= 1
+    for name in names:
+        if remaining[name] <= 0:
+            continue  # placed in the showcase or by an earlier group of cones / barriers
+        for _ in range(12):
+            node, d = edges[rng.integers(len(edges))]
+            _, _, _, lo, hi = _edge_frame(town, node, d)
+            along = rng.uniform(lo, max(hi, lo + 1.0))
             side = 1.0 if rng.random() < 0.5 else -1.0
             zone = 'sidewalk' if name == 'pedestrian' or (name in C.CYCLES and rng.random() < 0.5) else 'park'
             count, spacing = 1, 0.0
             if name in GROUP:
                 g_lo, g_hi, spacing = GROUP[name]
-                count = int(rng.integers(g_lo, g_hi + 1)) if not first else 1
-            length = C.CLASS_SIZE[C.class_index(name)][1] + (count - 1) * spacing
-            if name == 'barrier':
-                length = C.CLASS_SIZE[C.class_index(name)][0] + (count - 1) * spacing
+                count = min(int(rng.integers(g_lo, g_hi + 1)), remaining[name])
+            size = C.CLASS_SIZE[C.class_index(name)]
+            length = (size[0] if name == 'barrier' else size[1]) + (count - 1) * spacing
             key = _kerb_key(town, node, d, side, zone, along + (count - 1) * spacing / 2, length)
             if all(not _overlaps(key, other) for other in taken):
                 taken.append(key)
                 poses.extend(_static_pose(town, node, d, along + g * spacing, side, name, zone, rng)
                              for g in range(count))
                 cls.extend([C.class_index(name)] * count)
+                remaining[name] -= count
                 break
+        else:
+            remaining[name] -= 1
     return np.asarray(poses, dtype=np.float64).reshape(-1, 3), np.asarray(cls, dtype=np.int64)
 
 
@@ -112,14 +144,15 @@ def make_scene(town: Town, rng, duration: float, n_agents: int):
     path, s0, cruise, cons, (nodes, dirs, approach) = _mover(
         town, rng, C.class_index('car'), start, int(rng.integers(4)), n_moves, rng.uniform(0.1, 0.5))
     cruise = rng.uniform(6.5, 9.5)
+    ego_len = 4.08
     ego_bank = PathBank([path])
-    t, s, v = simulate(ego_bank, [s0], [cruise], [cons], duration, [2.3])
-    ego = _tracks(np.array([0]), np.array([[1.73, 4.08, 1.56]]), ego_bank, s0=None, sim=(t, s, v))
+    _, s_free, _ = simulate(ego_bank, [s0], [cruise], [cons], duration, [ego_len / 2])  # for placement
+    s = s_free
     # Edges the ego drives along during the scene (plus one either side).
     bounds = np.concatenate([[0.0], approach, [np.inf]])
     used = [m for m in range(len(dirs)) if bounds[m] < s[0, -1] + 40.0]
     edges = [(nodes[m], dirs[m]) for m in used] + [(nodes[m + 1], (dirs[m] + 2) % 4) for m in used]
-    ego_xy0 = ego.state_at(0.0)[0][0]
+    ego_xy0 = ego_bank.lookup(np.array([0]), np.array([s0]))[0][0]
     p0, a, _, _, _ = _edge_frame(town, nodes[0], dirs[0])
     counts = C.agent_counts(n_agents, rng)
     names, moving = [], []
@@ -135,8 +168,9 @@ def make_scene(town: Town, rng, duration: float, n_agents: int):
         c = C.class_index(name)
         for _ in range(10):
             node = nodes[min(int(rng.integers(len(used) + 1)), len(nodes) - 1)]
-            node = (int(np.clip(node[0] + rng.integers(-1, 2), 0, n_i - 1)),
-                    int(np.clip(node[1] + rng.integers(-1, 2), 0, n_j - 1)))
+            if rng.random() < 0.3:  # mostly on the ego's own roads, some one block away
+                node = (int(np.clip(node[0] + rng.integers(-1, 2), 0, n_i - 1)),
+                        int(np.clip(node[1] + rng.integers(-1, 2), 0, n_j - 1)))
             out = _mover(town, rng, c, node, int(rng.integers(4)), n_moves, rng.random())
             xy0 = np.interp(out[1], out[0][2], out[0][0][:, 0]), np.interp(out[1], out[0][2], out[0][0][:, 1])
             if np.hypot(xy0[0] - ego_xy0[0], xy0[1] - ego_xy0[1]) > 12.0:
@@ -144,28 +178,24 @@ def make_scene(town: Town, rng, duration: float, n_agents: int):
         paths.append(out[0]), s_start.append(out[1]), speeds.append(out[2])
         constraints.append(out[3]), mv_cls.append(c)
     mv_cls = np.asarray(mv_cls, dtype=np.int64)
-    bank, sim = None, None
-    if paths:
-        bank = PathBank(paths)
-        sim = simulate(bank, s_start, speeds, constraints, duration, C.CLASS_SIZE[mv_cls, 1] / 2)
+    # simulate the ego (row 0) and all movers together so they keep their distance
+    bank = PathBank([path] + paths)
+    half_len = np.r_[ego_len / 2, C.CLASS_SIZE[mv_cls, 1] / 2]
+    half_wid = np.r_[0.9, C.CLASS_SIZE[mv_cls, 0] / 2]
+    follows = np.r_[True, mv_cls != C.class_index('pedestrian')]
+    sim_t, sim_s, sim_v = simulate(bank, [s0] + s_start, [cruise] + speeds, [cons] + constraints, duration,
+                                   half_len, half_wid, follows)
+    ego = Tracks(cls=np.array([0]), size=np.array([[1.73, ego_len, 1.56]]), moving=np.ones(1, bool), bank=bank,
+                 path_row=np.zeros(1, np.int64), static_pose=np.zeros((1, 3)), sim_t=sim_t, sim_s=sim_s[:1],
+                 sim_v=sim_v[:1])
     cls = np.concatenate([st_cls, mv_cls])
+    n_st = len(st_cls)
     size = C.CLASS_SIZE[cls] * rng.uniform(0.92, 1.08, (len(cls), 1)) * rng.uniform(0.97, 1.03, (len(cls), 3))
-    tracks = Tracks(cls=cls, size=size, moving=np.r_[np.zeros(len(st_cls), bool), np.ones(len(mv_cls), bool)],
-                    bank=bank, path_row=np.r_[np.full(len(st_cls), -1), np.arange(len(mv_cls))],
-                    static_pose=np.concatenate([st_pose, np.zeros((len(mv_cls), 3))]),
-                    sim_t=sim[0] if sim else np.zeros(2), sim_s=_pad_rows(sim, len(st_cls), 1),
-                    sim_v=_pad_rows(sim, len(st_cls), 2))
+    tracks = Tracks(cls=cls, size=size, moving=np.r_[np.zeros(n_st, bool), np.ones(len(mv_cls), bool)],
+                    bank=bank, path_row=np.r_[np.full(n_st, -1), 1 + np.arange(len(mv_cls))],
+                    static_pose=np.concatenate([st_pose, np.zeros((len(mv_cls), 3))]), sim_t=sim_t,
+                    sim_s=np.concatenate([np.zeros((n_st, len(sim_t))), sim_s[1:]]),
+                    sim_v=np.concatenate([np.zeros((n_st, len(sim_t))), sim_v[1:]]))
     return ego, tracks
 
 
-def _pad_rows(sim, n_static, which):
-    if sim is None:
-        return np.zeros((n_static, 2))
-    arr = sim[which]
-    return np.concatenate([np.zeros((n_static, arr.shape[1])), arr])
-
-
-def _tracks(cls, size, bank, s0, sim):
-    t, s, v = sim
-    return Tracks(cls=cls, size=size, moving=np.ones(1, bool), bank=bank, path_row=np.zeros(1, np.int64),
-                  static_pose=np.zeros((1, 3)), sim_t=t, sim_s=s, sim_v=v)
