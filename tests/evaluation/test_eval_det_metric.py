@@ -44,3 +44,19 @@ def test_metric_errors_on_missing_samples(world, tmp_path):
         metric.compute()
     metric.allow_missing = True
     assert 0 <= metric.compute()['det/NDS'] <= 1
+
+
+def test_metric_built_from_a_dataset_scores_its_samples(world, tmp_path):
+    from types import SimpleNamespace
+    root, sub = world
+    batch, preds = _ego_batches(root, sub)[0]
+    ds = SimpleNamespace(data_root=root, version='v1.0-mini', split='mini_val',
+                         infos=[{'token': m['sample_token']} for m in batch['metas']])
+    metric = METRICS.build(dict(type='NuScenesDetectionMetric', cache_dir=str(tmp_path / 'c')),
+                           dataset=ds)
+    metric.process(batch, preds)
+    out = metric.compute()  # the dataset's samples only: no missing-sample error
+    assert 0 < out['det/mAP'] <= 1
+    from bevstack.registry import BuildError
+    with pytest.raises(BuildError, match='needs dataset='):
+        METRICS.build(dict(type='NuScenesDetectionMetric'))
