@@ -25,10 +25,11 @@ def main(argv=None):
     ap.add_argument('--output-dir', '--output_dir', required=True, dest='output_dir')
     ap.add_argument('--cache-dir', default=None, help='GT cache folder (default: DATAROOT/.bevstack_cache)')
     ap.add_argument('--no-details', action='store_true', help='skip metrics_details.json')
+    ap.add_argument('--plot', action='store_true', help='also write OUTPUT_DIR/pr_curves.png')
     args = ap.parse_args(argv)
     try:
         run_eval(args.result_path, args.dataroot, args.version, args.eval_set, args.output_dir,
-                 args.cache_dir, details=not args.no_details)
+                 args.cache_dir, details=not args.no_details, plot=args.plot)
     except (SubmissionError, FileNotFoundError, ValueError) as err:
         sys.exit(f'error: {err}')
 

@@ -1,6 +1,7 @@
 """File-to-metrics path: results JSON + dataroot -> metrics_summary.json (tools/eval_nuscenes.py)."""
 from __future__ import annotations
 
+import os
 import time
 from typing import Dict, Optional, Tuple
 
@@ -50,12 +51,16 @@ def format_detection_table(result: DetectionResult) -> str:
 
 
 def run_eval(result_path: str, dataroot: str, version: str, eval_set: str, output_dir: str,
-             cache_dir: Optional[str] = None, details: bool = True, verbose: bool = True) -> dict:
-    """Evaluate and write metrics_summary.json (+ metrics_details.json) to output_dir."""
+             cache_dir: Optional[str] = None, details: bool = True, verbose: bool = True,
+             plot: bool = False) -> dict:
+    """Evaluate and write metrics_summary.json (+ metrics_details.json, pr_curves.png)."""
     result, meta, times = evaluate_submission(result_path, dataroot, version, eval_set, cache_dir,
-                                              keep_curves=details)
+                                              keep_curves=details or plot)
     summary = result.summary(meta)
     write_metrics_summary(output_dir, summary, result.details() if details else None)
+    if plot:
+        from .detection.plots import plot_pr_curves
+        plot_pr_curves(result, os.path.join(output_dir, 'pr_curves.png'))
     if verbose:
         print(format_detection_table(result))
         print('Stage times (s): ' + ', '.join(f'{k} {v:.2f}' for k, v in times.items()))

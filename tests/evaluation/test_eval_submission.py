@@ -123,12 +123,14 @@ def test_eval_nuscenes_cli(world, tmp_path):
     repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     out = subprocess.run([sys.executable, os.path.join(repo, 'tools', 'eval_nuscenes.py'), path,
                           '--dataroot', root, '--version', 'v1.0-mini', '--eval-set', 'mini_val',
-                          '--output-dir', str(tmp_path / 'o'), '--cache-dir', str(tmp_path / 'c')],
+                          '--output-dir', str(tmp_path / 'o'), '--cache-dir', str(tmp_path / 'c'),
+                          '--plot'],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert 'NDS:' in out.stdout
     summary = json.loads((tmp_path / 'o' / 'metrics_summary.json').read_text())
     assert 0 <= summary['nd_score'] <= 1 and 'car' in summary['label_aps']
+    assert (tmp_path / 'o' / 'pr_curves.png').stat().st_size > 10_000
     bad = copy.deepcopy(sub)
     bad['results'].pop(gt.sample_tokens[0])
     with open(path, 'w') as f:
