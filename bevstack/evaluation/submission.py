@@ -8,9 +8,12 @@ finite except velocity, which may be NaN (the devkit then leaves that box out of
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import math
 import warnings
+from operator import itemgetter
 from typing import List, Optional, Tuple
 
 import numpy as np
@@ -126,9 +129,15 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
         counts.append(len(boxes))
     flat = [b for tok in tokens for b in results[tok]]
     try:
-        cols = {k: [b[k] for b in flat] for k in BOX_KEYS}
-        num = {k: np.array(cols[k], dtype=np.float64).reshape(len(flat), n)
-               for k, n in _LENGTHS.items()}
+        cols = {k: [b[k] for b in flat] for k in ('sample_token', 'detection_name',
+                                                  'detection_score', 'attribute_name')}
+        # Exact lengths of three fields; the (N, 12) concatenation then fixes the fourth.
+        for k in ('translation', 'size', 'rotation'):
+            if set(map(len, map(itemgetter(k), flat))) - {_LENGTHS[k]}:
+                raise ValueError(k)
+        vec = np.array([b['translation'] + b['size'] + b['rotation'] + b['velocity'] for b in flat],
+                       dtype=np.float64).reshape(len(flat), 12)
+        num = dict(zip(_LENGTHS, np.split(vec, [3, 6, 10], axis=1)))
         scores = np.array(cols['detection_score'], dtype=np.float64)
         labels = np.array([CLASS_INDEX[n] for n in cols['detection_name']], dtype=np.int64)
         attrs = np.array([ATTR_INDEX[n] for n in cols['attribute_name']], dtype=np.int64)
@@ -143,14 +152,33 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
         ok = ok and not any(type(s) is bool for s in cols['detection_score'])
     if not ok:
         raise _first_error(path, tokens, results, 'malformed boxes')
-    num_pts = np.array([b.get('num_pts', -1) for b in flat], dtype=np.int64)
+    num_pts = np.array([b.get('num_pts', -1) for b in flat], dtype=np.int64) \
+        if any('num_pts' in b for b in flat) else None  # optional; the devkit drops num_pts == 0
     sample_idx = np.repeat(np.array([gt.token_index[t] for t in tokens], dtype=np.int64), counts)
     return DetBoxes.from_quaternions(sample_idx, labels, num['translation'], num['size'],
                                      num['rotation'], num['velocity'], attrs, scores, num_pts)
 
 
+@contextlib.contextmanager
+def gc_paused():
+    """Pause the cyclic garbage collector: JSON parsing makes millions of objects, none cyclic,
+    and each collection would traverse all of them (about half of json.load's time)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def load_submission(path: str, gt: GroundTruth, max_boxes: int = 500) -> Tuple[DetBoxes, dict]:
     """Read and validate a results JSON against the split -> (predictions, meta)."""
+    with gc_paused():
+        return _load_submission(path, gt, max_boxes)
+
+
+def _load_submission(path, gt, max_boxes):
     try:
         with open(path) as f:
             data = json.load(f)
