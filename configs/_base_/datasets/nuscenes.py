@@ -48,3 +48,9 @@ data = dict(
     test=dict(type=dataset_type, data_root=data_root, version=version, split='val',
               classes=class_names, pipeline=test_pipeline, test_mode=True),
 )
+
+# The leaderboard metrics of every nuScenes-format dataset (docs/evaluation.md); the map metric's
+# raster is the dataset's map_raster.
+evaluation = dict(metrics=[dict(type='NuScenesDetectionMetric'), dict(type='BEVMapSegMetric'),
+                           dict(type='MotionMetric')],
+                  save_best='det/NDS')
