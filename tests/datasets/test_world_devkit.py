@@ -57,6 +57,13 @@ def test_map_expansion_loads_and_answers(nusc, synthetic_root):
         assert mask.shape == (4, 240, 240)
         assert 0.05 < mask[0].mean() < 0.95 and mask[1].any() and mask[3].any()
         assert np.asarray(nmap.discretize_centerlines(1.0)[0]).shape[1] == 3
+        lane = recs['lane'][0]
+        for conn in nmap.get_outgoing_lane_ids(lane):  # lane -> connector -> lane, end to start
+            end = np.asarray(nmap.discretize_lanes([lane], 0.5)[lane])[-1]
+            path = np.asarray(nmap.discretize_lanes([conn], 0.5)[conn])
+            nxt = nmap.get_outgoing_lane_ids(conn)[0]
+            assert np.allclose(path[0, :2], end[:2], atol=1e-3)
+            assert np.allclose(path[-1, :2], np.asarray(nmap.discretize_lanes([nxt], 0.5)[nxt])[0, :2], atol=0.05)
     mask_rec = nusc.map[0]
     assert mask_rec['mask'].mask().mean() > 0  # the semantic-prior PNG exists and has road
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .lane_graph import add_lane_connectors, lane_end_keys
 from .town import CROSSING_WIDTH, DIRS, LANE_WIDTH, SIDEWALK_WIDTH, Town
 
 MAP_VERSION = '1.3'
@@ -24,6 +25,7 @@ class _MapBuilder:
         self.tokens = tokens
         self.layers = {name: [] for name in self.LAYERS}
         self.arcline_path_3, self.connectivity = {}, {}
+        self.lane_ends = {}  # see lane_graph.add_lane_connectors
 
     def node(self, x, y) -> str:
         tok = self.tokens()
@@ -76,6 +78,7 @@ def build_map_json(town: Town, tokens) -> dict:
                 if i2 >= n_i or j2 >= n_j:
                     continue
                 segment_polys.append(_add_edge(mb, town, (i, j), direction))
+    add_lane_connectors(mb, mb.lane_ends)
     mb.add('drivable_area', polygon_tokens=segment_polys)
     da_token = mb.layers['drivable_area'][0]['token']
     for rec in mb.layers['road_segment']:
@@ -125,6 +128,10 @@ def _add_edge(mb: _MapBuilder, town: Town, node, direction: int) -> str:
                 'end_pose': [float(p_end[0]), float(p_end[1]), heading],
                 'shape': 'LSL', 'radius': 999.0, 'segment_length': [0.0, float(t1 - t0), 0.0]}]
             mb.connectivity[lane_tok] = {'incoming': [], 'outgoing': []}
+            n_from, n_to = ((i, j), (i2, j2)) if travel == direction else ((i2, j2), (i, j))
+            k_out, k_in = lane_end_keys(n_from, n_to, travel, k)
+            mb.lane_ends[k_out] = (lane_tok, p_start, heading, kerb)
+            mb.lane_ends[k_in] = (lane_tok, p_end, heading, kerb)
         for k in range(1, lanes):  # dashed lane dividers between same-direction lanes
             line = mb.line([start + t_a * t0 + kerb * k * LANE_WIDTH, start + t_a * t1 + kerb * k * LANE_WIDTH])
             nodes = mb.layers['line'][-1]['node_tokens']
