@@ -29,6 +29,14 @@ def pixel_rays(intrinsic: np.ndarray, width: int, height: int) -> np.ndarray:
     return pix @ np.linalg.inv(intrinsic).T
 
 
+def sky_colors(rays_cam: np.ndarray, cam2ego_rot: np.ndarray) -> np.ndarray:
+    """(P, 3) float32 sky gradient of a camera's rays; the ego only yaws, so ray elevations (and
+    the sky) depend on the mounting alone and are computed once per camera."""
+    dirs = rays_cam @ cam2ego_rot.T
+    elev = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0, 1).astype(np.float32)[:, None]
+    return (SKY_HORIZON * (1 - elev) + SKY_TOP * elev).astype(np.float32)
+
+
 def cull_boxes(boxes: np.ndarray, origin: np.ndarray, rot_c2g: np.ndarray, intrinsic, size, max_dist):
     """Indices of boxes that may be visible in the camera (bounding-sphere frustum test)."""
     cam = (boxes[:, :3] - origin) @ rot_c2g  # (B, 3) in camera frame
@@ -86,7 +94,7 @@ def _object_colors(boxes, kinds, idx, face, hit_xyz, sun):
 
 
 def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes, kinds, sun, rng,
-                  rays=None, max_dist: float = 120.0):
+                  rays=None, sky=None, max_dist: float = 120.0):
     """Render one camera.  Returns rgb (H, W, 3) uint8, depth (H, W) float32 (0 = sky),
     semantic (H, W) uint8, visible pixels per box (B,) and crossing pixels per box (B,)."""
     width, height = size
@@ -101,11 +109,8 @@ def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes,
         t_init=t_ground)
     box_first = t_box < t_ground
     n_pix = len(dirs)
-    rgb = np.empty((n_pix, 3), dtype=np.float32)
     sem = np.zeros(n_pix, dtype=np.uint8)
-    # sky
-    elev = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0, 1).astype(np.float32)[:, None]
-    rgb[:] = SKY_HORIZON * (1 - elev) + SKY_TOP * elev
+    rgb = (sky_colors(rays_cam, rot_c2g) if sky is None else sky).copy()  # (P, 3) float32
     # ground
     g = np.isfinite(t_ground) & ~box_first
     pts = origin + t_ground[g, None] * dirs[g]

@@ -18,7 +18,7 @@ from bevstack.constants import CAMERAS, LIDAR
 from bevstack.geometry import make_transform, yaw_to_quat
 
 from .lidar import cast_lidar
-from .render import BUILDING, pixel_rays, render_camera
+from .render import BUILDING, pixel_rays, render_camera, sky_colors
 from .rig import LIDAR_YAW_DEG
 from .texture import GroundRaster
 
@@ -67,7 +67,7 @@ def _render_sample(job):
         cam2global = _ego2global(sc.ego_pose[k, 1 + c]) @ sc.calib[cam]['cam2ego']
         rgb, depth, sem, vis, cross = render_camera(
             raster, cam2global[:3, 3], cam2global[:3, :3], sc.calib[cam]['intrinsic'], size, cam_boxes, kinds,
-            sun, rng, rays=_STATE['rays'][(scene_idx, cam)])
+            sun, rng, rays=_STATE['rays'][(scene_idx, cam)][0], sky=_STATE['rays'][(scene_idx, cam)][1])
         visible += vis
         crossing += cross
         fname = sc.files[cam][k]
@@ -94,7 +94,8 @@ def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progres
     rays = {}
     for s, sc in enumerate(scene_data):
         for cam in CAMERAS:
-            rays[(s, cam)] = pixel_rays(sc.calib[cam]['intrinsic'], *image_size)
+            cam_rays = pixel_rays(sc.calib[cam]['intrinsic'], *image_size)
+            rays[(s, cam)] = (cam_rays, sky_colors(cam_rays, sc.calib[cam]['cam2ego'][:3, :3]))
     sun_rng = np.random.default_rng([seed, 17])
     suns = []
     for _ in scene_data:
