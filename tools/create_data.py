@@ -49,12 +49,10 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == 'synthetic':
         from bevstack.datasets.synthetic import generate_world
-        if args.workers is not None:
-            os.environ['BEVSTACK_RENDER_WORKERS'] = str(args.workers)
         generate_world(args.out, version=args.version, scenes=args.scenes,
                        samples_per_scene=args.samples_per_scene, image_size=args.image_size,
                        seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
-                       agents_per_scene=args.agents_per_scene)
+                       agents_per_scene=args.agents_per_scene, workers=args.workers)
         if args.preview and not args.no_render:
             from bevstack.datasets.synthetic.preview import save_preview
             print('preview:', save_preview(args.out, args.version, Path(args.out) / 'preview.png'))

@@ -67,8 +67,8 @@ def test_same_seed_same_world(tmp_path):
     kwargs = dict(scenes=2, samples_per_scene=2, image_size=(96, 54), with_depth=True, agents_per_scene=15,
                   progress=False)
     digests = []
-    for run in ('a', 'b', 'c'):
-        root = generate_world(tmp_path / run, seed=0 if run != 'c' else 1, **kwargs)
+    for run, seed, workers in (('a', 0, 1), ('b', 0, 2), ('c', 1, 1)):  # b: rendered in 2 processes
+        root = generate_world(tmp_path / run, seed=seed, workers=workers, **kwargs)
         files = sorted(p for p in root.rglob('*') if p.is_file())
         digests.append({str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest() for p in files})
     assert digests[0] == digests[1]
@@ -84,11 +84,10 @@ def test_scene_names_fill_splits_in_proportion():
     assert sum(n in splits.val for n in names) == 4 and len(set(names)) == 20  # 20 * 150 / 850
 
 
-def test_parallel_simulation_matches_serial(tmp_path, monkeypatch):
+def test_parallel_simulation_matches_serial(tmp_path):
     kwargs = dict(scenes=8, samples_per_scene=2, render=False, agents_per_scene=12, progress=False)
     tables = []
-    for workers in ('1', '2'):
-        monkeypatch.setenv('BEVSTACK_RENDER_WORKERS', workers)
-        root = generate_world(tmp_path / workers, **kwargs)
+    for workers in (1, 2):
+        root = generate_world(tmp_path / str(workers), workers=workers, **kwargs)
         tables.append((root / 'v1.0-mini' / 'sample_annotation.json').read_bytes())
     assert tables[0] == tables[1]

@@ -97,11 +97,14 @@ def _scene_data(idx, name, town, rng, samples, n_agents, logfile):
         visibility=np.full(dist.shape, 4, dtype=np.int64)), (ego, tracks, cal_rng)
 
 
-def _workers(n_jobs: int) -> int:
-    """Worker processes: BEVSTACK_RENDER_WORKERS or all cores, at most n_jobs, 1 without fork."""
+def worker_count(n_jobs: int, workers: int | None = None) -> int:
+    """Worker processes: `workers`, else BEVSTACK_RENDER_WORKERS, else all cores; at most n_jobs;
+    1 where fork is unavailable."""
     if 'fork' not in mp.get_all_start_methods():
         return 1
-    return max(1, min(int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1)), n_jobs))
+    if workers is None:
+        workers = int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1))
+    return max(1, min(int(workers), n_jobs))
 
 
 def _simulate_scene(job):
@@ -120,8 +123,12 @@ def _simulate_scene(job):
 
 def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, samples_per_scene: int = 40,
                    image_size=(800, 450), seed: int = 0, with_depth: bool = False, render: bool = True,
-                   agents_per_scene: int | None = None, scene_names=None, progress: bool = True) -> Path:
-    """Write DIR/<version>/*.json, DIR/maps/ and (with render) DIR/samples/; returns DIR."""
+                   agents_per_scene: int | None = None, scene_names=None, progress: bool = True,
+                   workers: int | None = None) -> Path:
+    """Write DIR/<version>/*.json, DIR/maps/ and (with render) DIR/samples/; returns DIR.
+
+    `workers`: processes for simulation and rendering (default: BEVSTACK_RENDER_WORKERS or all
+    cores); the output does not depend on it."""
     root = Path(out_dir)
     names = list(scene_names) if scene_names is not None else split_scene_names(version, scenes)
     if samples_per_scene < 2:
@@ -133,17 +140,17 @@ def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, sample
     towns = {loc: build_town(loc, seed) for loc in dict.fromkeys(locations)}
     jobs = [(idx, name, towns[locations[idx]], seed, samples_per_scene, n_agents, (width, height))
             for idx, name in enumerate(names)]
-    workers = _workers(len(jobs) // 4)
+    n_proc = worker_count(len(jobs) // 4, workers)
     bar = dict(total=len(jobs), desc='simulate scenes', disable=not progress)
-    if workers > 1:
-        with mp.get_context('fork').Pool(workers) as pool:
+    if n_proc > 1:
+        with mp.get_context('fork').Pool(n_proc) as pool:
             results = list(tqdm(pool.imap(_simulate_scene, jobs, chunksize=4), **bar))
     else:
         results = [_simulate_scene(job) for job in tqdm(jobs, **bar)]
     scene_data, sims = [r[0] for r in results], [r[1] for r in results]
     if render:
         from .render_world import render_scenes
-        render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress, seed)
+        render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress, seed, workers)
     tokens = TokenFactory([seed, 12345])
     map_files = {}
     for loc, town in towns.items():

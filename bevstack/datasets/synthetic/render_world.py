@@ -7,7 +7,6 @@ state by fork.  Also fills each annotation's `num_lidar_pts` (LiDAR hits) and vi
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 from pathlib import Path
 
 import cv2
@@ -88,7 +87,7 @@ def visibility_level(frac: np.ndarray) -> np.ndarray:
     return 1 + np.searchsorted(np.array([0.4, 0.6, 0.8]), frac, side='right')
 
 
-def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progress, seed=0):
+def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progress, seed=0, workers=None):
     """Render every key frame of every scene; updates num_lidar and visibility in scene_data."""
     rasters = {loc: GroundRaster(town) for loc, town in towns.items()}
     rays = {}
@@ -105,11 +104,11 @@ def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progres
                   with_depth=with_depth, seed=seed, rays=rays, sun=suns,
                   towns_of=[towns[sc.location] for sc in scene_data])
     jobs = [(s, k) for s, sc in enumerate(scene_data) for k in range(len(sc.timestamps))]
-    workers = int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1))
-    workers = max(1, min(workers, len(jobs)))
+    from .generate import worker_count
+    workers = worker_count(len(jobs), workers)
     bar = tqdm(total=len(jobs), desc='render key frames', disable=not progress)
     try:
-        if workers == 1 or 'fork' not in mp.get_all_start_methods():
+        if workers == 1:
             results = map(_render_sample, jobs)
             for res in results:
                 _store(scene_data, res)
