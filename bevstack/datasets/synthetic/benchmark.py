@@ -44,7 +44,8 @@ def main(size=(352, 192)):
     variants = {
         'brute force': lambda s: raycast.cast_boxes(s[0], s[1], s[2]),
         'tiled': lambda s: raycast.cast_boxes_grid(s[0], s[1], grid, s[2], s[3]),
-        'tiled + z-cull': lambda s: raycast.cast_boxes_grid(s[0], s[1], grid, s[2], s[3], n_exact=s[4], t_init=s[5]),
+        'tiled + z-cull': lambda s: raycast.cast_boxes_grid(s[0], s[1], grid, s[2], s[3], n_exact=s[4],
+                                                            t_init=s[5]),
     }
     for name, cast in variants.items():
         times = []

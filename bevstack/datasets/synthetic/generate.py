@@ -80,11 +80,13 @@ def _scene_data(idx, name, town, rng, samples, n_agents, logfile):
     ego_xy = ego_pose[:, 0, :2]
     dist = np.linalg.norm(boxes[..., :2] - ego_xy[:, None], axis=-1)
     lidar_cal = lidar_calibration()
-    lidar_xy = ego_xy + np.stack([np.cos(ego_pose[:, 0, 2]), np.sin(ego_pose[:, 0, 2])], -1) * lidar_cal['translation'][0]
+    heading = np.stack([np.cos(ego_pose[:, 0, 2]), np.sin(ego_pose[:, 0, 2])], -1)
+    lidar_xy = ego_xy + heading * lidar_cal['translation'][0]  # the LiDAR sits 0.94 m ahead
     num_lidar = np.stack([estimate_lidar_points(boxes[k], lidar_xy[k], lidar_cal['translation'][2])
                           for k in range(samples)])
     is_vehicle = np.isin(np.array(DETECTION_CLASSES)[tracks.cls], list(C.VEHICLES | C.CYCLES))
-    num_radar = np.where(is_vehicle[None] & (dist < 80.0), np.round(5 * np.exp(-dist / 30.0)), 0).astype(np.int64)
+    radar = np.round(5 * np.exp(-dist / 30.0))  # a few returns on near vehicles (no radar files)
+    num_radar = np.where(is_vehicle[None] & (dist < 80.0), radar, 0).astype(np.int64)
     calib = {LIDAR: lidar_cal}
     cal_rng = np.random.default_rng([idx, 99])
     return SceneData(

@@ -36,7 +36,8 @@ def _ego2global(pose) -> np.ndarray:
 
 def _world_boxes(scene_idx: int, t: float):
     """(B, 7) boxes of agents then buildings, and their kinds (class index, BUILDING)."""
-    sc, (ego, tracks, _), town = _STATE['scenes'][scene_idx], _STATE['sims'][scene_idx], _STATE['towns_of'][scene_idx]
+    _, tracks, _ = _STATE['sims'][scene_idx]
+    town = _STATE['towns_of'][scene_idx]
     boxes = np.concatenate([tracks.boxes_at(t), town.buildings])
     kinds = np.concatenate([tracks.cls, np.full(len(town.buildings), BUILDING)])
     return boxes, kinds
