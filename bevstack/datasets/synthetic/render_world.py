@@ -7,7 +7,6 @@ state by fork.  Also fills each annotation's `num_lidar_pts` (LiDAR hits) and vi
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 from pathlib import Path
 
 import cv2
@@ -18,7 +17,7 @@ from bevstack.constants import CAMERAS, LIDAR
 from bevstack.geometry import make_transform, yaw_to_quat
 
 from .lidar import cast_lidar
-from .render import BUILDING, pixel_rays, render_camera
+from .render import BUILDING, pixel_rays, render_camera, sky_colors
 from .rig import LIDAR_YAW_DEG
 from .texture import GroundRaster
 
@@ -37,7 +36,8 @@ def _ego2global(pose) -> np.ndarray:
 
 def _world_boxes(scene_idx: int, t: float):
     """(B, 7) boxes of agents then buildings, and their kinds (class index, BUILDING)."""
-    sc, (ego, tracks, _), town = _STATE['scenes'][scene_idx], _STATE['sims'][scene_idx], _STATE['towns_of'][scene_idx]
+    _, tracks, _ = _STATE['sims'][scene_idx]
+    town = _STATE['towns_of'][scene_idx]
     boxes = np.concatenate([tracks.boxes_at(t), town.buildings])
     kinds = np.concatenate([tracks.cls, np.full(len(town.buildings), BUILDING)])
     return boxes, kinds
@@ -67,7 +67,7 @@ def _render_sample(job):
         cam2global = _ego2global(sc.ego_pose[k, 1 + c]) @ sc.calib[cam]['cam2ego']
         rgb, depth, sem, vis, cross = render_camera(
             raster, cam2global[:3, 3], cam2global[:3, :3], sc.calib[cam]['intrinsic'], size, cam_boxes, kinds,
-            sun, rng, rays=_STATE['rays'][(scene_idx, cam)])
+            sun, rng, rays=_STATE['rays'][(scene_idx, cam)][0], sky=_STATE['rays'][(scene_idx, cam)][1])
         visible += vis
         crossing += cross
         fname = sc.files[cam][k]
@@ -88,13 +88,14 @@ def visibility_level(frac: np.ndarray) -> np.ndarray:
     return 1 + np.searchsorted(np.array([0.4, 0.6, 0.8]), frac, side='right')
 
 
-def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progress, seed=0):
+def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progress, seed=0, workers=None):
     """Render every key frame of every scene; updates num_lidar and visibility in scene_data."""
     rasters = {loc: GroundRaster(town) for loc, town in towns.items()}
     rays = {}
     for s, sc in enumerate(scene_data):
         for cam in CAMERAS:
-            rays[(s, cam)] = pixel_rays(sc.calib[cam]['intrinsic'], *image_size)
+            cam_rays = pixel_rays(sc.calib[cam]['intrinsic'], *image_size)
+            rays[(s, cam)] = (cam_rays, sky_colors(cam_rays, sc.calib[cam]['cam2ego'][:3, :3]))
     sun_rng = np.random.default_rng([seed, 17])
     suns = []
     for _ in scene_data:
@@ -104,11 +105,11 @@ def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progres
                   with_depth=with_depth, seed=seed, rays=rays, sun=suns,
                   towns_of=[towns[sc.location] for sc in scene_data])
     jobs = [(s, k) for s, sc in enumerate(scene_data) for k in range(len(sc.timestamps))]
-    workers = int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1))
-    workers = max(1, min(workers, len(jobs)))
+    from .generate import worker_count
+    workers = worker_count(len(jobs), workers)
     bar = tqdm(total=len(jobs), desc='render key frames', disable=not progress)
     try:
-        if workers == 1 or 'fork' not in mp.get_all_start_methods():
+        if workers == 1:
             results = map(_render_sample, jobs)
             for res in results:
                 _store(scene_data, res)
