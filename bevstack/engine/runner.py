@@ -73,6 +73,7 @@ class Runner:
         self.ckpt_interval = int(ckpt_cfg.get('interval', 1))
         self.latest_every = int(ckpt_cfg.get('iter_interval', 0))
         self.eval_cfg = dict(cfg.get('evaluation') or {})
+        self._warned_best = False
         self.grad_clip = cfg.get('grad_clip')
 
         self.model = build_model(cfg.get('model')).to(self.device)
@@ -335,8 +336,13 @@ class Runner:
         key = self.eval_cfg.get('save_best')
         if not key:
             return
-        if key not in results:
-            raise KeyError(f"evaluation.save_best='{key}' is not among the metric keys: {sorted(results)}")
+        if key not in results:  # e.g. metrics overridden without det: keep training, say so once
+            if not self._warned_best:
+                self.log.info(f"WARNING: evaluation.save_best='{key}' is not among the metric keys "
+                              f'{sorted(results)}: no best_*.pth is kept; set evaluation.save_best '
+                              f'to one of them (or None)')
+                self._warned_best = True
+            return
         value = results[key]
         rule = self.eval_cfg.get('rule') or ('less' if lower_is_better(key) else 'greater')
         old = self.best.get('value')
