@@ -125,10 +125,12 @@ def main(argv=None) -> int:
                          + opts, log)
     ckpt = os.path.join(work_dir, 'latest.pth')
     test_dir = os.path.join(work_dir, 'test')
-    times['test'] = run([py, 'tools/test.py', CONFIG, ckpt, '--work-dir', test_dir, '--split', 'val']
-                        + opts, log)
-    times['visualize'] = run([py, 'tools/visualize.py', CONFIG, ckpt, '--split', 'val', '--samples',
-                              '0', '1', '2', '--out-dir', os.path.join(work_dir, 'vis')] + opts, log)
+    trained_cfg = os.path.join(work_dir, 'config.py')  # the merged config the checkpoint came from
+    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split',
+                         'val'], log)
+    times['visualize'] = run([py, 'tools/visualize.py', trained_cfg, ckpt, '--split', 'val',
+                              '--samples', '0', '1', '2', '--out-dir', os.path.join(work_dir, 'vis')],
+                             log)
     with open(os.path.join(test_dir, 'metrics.json')) as f:
         metrics = {k: v for k, v in json.load(f).items() if v is not None}
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
