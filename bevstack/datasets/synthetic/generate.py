@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
 import time
 from pathlib import Path
 
@@ -78,11 +80,13 @@ def _scene_data(idx, name, town, rng, samples, n_agents, logfile):
     ego_xy = ego_pose[:, 0, :2]
     dist = np.linalg.norm(boxes[..., :2] - ego_xy[:, None], axis=-1)
     lidar_cal = lidar_calibration()
-    lidar_xy = ego_xy + np.stack([np.cos(ego_pose[:, 0, 2]), np.sin(ego_pose[:, 0, 2])], -1) * lidar_cal['translation'][0]
+    heading = np.stack([np.cos(ego_pose[:, 0, 2]), np.sin(ego_pose[:, 0, 2])], -1)
+    lidar_xy = ego_xy + heading * lidar_cal['translation'][0]  # the LiDAR sits 0.94 m ahead
     num_lidar = np.stack([estimate_lidar_points(boxes[k], lidar_xy[k], lidar_cal['translation'][2])
                           for k in range(samples)])
     is_vehicle = np.isin(np.array(DETECTION_CLASSES)[tracks.cls], list(C.VEHICLES | C.CYCLES))
-    num_radar = np.where(is_vehicle[None] & (dist < 80.0), np.round(5 * np.exp(-dist / 30.0)), 0).astype(np.int64)
+    radar = np.round(5 * np.exp(-dist / 30.0))  # a few returns on near vehicles (no radar files)
+    num_radar = np.where(is_vehicle[None] & (dist < 80.0), radar, 0).astype(np.int64)
     calib = {LIDAR: lidar_cal}
     cal_rng = np.random.default_rng([idx, 99])
     return SceneData(
@@ -95,35 +99,60 @@ def _scene_data(idx, name, town, rng, samples, n_agents, logfile):
         visibility=np.full(dist.shape, 4, dtype=np.int64)), (ego, tracks, cal_rng)
 
 
+def worker_count(n_jobs: int, workers: int | None = None) -> int:
+    """Worker processes: `workers`, else BEVSTACK_RENDER_WORKERS, else all cores; at most n_jobs;
+    1 where fork is unavailable."""
+    if 'fork' not in mp.get_all_start_methods():
+        return 1
+    if workers is None:
+        workers = int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1))
+    return max(1, min(int(workers), n_jobs))
+
+
+def _simulate_scene(job):
+    """One scene's tables data and simulation (a worker job; seeded per scene)."""
+    idx, name, town, seed, samples, n_agents, size = job
+    rng = np.random.default_rng([seed, idx, 1])
+    logfile = f'synth{seed}-{idx:04d}-{town.location}'
+    data, sim = _scene_data(idx, name, town, rng, samples, n_agents, logfile)
+    for c in CAMERAS:
+        data.calib[c] = camera_calibration(c, size, sim[2])
+    for ch in (LIDAR,) + CAMERAS:
+        stamps = data.timestamps if ch == LIDAR else data.cam_timestamps[:, CAMERAS.index(ch)]
+        data.files[ch] = [file_name(logfile, ch, ts) for ts in stamps]
+    return data, sim
+
+
 def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, samples_per_scene: int = 40,
                    image_size=(800, 450), seed: int = 0, with_depth: bool = False, render: bool = True,
-                   agents_per_scene: int | None = None, scene_names=None, progress: bool = True) -> Path:
-    """Write DIR/<version>/*.json, DIR/maps/ and (with render) DIR/samples/; returns DIR."""
+                   agents_per_scene: int | None = None, scene_names=None, progress: bool = True,
+                   workers: int | None = None) -> Path:
+    """Write DIR/<version>/*.json, DIR/maps/ and (with render) DIR/samples/; returns DIR.
+
+    `workers`: processes for simulation and rendering (default: BEVSTACK_RENDER_WORKERS or all
+    cores); the output does not depend on it."""
     root = Path(out_dir)
     names = list(scene_names) if scene_names is not None else split_scene_names(version, scenes)
     if samples_per_scene < 2:
         raise ValueError(f'samples_per_scene={samples_per_scene}: need at least 2 key frames per scene')
     width, height = (int(v) for v in image_size)
     n_agents = int(agents_per_scene) if agents_per_scene is not None else 50
-    towns, scene_data, sims = {}, [], []
     start = time.time()
-    for idx, name in enumerate(tqdm(names, desc='simulate scenes', disable=not progress)):
-        location = MAP_LOCATIONS[idx % len(MAP_LOCATIONS)]
-        if location not in towns:
-            towns[location] = build_town(location, seed)
-        rng = np.random.default_rng([seed, idx, 1])
-        logfile = f'synth{seed}-{idx:04d}-{location}'
-        data, sim = _scene_data(idx, name, towns[location], rng, samples_per_scene, n_agents, logfile)
-        for c in CAMERAS:
-            data.calib[c] = camera_calibration(c, (width, height), sim[2])
-        for ch in (LIDAR,) + CAMERAS:
-            stamps = data.timestamps if ch == LIDAR else data.cam_timestamps[:, CAMERAS.index(ch)]
-            data.files[ch] = [file_name(logfile, ch, ts) for ts in stamps]
-        scene_data.append(data)
-        sims.append(sim)
+    locations = [MAP_LOCATIONS[idx % len(MAP_LOCATIONS)] for idx in range(len(names))]
+    towns = {loc: build_town(loc, seed) for loc in dict.fromkeys(locations)}
+    jobs = [(idx, name, towns[locations[idx]], seed, samples_per_scene, n_agents, (width, height))
+            for idx, name in enumerate(names)]
+    n_proc = worker_count(len(jobs) // 4, workers)
+    bar = dict(total=len(jobs), desc='simulate scenes', disable=not progress)
+    if n_proc > 1:
+        with mp.get_context('fork').Pool(n_proc) as pool:
+            results = list(tqdm(pool.imap(_simulate_scene, jobs, chunksize=4), **bar))
+    else:
+        results = [_simulate_scene(job) for job in tqdm(jobs, **bar)]
+    scene_data, sims = [r[0] for r in results], [r[1] for r in results]
     if render:
         from .render_world import render_scenes
-        render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress, seed)
+        render_scenes(root, towns, scene_data, sims, (width, height), with_depth, progress, seed, workers)
     tokens = TokenFactory([seed, 12345])
     map_files = {}
     for loc, town in towns.items():

@@ -29,6 +29,14 @@ def pixel_rays(intrinsic: np.ndarray, width: int, height: int) -> np.ndarray:
     return pix @ np.linalg.inv(intrinsic).T
 
 
+def sky_colors(rays_cam: np.ndarray, cam2ego_rot: np.ndarray) -> np.ndarray:
+    """(P, 3) float32 sky gradient of a camera's rays; the ego only yaws, so ray elevations (and
+    the sky) depend on the mounting alone and are computed once per camera."""
+    dirs = rays_cam @ cam2ego_rot.T
+    elev = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0, 1).astype(np.float32)[:, None]
+    return (SKY_HORIZON * (1 - elev) + SKY_TOP * elev).astype(np.float32)
+
+
 def cull_boxes(boxes: np.ndarray, origin: np.ndarray, rot_c2g: np.ndarray, intrinsic, size, max_dist):
     """Indices of boxes that may be visible in the camera (bounding-sphere frustum test)."""
     cam = (boxes[:, :3] - origin) @ rot_c2g  # (B, 3) in camera frame
@@ -86,7 +94,7 @@ def _object_colors(boxes, kinds, idx, face, hit_xyz, sun):
 
 
 def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes, kinds, sun, rng,
-                  rays=None, max_dist: float = 120.0):
+                  rays=None, sky=None, max_dist: float = 120.0):
     """Render one camera.  Returns rgb (H, W, 3) uint8, depth (H, W) float32 (0 = sky),
     semantic (H, W) uint8, visible pixels per box (B,) and crossing pixels per box (B,)."""
     width, height = size
@@ -94,15 +102,15 @@ def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes,
     dirs = rays_cam @ rot_c2g.T  # (P, 3) global, camera-z = 1
     t_ground = cast_ground(origin, dirs, MAX_GROUND)
     keep = cull_boxes(boxes, origin, rot_c2g, intrinsic, size, max_dist)
+    keep = np.r_[keep[kinds[keep] != BUILDING], keep[kinds[keep] == BUILDING]]  # agents first
     bounds = pixel_bounds(boxes[keep], origin, rot_c2g, intrinsic, size)
-    t_box, box_local, face, crossing_local = cast_boxes_grid(origin, dirs, (height, width), boxes[keep], bounds)
+    t_box, box_local, face, crossing_local = cast_boxes_grid(
+        origin, dirs, (height, width), boxes[keep], bounds, n_exact=int((kinds[keep] != BUILDING).sum()),
+        t_init=t_ground)
     box_first = t_box < t_ground
     n_pix = len(dirs)
-    rgb = np.empty((n_pix, 3))
     sem = np.zeros(n_pix, dtype=np.uint8)
-    # sky
-    elev = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0, 1)[:, None]
-    rgb[:] = SKY_HORIZON * (1 - elev) + SKY_TOP * elev
+    rgb = (sky_colors(rays_cam, rot_c2g) if sky is None else sky).copy()  # (P, 3) float32
     # ground
     g = np.isfinite(t_ground) & ~box_first
     pts = origin + t_ground[g, None] * dirs[g]
@@ -117,9 +125,10 @@ def render_camera(raster: GroundRaster, origin, rot_c2g, intrinsic, size, boxes,
     rgb[b] = _object_colors(boxes, kinds, idx, face[b], hit, sun)
     sem[b] = np.where(kinds[idx] == BUILDING, 20, 10 + kinds[idx])
     depth = np.where(b, t_box, np.where(g, t_ground, 0.0))
-    fog = (1 - np.exp(-depth / 600.0))[:, None]
-    rgb = rgb * (1 - fog) + SKY_HORIZON * fog
-    rgb = rgb * rng.uniform(0.85, 1.15) + rng.normal(0, 3.0, rgb.shape)
+    fog = (1 - np.exp(-depth.astype(np.float32) / 600.0))[:, None]
+    rgb = rgb * (1 - fog) + SKY_HORIZON.astype(np.float32) * fog
+    rgb *= np.float32(rng.uniform(0.85, 1.15))
+    rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(3.0)
     visible = np.bincount(idx, minlength=len(boxes))
     crossing = np.zeros(len(boxes), dtype=np.int64)
     crossing[keep] = crossing_local
