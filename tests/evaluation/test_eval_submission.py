@@ -60,6 +60,8 @@ def test_unknown_and_other_split_tokens(world, tmp_path):
     ('velocity', [math.inf, 0.0], r'velocity may be NaN, never inf'),
     ('size', [1.0, 0.0, 1.0], r'size must be > 0'),
     ('rotation', [1.0, 0.0], r'rotation must be 4 numbers'),
+    ('velocity', [0.0], r'velocity must be 2 numbers'),
+    ('translation', [1.0, 2.0, 'x'], r'translation must be 3 numbers'),
     ('detection_score', math.nan, r'detection_score must be a finite number'),
     ('detection_name', 'tram', r"detection_name 'tram' is not one of"),
     ('attribute_name', 'vehicle.flying', r"attribute_name 'vehicle.flying'"),
@@ -121,12 +123,14 @@ def test_eval_nuscenes_cli(world, tmp_path):
     repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     out = subprocess.run([sys.executable, os.path.join(repo, 'tools', 'eval_nuscenes.py'), path,
                           '--dataroot', root, '--version', 'v1.0-mini', '--eval-set', 'mini_val',
-                          '--output-dir', str(tmp_path / 'o'), '--cache-dir', str(tmp_path / 'c')],
+                          '--output-dir', str(tmp_path / 'o'), '--cache-dir', str(tmp_path / 'c'),
+                          '--plot'],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert 'NDS:' in out.stdout
     summary = json.loads((tmp_path / 'o' / 'metrics_summary.json').read_text())
     assert 0 <= summary['nd_score'] <= 1 and 'car' in summary['label_aps']
+    assert (tmp_path / 'o' / 'pr_curves.png').stat().st_size > 10_000
     bad = copy.deepcopy(sub)
     bad['results'].pop(gt.sample_tokens[0])
     with open(path, 'w') as f:
