@@ -22,6 +22,7 @@ sys.path.insert(0, ROOT)
 CONFIG = 'configs/quantify/quantify_r18_synthetic_tiny.py'
 DATA_ROOT = 'data/synthetic'
 VERSION = 'v1.0-mini'
+DEMO_WORLD = ('--scenes', '10', '--samples-per-scene', '30', '--image-size', '352x192', '--seed', '0')
 TARGETS = (('det/mAP', '>=', 0.20), ('map/mIoU', '>=', 0.35))
 MOTION_RATIO = 0.8
 
@@ -118,8 +119,10 @@ def main(argv=None) -> int:
     times = {}
     data_root = os.path.join(ROOT, args.data_root)
     if not os.path.isdir(os.path.join(data_root, VERSION)):
+        # The demo world: 10 mini scenes x 30 key frames at 352x192 (the tiny config's input is
+        # 224x128), ~106 s on 2 cores (docs/benchmarks_world.md).
         times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--out', data_root,
-                                    '--version', VERSION], log)
+                                    '--version', VERSION] + list(DEMO_WORLD), log)
     opts = ['--cfg-options'] + args.cfg_options if args.cfg_options else []
     times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work_dir, '--resume', 'auto']
                          + opts, log)
