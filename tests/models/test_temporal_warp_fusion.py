@@ -114,3 +114,49 @@ def test_sample_frames_equals_the_deformable_sampler():
     loc = torch.rand(2, 7, 2, 3, 2, 2, generator=g) * 1.2 - 0.1
     w = torch.rand(2, 7, 2, 3, 2, generator=g)
     assert torch.allclose(sample_frames(values, loc, w), ms_deform_sample(list(values), loc, w), atol=1e-5)
+
+
+def _smooth_field(c, seed=0):
+    """(1, c, H, W) low-frequency features (bilinear re-interpolation of them is nearly exact)."""
+    g = torch.Generator().manual_seed(seed)
+    cells = bev_cell_centers(BEV_RANGE, SHAPE).float()  # (H, W, 2)
+    freq, phase = torch.rand(c, 2, generator=g) * 0.15, torch.rand(c, generator=g) * 6.28
+    return torch.sin(cells @ freq.T + phase).permute(2, 0, 1)[None]
+
+
+@pytest.mark.parametrize('random_offsets', [False, True])
+def test_folded_sampling_equals_warp_then_sample(random_offsets):
+    """TemporalSelfAttention reading the unwarped history at pose-moved locations equals reading the
+    warp_bev-aligned history: exactly on cell centres (the default ring offsets are whole cells),
+    within bilinear re-interpolation error for off-centre offsets on smooth features."""
+    from bevstack.models.temporal.bev_warp import normalised_cur2prev  # noqa: F401  (public helper)
+    c, k = 8, 3
+    hist = torch.cat([_smooth_field(c, seed=s) for s in range(k)])[None]  # (1, k, C, H, W)
+    cur = _smooth_field(c, seed=9)
+    valid = torch.tensor([[False, True, True]])
+    poses = [_pose(0.15 * s, (2.0 * s, -0.7 * s)) for s in range(k + 1)]  # ego turning and driving
+    prev2cur = torch.stack([torch.as_tensor(np.linalg.inv(poses[-1]) @ poses[s]) for s in range(k)])[None]
+    tsa = TemporalSelfAttention(embed_dims=c, num_history=k, num_heads=4, num_points=2, value_dims=8).eval()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for lin in (tsa.attention_weights, tsa.output_proj, tsa.value_proj):
+            lin.weight.copy_(torch.randn(lin.weight.shape, generator=g) * 0.3)
+        if random_offsets:
+            tsa.sampling_offsets.weight.copy_(torch.randn(tsa.sampling_offsets.weight.shape, generator=g) * 0.2)
+        aligned, inside = warp_bev(hist[0], prev2cur[0], BEV_RANGE)
+        reference = tsa(cur, aligned[None], valid)
+        values = tsa.project_frames(hist[0])[None]  # what the streaming cache stores per frame
+        folded = tsa.forward_folded(cur, values, aligned[None, -1], valid, prev2cur, BEV_RANGE)
+    # away from the raster borders: a location off the current raster (or next to a cell outside a
+    # previous one) reads zeros / zero-blended values from the aligned history, while the folded
+    # sampling reads the previous raster at the exact point
+    outside = 1.0 - inside.min(0, keepdim=True).values  # (1, 1, H, W)
+    outside[..., :1, :], outside[..., -1:, :], outside[..., :, :1], outside[..., :, -1:] = 1, 1, 1, 1
+    keep = torch.nn.functional.max_pool2d(outside, 7, stride=1, padding=3) == 0  # 3 cells clear
+    err = (folded - reference).abs()[keep.expand_as(cur)]
+    assert keep.float().mean() > 0.5
+    assert (reference - cur).abs().mean() > 0.05  # the history really contributes
+    if random_offsets:
+        assert err.max() < 5e-3 and err.mean() < 2e-4, (err.max(), err.mean())
+    else:
+        assert err.max() < 1e-4, err.max()

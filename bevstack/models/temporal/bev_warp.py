@@ -14,9 +14,8 @@ from typing import Optional, Sequence, Tuple
 import torch
 import torch.nn.functional as F
 
-from ..heads.bev_sampling import ego_xy_to_grid
 
-__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev']
+__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev']
 
 
 def aug_ego2global(ego2global: torch.Tensor, bev_aug: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -58,11 +57,24 @@ def warp_bev(prev_bev: torch.Tensor, prev2cur: torch.Tensor, bev_range: Sequence
         raise ValueError(f'warp_bev: expected prev_bev (B, C, H, W) and prev2cur (B, 4, 4), got '
                          f'{tuple(prev_bev.shape)} and {tuple(prev2cur.shape)}')
     b, _, h, w = prev_bev.shape
-    cur2prev = torch.linalg.inv(prev2cur.to(torch.float64))  # (B, 4, 4)
-    centers = bev_cell_centers(bev_range, (h, w), device=prev_bev.device).reshape(1, -1, 2)
-    rot, trans = cur2prev[:, None, :2, :2], cur2prev[:, None, :2, 3]  # (B, 1, 2, 2), (B, 1, 2)
-    prev_xy = (rot @ centers[..., None])[..., 0] + trans  # (B, H*W, 2) in the previous frame
-    grid = ego_xy_to_grid(prev_xy, bev_range).reshape(b, h, w, 2).to(prev_bev.dtype)
+    unit = normalised_cur2prev(prev2cur, bev_range)  # (B, 2, 3) on (col, row) in [0, 1]
+    # the same map on grid_sample's [-1, 1] coordinates (g = 2 u - 1), for F.affine_grid
+    theta = torch.cat([unit[..., :2], (unit[..., :2].sum(-1) + 2 * unit[..., 2] - 1)[..., None]], -1)
+    grid = F.affine_grid(theta, [b, 1, h, w], align_corners=False).to(prev_bev.dtype)  # (B, H, W, 2)
     aligned = F.grid_sample(prev_bev, grid, mode=mode, padding_mode='zeros', align_corners=False)
     inside = (grid.abs() <= 1.0).all(-1)[:, None].to(prev_bev.dtype)  # (B, 1, H, W)
     return aligned, inside
+
+
+def normalised_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> torch.Tensor:
+    """(..., 4, 4) prev -> cur poses -> (..., 2, 3) affine maps of normalised raster positions
+    (u = col / W along +y, v = row / H along +x, in [0, 1]) from the current frame into the previous one.
+
+    The same motion as ``warp_bev`` applied to sampling locations instead of to a dense grid, so an
+    attention can read an *unwarped* previous BEV at the moved locations (BEVFormer's trick).
+    """
+    x_min, y_min, x_max, y_max = (float(v) for v in bev_range)
+    cur2prev = torch.linalg.inv(prev2cur.to(torch.float64))
+    planar = cur2prev[..., [0, 1, 3], :][..., [0, 1, 3]]  # (..., 3, 3): x, y, 1
+    unit2ego = planar.new_tensor([[0.0, x_max - x_min, x_min], [y_max - y_min, 0.0, y_min], [0.0, 0.0, 1.0]])
+    return (torch.linalg.inv(unit2ego) @ planar @ unit2ego)[..., :2, :]

@@ -13,10 +13,17 @@ import math
 import torch
 import torch.nn as nn
 
-from ...registry import ENCODERS
 import torch.nn.functional as F
 
-__all__ = ['TemporalSelfAttention', 'ConcatConvFusion']
+from ...registry import ENCODERS
+from .bev_warp import normalised_cur2prev
+
+__all__ = ['TemporalSelfAttention', 'ConcatConvFusion', 'sample_frames', 'sample_levels']
+
+
+def _pointwise(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """A Linear applied to every cell of a channel-first (B, C, H, W) map -> (B, C_out, H, W)."""
+    return F.conv2d(x, linear.weight[:, :, None, None], linear.bias)
 
 
 def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor, k: int) -> None:
@@ -43,6 +50,30 @@ def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.
     wts = weights.permute(3, 0, 2, 1, 4).to(sampled.dtype)  # (L, B, M, Q, P)
     out = torch.einsum('lbmdqp,lbmqp->bqmd', sampled, wts)
     return out.reshape(b, q, m * d)
+
+
+def sample_levels(values: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Channel-first twin of ``sample_frames`` for queries on the (H, W) raster.
+
+    values (L, B, M, D, H, W); locations (L, B, M, N=H*W, P, 2) normalised (x=col, y=row); weights
+    (L, B, M, N, P) -> (B, M * D, H, W), with no transposes of the (N, C) sized tensors.
+    """
+    lv, b, m, d, h, w = values.shape
+    n, p = locations.shape[3], locations.shape[4]
+    grid = (2.0 * locations - 1.0).reshape(lv * b * m, n, p, 2)
+    sampled = F.grid_sample(values.reshape(lv * b * m, d, h, w), grid, mode='bilinear', padding_mode='zeros',
+                            align_corners=False).view(lv, b, m, d, n, p)
+    out = (sampled * weights.to(sampled.dtype)[:, :, :, None]).sum((0, 5))  # (B, M, D, N); ~5x einsum's speed
+    return out.reshape(b, m * d, h, w)
+
+
+def _apply_affine(affine: torch.Tensor, locations: torch.Tensor) -> torch.Tensor:
+    """affine (B, k, 2, 3) on locations (k, B, M, N, P, 2) -> moved locations, same shape
+    (written out per coordinate: a broadcast ``@`` over the (M, N, P) axes is ~5x slower on CPU)."""
+    a = affine.transpose(0, 1).to(locations.dtype)[:, :, None, None, None]  # (k, B, 1, 1, 1, 2, 3)
+    x, y = locations.unbind(-1)
+    return torch.stack([a[..., 0, 0] * x + a[..., 0, 1] * y + a[..., 0, 2],
+                        a[..., 1, 0] * x + a[..., 1, 1] * y + a[..., 1, 2]], -1)
 
 
 @ENCODERS.register_module()
@@ -88,34 +119,58 @@ class TemporalSelfAttention(nn.Module):
         nn.init.zeros_(self.output_proj.weight)
         nn.init.zeros_(self.output_proj.bias)
 
+    supports_folded_alignment = True  # see forward_folded: no dense warp of the history needed
+
     def forward(self, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The common fusion signature: ``hist`` already warped into the current frame."""
         _check_inputs(type(self).__name__, cur, hist, valid, self.num_history)
+        b, k = hist.shape[:2]
+        values = self.project_frames(hist.flatten(0, 1)).view(b, k, self.value_dims, *cur.shape[2:])
+        return self.attend(cur, hist[:, -1], values, valid, None)
+
+    def forward_folded(self, cur: torch.Tensor, hist_values: torch.Tensor, newest_aligned: torch.Tensor,
+                       valid: torch.Tensor, prev2cur: torch.Tensor, bev_range) -> torch.Tensor:
+        """Ego motion folded into the sampling locations (BEVFormer): each location is moved by the
+        relative pose into its frame and the *unwarped* values are read there.
+
+        hist_values (B, k, Cv, H, W) = ``project_frames`` of the unwarped history (cached once per
+        frame when streaming); newest_aligned (B, C, H, W) the newest history frame warped into the
+        current frame (the offsets' input); prev2cur (B, k, 4, 4).  Equals ``forward`` on the warped
+        history up to the bilinear re-interpolation of the warp (exactly on cell centres).
+        """
+        k = self.num_history
+        if hist_values.shape[:3] != (cur.shape[0], k, self.value_dims) or prev2cur.shape[:2] != (cur.shape[0], k):
+            raise ValueError(f'{type(self).__name__}.forward_folded: expected hist_values (B, {k}, '
+                             f'{self.value_dims}, H, W) and prev2cur (B, {k}, 4, 4), got '
+                             f'{tuple(hist_values.shape)} and {tuple(prev2cur.shape)}')
+        return self.attend(cur, newest_aligned, hist_values, valid, normalised_cur2prev(prev2cur, bev_range))
+
+    def project_frames(self, frames: torch.Tensor) -> torch.Tensor:
+        """value_proj as a 1x1 conv on channel-first frames: (N, C, H, W) -> (N, Cv, H, W)."""
+        return F.conv2d(frames, self.value_proj.weight[:, :, None, None], self.value_proj.bias)
+
+    def attend(self, cur: torch.Tensor, newest: torch.Tensor, hist_values: torch.Tensor, valid: torch.Tensor,
+               affine) -> torch.Tensor:
+        """Channel-first deformable sampling of k history frames + the current BEV -> fused (B, C, H, W).
+        ``affine`` (B, k, 2, 3) moves each history level's normalised locations (None: aligned)."""
         b, c, h, w = cur.shape
         m, lv, p = self.num_heads, self.num_levels, self.num_points
         n = h * w
-        query = cur.flatten(2).transpose(1, 2)  # (B, N, C)
-        q_in = torch.cat([query, hist[:, -1].flatten(2).transpose(1, 2)], -1)  # (B, N, 2C): query + newest
-        offsets = self.sampling_offsets(q_in).view(b, n, m, lv, p, 2)  # (x=col, y=row) in cells
-        logits = self.attention_weights(q_in).view(b, n, m, lv, p)
+        q_in = torch.cat([cur, newest], 1)  # (B, 2C, H, W): query + newest aligned history
+        offsets = _pointwise(self.sampling_offsets, q_in).view(b, m, lv, p, 2, n)  # (x=col, y=row) in cells
+        logits = _pointwise(self.attention_weights, q_in).view(b, m, lv, p, n)
         level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
         mask_bias = torch.zeros(level_ok.shape, dtype=logits.dtype, device=logits.device)
-        logits = logits + mask_bias.masked_fill(~level_ok, float('-inf'))[:, None, None, :, None]
-        weights = logits.flatten(3).softmax(-1).view(b, n, m, lv, p)
+        logits = logits + mask_bias.masked_fill(~level_ok, float('-inf'))[:, None, :, None, None]
+        weights = logits.view(b, m, lv * p, n).softmax(2).view(b, m, lv, p, n).permute(2, 0, 1, 4, 3)  # (L, B, M, N, P)
         ref = self._reference(h, w, cur)  # (N, 2) normalised (x=col, y=row)
         scale = cur.new_tensor([1.0 / w, 1.0 / h])
-        locations = ref[None, :, None, None, None] + offsets * scale  # (B, N, M, L, P, 2)
-        values = self._project_values(hist, cur)  # (L, B, M, D, H, W)
-        sampled = sample_frames(values, locations, weights)  # (B, N, Cv)
-        out = self.drop(self.output_proj(sampled))
-        return cur + out.transpose(1, 2).reshape(b, c, h, w)
-
-    def _project_values(self, hist: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
-        """value_proj as a 1x1 conv on the channel-first frames -> (L, B, M, D, H, W), no transposes."""
-        b, k, c, h, w = hist.shape
-        weight = self.value_proj.weight[:, :, None, None]
-        frames = torch.cat([hist, cur[:, None]], 1).transpose(0, 1).reshape((k + 1) * b, c, h, w)
-        values = F.conv2d(frames, weight, self.value_proj.bias)  # (L*B, Cv, H, W)
-        return values.view(k + 1, b, self.num_heads, -1, h, w)
+        locations = ref[:, None] + offsets.permute(2, 0, 1, 5, 3, 4) * scale  # (L, B, M, N, P, 2)
+        if affine is not None:
+            locations = torch.cat([_apply_affine(affine, locations[:-1]), locations[-1:]], 0)
+        values = torch.cat([hist_values.transpose(0, 1), self.project_frames(cur)[None]], 0)  # (L, B, Cv, H, W)
+        sampled = sample_levels(values.view(lv, b, m, -1, h, w), locations, weights)  # (B, Cv, H, W)
+        return cur + self.drop(_pointwise(self.output_proj, sampled))
 
     @staticmethod
     def _reference(h: int, w: int, like: torch.Tensor) -> torch.Tensor:

@@ -3,8 +3,9 @@
 With a clip batch (``hist_img`` from ``datasets.clips.ClipDataset``) the history BEVs are
 recomputed from the history images; without one, in eval mode, they come from the encoder's
 streaming cache.  The heads see the fused BEV (the detection head's velocity regression
-included) and ``batch['temporal']`` = ``dict(hist_bev (B, k, C, H, W) aligned, hist_valid (B, k))``
-for heads that read the past (``TemporalGRUMotionHead``).
+included) and ``batch['temporal']`` = ``dict(hist_valid (B, k), prev2cur (B, k, 4, 4), hist_bev (B, k, C,
+H, W) aligned)`` for heads that read the past (``TemporalGRUMotionHead``); ``hist_bev`` (a dense warp) is
+computed only when such a head is present.
 """
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ from ...registry import DETECTORS
 from ..detectors.multitask_bev import MultiTaskBEVDetector
 
 __all__ = ['TemporalMultiTaskBEVDetector']
+
+# heads that read the densely aligned history (a head may also set ``reads_aligned_history = True``)
+ALIGNED_HISTORY_HEADS = ('TemporalGRUMotionHead',)
 
 
 def _metas_matrix(metas, key: str, device) -> torch.Tensor:
@@ -53,7 +57,7 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                        metas=[metas[0]] * int(valid.sum()) if metas else None)
             with torch.set_grad_enabled(self.history_grad and torch.is_grad_enabled()):
                 hist[valid] = self.spatial_bev(sub).to(hist.dtype)
-        return (hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid)
+        return (hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid, None)
 
     def extract_bev(self, batch: dict) -> torch.Tensor:
         """Fused BEV (B, C, H, W); also writes ``batch['temporal']`` (see module doc)."""
@@ -62,16 +66,26 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         if not metas:
             raise KeyError('TemporalMultiTaskBEVDetector needs batch["metas"] (ego2global, scene_token, timestamp)')
         if 'hist_img' in batch:
-            hist, poses, augs, valid = self._clip_history(batch, cur)
+            hist, poses, augs, valid, values = self._clip_history(batch, cur)
         elif not self.training:
-            hist, poses, augs, valid = self.bev_encoder.stream_history(cur, metas)
+            hist, poses, augs, valid, values = self.bev_encoder.stream_history(cur, metas)
         else:
             raise KeyError('TemporalMultiTaskBEVDetector in training needs clip batches (hist_img, hist_valid, '
                            'hist_ego2global, ...): wrap the dataset in dict(type="ClipDataset", dataset=...)')
-        aligned = self.bev_encoder.align(hist, poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
-                                         _metas_matrix(metas, 'bev_aug', cur.device))
-        batch['temporal'] = dict(hist_bev=aligned, hist_valid=valid)
-        return self.bev_encoder.fuse(cur, aligned, valid)
+        prev2cur = self.bev_encoder.relative_poses(poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
+                                                   _metas_matrix(metas, 'bev_aug', cur.device))
+        fused, aligned = self.bev_encoder.fuse_history(cur, hist, prev2cur, valid, values,
+                                                       need_aligned=self.reads_aligned_history)
+        batch['temporal'] = dict(hist_valid=valid, prev2cur=prev2cur)
+        if aligned is not None:
+            batch['temporal']['hist_bev'] = aligned
+        return fused
+
+    @property
+    def reads_aligned_history(self) -> bool:
+        """Whether a head reads ``batch['temporal']['hist_bev']`` (the dense warp is skipped otherwise)."""
+        return any(getattr(h, 'reads_aligned_history', type(h).__name__ in ALIGNED_HISTORY_HEADS)
+                   for h in self.heads.values())
 
     # the batch is copied so that ``batch['temporal']`` never leaks into the caller's dict
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:

@@ -56,7 +56,7 @@ class TemporalBEVEncoder(nn.Module):
             raise ValueError(f'TemporalBEVEncoder: the spatial encoder {type(self.spatial).__name__} must '
                              f'expose pc_range (x_min, y_min, z_min, x_max, y_max, z_max)')
         self.bev_range = (pc[0], pc[1], pc[3], pc[4])
-        self._cache: Dict[str, List[Tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]] = {}
+        self._cache: Dict[str, List[tuple]] = {}  # scene -> [(timestamp, bev, ego2global, bev_aug, values)]
         self._last_scene: Optional[str] = None
         self._last_frame_idx: Dict[str, int] = {}
 
@@ -68,19 +68,52 @@ class TemporalBEVEncoder(nn.Module):
     def bev_pos(self) -> torch.Tensor:
         return self.spatial.bev_pos()
 
+    def relative_poses(self, hist_ego2global: torch.Tensor, hist_bev_aug: torch.Tensor,
+                       cur_ego2global: torch.Tensor, cur_bev_aug: torch.Tensor) -> torch.Tensor:
+        """Poses (B, k, 4, 4) / (B, 4, 4) -> prev2cur (B, k, 4, 4) float64 (``bev_warp.relative_pose``)."""
+        k = hist_ego2global.shape[1]
+        return relative_pose(hist_ego2global, cur_ego2global[:, None].expand(-1, k, -1, -1),
+                             hist_bev_aug, cur_bev_aug[:, None].expand(-1, k, -1, -1))
+
+    def warp(self, hist_bev: torch.Tensor, prev2cur: torch.Tensor) -> torch.Tensor:
+        """hist_bev (B, k, C, H, W) warped into the current frame (zeros outside the previous raster)."""
+        aligned, _ = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range)
+        return aligned.view_as(hist_bev)
+
     def align(self, hist_bev: torch.Tensor, hist_ego2global: torch.Tensor, hist_bev_aug: torch.Tensor,
               cur_ego2global: torch.Tensor, cur_bev_aug: torch.Tensor) -> torch.Tensor:
         """hist_bev (B, k, C, H, W), poses (B, k, 4, 4) / (B, 4, 4) -> warped into the current frame."""
-        b, k = hist_bev.shape[:2]
-        prev2cur = relative_pose(hist_ego2global, cur_ego2global[:, None].expand(-1, k, -1, -1),
-                                 hist_bev_aug, cur_bev_aug[:, None].expand(-1, k, -1, -1))  # (B, k, 4, 4)
-        aligned, _ = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range)
-        return aligned.view_as(hist_bev)  # zeros where a cell was outside the previous raster
+        return self.warp(hist_bev, self.relative_poses(hist_ego2global, hist_bev_aug, cur_ego2global, cur_bev_aug))
 
     def fuse(self, cur_bev: torch.Tensor, aligned: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) + aligned (B, k, C, H, W) + valid (B, k) -> fused (B, C, H, W); every fusion
         ignores the frames with ``valid`` False."""
         return self.fusion(cur_bev, aligned, valid)
+
+    @property
+    def folds_alignment(self) -> bool:
+        """True when the fusion reads the unwarped history at moved locations (``forward_folded``)."""
+        return bool(getattr(self.fusion, 'supports_folded_alignment', False))
+
+    def fuse_history(self, cur_bev: torch.Tensor, hist_bev: torch.Tensor, prev2cur: torch.Tensor,
+                     valid: torch.Tensor, hist_values: Optional[torch.Tensor] = None,
+                     need_aligned: bool = True) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+        """Fused BEV and (when ``need_aligned`` or the fusion needs it) the densely aligned history.
+
+        A folding fusion (TemporalSelfAttention) samples the unwarped history itself, so only the
+        newest frame is warped (its offsets' input) unless a head reads the aligned history;
+        ``hist_values`` are its cached per-frame value projections (computed here when None).
+        """
+        if not self.folds_alignment:
+            aligned = self.warp(hist_bev, prev2cur)
+            return self.fuse(cur_bev, aligned, valid), aligned
+        aligned = self.warp(hist_bev, prev2cur) if need_aligned else None
+        newest = aligned[:, -1] if aligned is not None else self.warp(hist_bev[:, -1:], prev2cur[:, -1:])[:, 0]
+        if hist_values is None:
+            b, k = hist_bev.shape[:2]
+            hist_values = self.fusion.project_frames(hist_bev.flatten(0, 1)).view(b, k, -1, *hist_bev.shape[3:])
+        fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range)
+        return fused, aligned
 
     # --------------------------------------------------------------- streaming
     def reset_cache(self) -> None:
@@ -96,20 +129,26 @@ class TemporalBEVEncoder(nn.Module):
         """History of each sample from the cache, then push the current BEVs (in batch order).
 
         Returns hist (B, k, C, H, W), hist_ego2global (B, k, 4, 4), hist_bev_aug (B, k, 4, 4),
-        valid (B, k); samples of one scene may share a batch (they are taken in order).
+        valid (B, k) and, for a folding fusion, the cached value projections (B, k, Cv, H, W)
+        (else None: each frame's values are projected once, when it enters the cache);
+        samples of one scene may share a batch (they are taken in order).
         """
         b = cur_bev.shape[0]
         k = self.num_history
         hist = cur_bev.new_zeros(b, k, *cur_bev.shape[1:])
+        cur_values = self.fusion.project_frames(cur_bev.detach()) if self.folds_alignment else None
+        values = cur_values.new_zeros(b, k, *cur_values.shape[1:]) if cur_values is not None else None
         poses = torch.eye(4, dtype=torch.float64).repeat(b, k, 1, 1)
         augs = poses.clone()
         valid = torch.zeros(b, k, dtype=torch.bool, device=cur_bev.device)
         for i, meta in enumerate(metas):  # loop over the B samples only
             entries = self._entries_for(meta)
-            for slot, (_, bev, pose, aug) in zip(range(k - len(entries), k), entries):
+            for slot, (_, bev, pose, aug, val) in zip(range(k - len(entries), k), entries):
                 hist[i, slot], poses[i, slot], augs[i, slot], valid[i, slot] = bev, pose, aug, True
-            self._push(meta, cur_bev[i].detach())
-        return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid
+                if values is not None:
+                    values[i, slot] = val
+            self._push(meta, cur_bev[i].detach(), None if cur_values is None else cur_values[i])
+        return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values
 
     def _entries_for(self, meta: dict):
         scene, ts = meta.get('scene_token'), meta.get('timestamp')
@@ -137,10 +176,10 @@ class TemporalBEVEncoder(nn.Module):
                                f'{idx}; the loader skips frames (DDP sharding by sample?). Use '
                                f'bevstack.models.temporal.streaming.SceneShardSampler / build_streaming_loader')
 
-    def _push(self, meta: dict, bev: torch.Tensor) -> None:
+    def _push(self, meta: dict, bev: torch.Tensor, values: Optional[torch.Tensor] = None) -> None:
         if meta.get('frame_idx') is not None:
             self._last_frame_idx[meta['scene_token']] = int(meta['frame_idx'])
         entry = (int(meta['timestamp']), bev, _meta_matrix(meta, 'ego2global'),
-                 _meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64))
+                 _meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64), values)
         self._cache.setdefault(meta['scene_token'], []).append(entry)
         del self._cache[meta['scene_token']][:-self.num_history]
