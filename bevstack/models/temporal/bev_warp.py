@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 
-__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev']
+__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev', 'grid_cur2prev']
 
 
 def aug_ego2global(ego2global: torch.Tensor, bev_aug: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -57,9 +57,7 @@ def warp_bev(prev_bev: torch.Tensor, prev2cur: torch.Tensor, bev_range: Sequence
         raise ValueError(f'warp_bev: expected prev_bev (B, C, H, W) and prev2cur (B, 4, 4), got '
                          f'{tuple(prev_bev.shape)} and {tuple(prev2cur.shape)}')
     b, _, h, w = prev_bev.shape
-    unit = normalised_cur2prev(prev2cur, bev_range)  # (B, 2, 3) on (col, row) in [0, 1]
-    # the same map on grid_sample's [-1, 1] coordinates (g = 2 u - 1), for F.affine_grid
-    theta = torch.cat([unit[..., :2], (unit[..., :2].sum(-1) + 2 * unit[..., 2] - 1)[..., None]], -1)
+    theta = grid_cur2prev(prev2cur, bev_range)  # (B, 2, 3) on grid_sample's [-1, 1] coordinates
     grid = F.affine_grid(theta, [b, 1, h, w], align_corners=False).to(prev_bev.dtype)  # (B, H, W, 2)
     aligned = F.grid_sample(prev_bev, grid, mode=mode, padding_mode='zeros', align_corners=False)
     inside = (grid.abs() <= 1.0).all(-1)[:, None].to(prev_bev.dtype)  # (B, 1, H, W)
@@ -78,3 +76,10 @@ def normalised_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> t
     planar = cur2prev[..., [0, 1, 3], :][..., [0, 1, 3]]  # (..., 3, 3): x, y, 1
     unit2ego = planar.new_tensor([[0.0, x_max - x_min, x_min], [y_max - y_min, 0.0, y_min], [0.0, 0.0, 1.0]])
     return (torch.linalg.inv(unit2ego) @ planar @ unit2ego)[..., :2, :]
+
+
+def grid_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> torch.Tensor:
+    """``normalised_cur2prev`` on ``grid_sample``'s [-1, 1] coordinates (g = 2 u - 1): (..., 2, 3),
+    the ``theta`` of ``F.affine_grid``."""
+    unit = normalised_cur2prev(prev2cur, bev_range)
+    return torch.cat([unit[..., :2], (unit[..., :2].sum(-1) + 2 * unit[..., 2] - 1)[..., None]], -1)

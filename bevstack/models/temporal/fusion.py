@@ -16,14 +16,22 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...registry import ENCODERS
-from .bev_warp import normalised_cur2prev
+from .bev_warp import grid_cur2prev
 
-__all__ = ['TemporalSelfAttention', 'ConcatConvFusion', 'sample_frames', 'sample_levels']
+__all__ = ['TemporalSelfAttention', 'ConcatConvFusion', 'sample_frames']
 
 
 def _pointwise(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-    """A Linear applied to every cell of a channel-first (B, C, H, W) map -> (B, C_out, H, W)."""
-    return F.conv2d(x, linear.weight[:, :, None, None], linear.bias)
+    """A Linear applied to every cell of channel-first (B, C, N) features -> (B, C_out, N) (one bmm;
+    a 1x1 conv2d takes the slow im2col path on CPU)."""
+    return torch.baddbmm(linear.bias[None, :, None], linear.weight[None].expand(x.shape[0], -1, -1), x)
+
+
+def _sample(values: torch.Tensor, grid: torch.Tensor, shape) -> torch.Tensor:
+    """grid_sample of (G, D, H, W) maps at (..., N, P, 2) locations (G maps in front) -> ``shape``."""
+    g, n, p = values.shape[0], grid.shape[-3], grid.shape[-2]
+    return F.grid_sample(values, grid.reshape(g, n, p, 2), mode='bilinear', padding_mode='zeros',
+                         align_corners=False).view(shape)
 
 
 def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor, k: int) -> None:
@@ -52,23 +60,8 @@ def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.
     return out.reshape(b, q, m * d)
 
 
-def sample_levels(values: torch.Tensor, locations: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Channel-first twin of ``sample_frames`` for queries on the (H, W) raster.
-
-    values (L, B, M, D, H, W); locations (L, B, M, N=H*W, P, 2) normalised (x=col, y=row); weights
-    (L, B, M, N, P) -> (B, M * D, H, W), with no transposes of the (N, C) sized tensors.
-    """
-    lv, b, m, d, h, w = values.shape
-    n, p = locations.shape[3], locations.shape[4]
-    grid = (2.0 * locations - 1.0).reshape(lv * b * m, n, p, 2)
-    sampled = F.grid_sample(values.reshape(lv * b * m, d, h, w), grid, mode='bilinear', padding_mode='zeros',
-                            align_corners=False).view(lv, b, m, d, n, p)
-    out = (sampled * weights.to(sampled.dtype)[:, :, :, None]).sum((0, 5))  # (B, M, D, N); ~5x einsum's speed
-    return out.reshape(b, m * d, h, w)
-
-
 def _apply_affine(affine: torch.Tensor, locations: torch.Tensor) -> torch.Tensor:
-    """affine (B, k, 2, 3) on locations (k, B, M, N, P, 2) -> moved locations, same shape
+    """affine (B, k, 2, 3) on grid locations (k, B, M, N, P, 2) -> moved locations, same shape
     (written out per coordinate: a broadcast ``@`` over the (M, N, P) axes is ~5x slower on CPU)."""
     a = affine.transpose(0, 1).to(locations.dtype)[:, :, None, None, None]  # (k, B, 1, 1, 1, 2, 3)
     x, y = locations.unbind(-1)
@@ -143,34 +136,41 @@ class TemporalSelfAttention(nn.Module):
             raise ValueError(f'{type(self).__name__}.forward_folded: expected hist_values (B, {k}, '
                              f'{self.value_dims}, H, W) and prev2cur (B, {k}, 4, 4), got '
                              f'{tuple(hist_values.shape)} and {tuple(prev2cur.shape)}')
-        return self.attend(cur, newest_aligned, hist_values, valid, normalised_cur2prev(prev2cur, bev_range))
+        return self.attend(cur, newest_aligned, hist_values, valid, grid_cur2prev(prev2cur, bev_range))
 
     def project_frames(self, frames: torch.Tensor) -> torch.Tensor:
         """value_proj as a 1x1 conv on channel-first frames: (N, C, H, W) -> (N, Cv, H, W)."""
-        return F.conv2d(frames, self.value_proj.weight[:, :, None, None], self.value_proj.bias)
+        return _pointwise(self.value_proj, frames.flatten(2)).view(frames.shape[0], -1, *frames.shape[2:])
 
     def attend(self, cur: torch.Tensor, newest: torch.Tensor, hist_values: torch.Tensor, valid: torch.Tensor,
-               affine) -> torch.Tensor:
+               theta) -> torch.Tensor:
         """Channel-first deformable sampling of k history frames + the current BEV -> fused (B, C, H, W).
-        ``affine`` (B, k, 2, 3) moves each history level's normalised locations (None: aligned)."""
+        ``theta`` (B, k, 2, 3) moves each history level's grid_sample locations (None: aligned)."""
         b, c, h, w = cur.shape
-        m, lv, p = self.num_heads, self.num_levels, self.num_points
-        n = h * w
-        q_in = torch.cat([cur, newest], 1)  # (B, 2C, H, W): query + newest aligned history
-        offsets = _pointwise(self.sampling_offsets, q_in).view(b, m, lv, p, 2, n)  # (x=col, y=row) in cells
-        logits = _pointwise(self.attention_weights, q_in).view(b, m, lv, p, n)
+        m, k, p = self.num_heads, self.num_history, self.num_points
+        lv, n, n_off = k + 1, h * w, self.num_heads * self.num_levels * self.num_points * 2
+        weight = torch.cat([self.sampling_offsets.weight, self.attention_weights.weight])  # (S, 2C)
+        bias = torch.cat([self.sampling_offsets.bias, self.attention_weights.bias])
+        # one pass over concat(query, newest aligned history) without materialising the concat
+        both = torch.baddbmm(bias[None, :, None], weight[None, :, :c].expand(b, -1, -1), cur.flatten(2))
+        both = torch.baddbmm(both, weight[None, :, c:].expand(b, -1, -1), newest.flatten(2))  # (B, S, N)
+        offsets = both[:, :n_off].reshape(b, m, lv, p, 2, n)  # (x=col, y=row) in cells
+        logits = both[:, n_off:].reshape(b, m, lv, p, n)
         level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
-        mask_bias = torch.zeros(level_ok.shape, dtype=logits.dtype, device=logits.device)
-        logits = logits + mask_bias.masked_fill(~level_ok, float('-inf'))[:, None, :, None, None]
+        logits = logits.masked_fill(~level_ok[:, None, :, None, None], float('-inf'))
         weights = logits.view(b, m, lv * p, n).softmax(2).view(b, m, lv, p, n).permute(2, 0, 1, 4, 3)  # (L, B, M, N, P)
-        ref = self._reference(h, w, cur)  # (N, 2) normalised (x=col, y=row)
-        scale = cur.new_tensor([1.0 / w, 1.0 / h])
-        locations = ref[:, None] + offsets.permute(2, 0, 1, 5, 3, 4) * scale  # (L, B, M, N, P, 2)
-        if affine is not None:
-            locations = torch.cat([_apply_affine(affine, locations[:-1]), locations[-1:]], 0)
-        values = torch.cat([hist_values.transpose(0, 1), self.project_frames(cur)[None]], 0)  # (L, B, Cv, H, W)
-        sampled = sample_levels(values.view(lv, b, m, -1, h, w), locations, weights)  # (B, Cv, H, W)
-        return cur + self.drop(_pointwise(self.output_proj, sampled))
+        ref = 2 * self._reference(h, w, cur) - 1  # (N, 2) grid_sample (x=col, y=row) in [-1, 1]
+        scale = cur.new_tensor([2.0 / w, 2.0 / h])
+        grid = ref[:, None] + offsets.permute(2, 0, 1, 5, 3, 4) * scale  # (L, B, M, N, P, 2)
+        hist_grid = grid[:-1] if theta is None else _apply_affine(theta, grid[:-1])
+        d = self.value_dims // m
+        cur_values = _pointwise(self.value_proj, cur.flatten(2))  # (B, Cv, N)
+        s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), hist_grid, (k, b, m, d, n, p))
+        s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (1, b, m, d, n, p))
+        out = ((s_hist * weights[:-1, :, :, None]).sum((0, 5)) +
+               (s_cur * weights[-1:, :, :, None]).sum((0, 5)))  # (B, M, D, N)
+        out = _pointwise(self.output_proj, out.view(b, m * d, n))  # (B, C, N)
+        return cur + self.drop(out.view(b, c, h, w))
 
     @staticmethod
     def _reference(h: int, w: int, like: torch.Tensor) -> torch.Tensor:

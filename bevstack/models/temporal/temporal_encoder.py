@@ -34,6 +34,12 @@ def _meta_matrix(meta: dict, key: str) -> torch.Tensor:
     return torch.as_tensor(meta[key], dtype=torch.float64).reshape(4, 4)
 
 
+def _stack_slots(slots: list, like: torch.Tensor) -> torch.Tensor:
+    """Stack per-slot tensors (None: a missing frame, zero-filled) -> (len(slots), *like.shape)."""
+    zeros = like.new_zeros(like.shape) if any(t is None for t in slots) else None
+    return torch.stack([zeros if t is None else t for t in slots])
+
+
 @ENCODERS.register_module()
 class TemporalBEVEncoder(nn.Module):
     """``forward`` = the spatial encoder; ``align`` + ``fuse`` add the history (see module doc)."""
@@ -133,21 +139,20 @@ class TemporalBEVEncoder(nn.Module):
         (else None: each frame's values are projected once, when it enters the cache);
         samples of one scene may share a batch (they are taken in order).
         """
-        b = cur_bev.shape[0]
-        k = self.num_history
-        hist = cur_bev.new_zeros(b, k, *cur_bev.shape[1:])
+        b, k = cur_bev.shape[0], self.num_history
         cur_values = self.fusion.project_frames(cur_bev.detach()) if self.folds_alignment else None
-        values = cur_values.new_zeros(b, k, *cur_values.shape[1:]) if cur_values is not None else None
         poses = torch.eye(4, dtype=torch.float64).repeat(b, k, 1, 1)
         augs = poses.clone()
         valid = torch.zeros(b, k, dtype=torch.bool, device=cur_bev.device)
+        bevs, vals = [None] * (b * k), [None] * (b * k)  # filled slot by slot, stacked once (no zeros + copy)
         for i, meta in enumerate(metas):  # loop over the B samples only
             entries = self._entries_for(meta)
             for slot, (_, bev, pose, aug, val) in zip(range(k - len(entries), k), entries):
-                hist[i, slot], poses[i, slot], augs[i, slot], valid[i, slot] = bev, pose, aug, True
-                if values is not None:
-                    values[i, slot] = val
+                bevs[i * k + slot], vals[i * k + slot] = bev, val
+                poses[i, slot], augs[i, slot], valid[i, slot] = pose, aug, True
             self._push(meta, cur_bev[i].detach(), None if cur_values is None else cur_values[i])
+        hist = _stack_slots(bevs, cur_bev[0]).view(b, k, *cur_bev.shape[1:])
+        values = None if cur_values is None else _stack_slots(vals, cur_values[0]).view(b, k, *cur_values.shape[1:])
         return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values
 
     def _entries_for(self, meta: dict):
