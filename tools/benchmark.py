@@ -2,6 +2,7 @@
 
     python tools/benchmark.py CONFIG [--checkpoint C] [--samples N] [--device cpu|cuda]
                               [--compare OTHER_CONFIG] [--rounds R] [--flops-only] [--img-size H W]
+                              [--stream N]
 
 The last printed line is one JSON object: ``params_m``, ``gflops`` (``FlopCounterMode``, one
 sample), ``latency_ms_median``, ``fps``, ``peak_mem_mb`` and breakdowns. With ``--compare`` both
@@ -9,6 +10,12 @@ configs run in alternating subprocesses (``--rounds`` each) and the JSON adds ``
 ``ratios`` (this config / the other). Input is a sample of the config's dataset when one can be
 built, else random images of ``img_size`` (or ``--img-size``) with a 6-camera ring rig; the
 JSON's ``input`` says which. FLOPs are counted on the meta device (shapes only, no compute).
+
+Streaming (``--stream N``, automatic for a model with a streaming cache such as the temporal
+configs): N consecutive key frames of one fake scene (timestamps 0.5 s apart, ego driving forward
+at 5 m/s) are fed in order; the frames before the cache holds its full history are warm-up and
+the latency is the median over the rest (``stream`` in the JSON says how many). The same frames
+work for a single-frame config, so ``--stream N --compare`` gives a side-by-side per-frame ratio.
 """
 from __future__ import annotations
 
@@ -48,6 +55,9 @@ def parse_args(argv=None):
     p.add_argument('--compare', help='a second config (e.g. the std-attn twin) measured alternately')
     p.add_argument('--rounds', type=int, default=3, help='alternating subprocess rounds with --compare')
     p.add_argument('--threads', type=int, default=None, help='torch.set_num_threads for timing')
+    p.add_argument('--stream', type=int, default=None, metavar='N',
+                   help='feed N consecutive frames of one fake scene and time those after the cache is '
+                        'warm (default for a streaming model: its history length + --samples)')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='config overrides, e.g. model.bev_encoder.bev_h=100')
     return p.parse_args(argv)
@@ -101,6 +111,56 @@ def random_batch(hw) -> dict:
     g = torch.Generator().manual_seed(0)
     return dict(img=torch.randn(1, len(CAMERAS), 3, h, w, generator=g), ego2img=ring_rig(h, w)[None],
                 metas=[dict(sample_token='benchmark', img_shape=(h, w))])
+
+
+STREAM_STEP_US, STREAM_SPEED = 500_000, 5.0  # 2 Hz key frames, ego at 5 m/s along +x
+
+
+def stream_batches(batch: dict, n: int, noise: bool) -> list:
+    """n batches of one fake scene from ``batch``: fresh noise images (``noise``) or the same
+    sample's images, metas with scene_token, frame_idx, timestamps 0.5 s apart and forward-moving
+    ego2global poses (what a streaming model's cache needs)."""
+    from bevstack import geometry
+    g = torch.Generator().manual_seed(1)
+    base = dict((batch.get('metas') or [{}])[0])
+    frames = []
+    for t in range(n):
+        pose = geometry.make_transform([STREAM_SPEED * STREAM_STEP_US * 1e-6 * t, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+        meta = dict(base, sample_token=f'benchmark-{t}', scene_token='benchmark-scene', frame_idx=t,
+                    timestamp=1_000_000_000 + STREAM_STEP_US * t, ego2global=pose.tolist())
+        meta.pop('prev', None)
+        img = torch.randn(batch['img'].shape, generator=g) if noise and t else batch['img']
+        frames.append(dict(batch, img=img, metas=[meta]))
+    return frames
+
+
+def stream_warmup(model, warmup: int) -> int:
+    """Frames before a streaming model's cache holds its full history (frame t sees min(t, k)
+    previous frames), at least ``warmup``."""
+    from bevstack.models.temporal.streaming import is_streaming_model
+    if not is_streaming_model(model):
+        return warmup
+    return max([warmup] + [int(getattr(m, 'num_history', 0)) for m in model.modules() if hasattr(m, 'stream_history')])
+
+
+def time_stream(model, frames, device, warm) -> list:
+    """Predict the frames in order (cache cleared first); ms of the frames from index ``warm`` on."""
+    from bevstack.models.temporal.streaming import reset_streaming
+    model = model.to(device).eval()
+    reset_streaming(model)
+    times = []
+    with torch.inference_mode():
+        for i, frame in enumerate(frames):
+            frame = {k: v.to(device) if torch.is_tensor(v) else v for k, v in frame.items()}
+            if device == 'cuda':
+                torch.cuda.synchronize()
+            start = time.perf_counter()
+            model(frame, mode='predict')
+            if device == 'cuda':
+                torch.cuda.synchronize()
+            if i >= warm:
+                times.append((time.perf_counter() - start) * 1000)
+    return times
 
 
 def dataset_batch(cfg: dict):
@@ -181,6 +241,18 @@ def measure(args) -> dict:
         if len(hw) != 2:
             raise SystemExit(f'benchmark: {args.config} has no img_size and no usable dataset; pass --img-size H W')
         batch, source = random_batch(hw), f'random input {hw[0]}x{hw[1]} x {len(CAMERAS)} cams ({source})'
+    from bevstack.models.temporal.streaming import is_streaming_model
+    stream = None
+    if args.stream is not None or is_streaming_model(model):
+        warm = stream_warmup(model, args.warmup)
+        n = args.stream if args.stream is not None else warm + args.samples
+        if n <= warm:
+            raise SystemExit(f'benchmark: --stream {n} leaves no timed frame: {args.config} is warm after {warm} '
+                             f'frames (its history); pass --stream > {warm}')
+        frames = stream_batches(batch, n, noise=source.startswith('random input'))
+        batch, source = frames[0], source + f'; streamed: {n} frames of one scene'
+        stream = dict(frames=n, warmup_frames=warm, timed_frames=n - warm, streaming_model=is_streaming_model(model),
+                      scene=f'{STREAM_STEP_US / 1e6:g} s and {STREAM_SPEED * STREAM_STEP_US / 1e6:g} m per frame')
     result = dict(config=args.config, config_note=note, checkpoint=ckpt, input=source, device=args.device,
                   threads=torch.get_num_threads(),
                   params_m=round(sum(p.numel() for p in model.parameters()) / 1e6, 3),
@@ -191,10 +263,16 @@ def measure(args) -> dict:
     result.update(count_flops(model, batch))
     if args.flops_only:
         result.update(latency_ms_median=None, fps=None, peak_mem_mb=None, timing='skipped (--flops-only)')
+        if stream:
+            result['stream'] = stream
         return result
     if args.device == 'cuda':
         torch.cuda.reset_peak_memory_stats()
-    times = time_predict(model, batch, args.device, args.samples, args.warmup)
+    if stream:
+        times = time_stream(model, frames, args.device, stream['warmup_frames'])
+        result['stream'] = stream
+    else:
+        times = time_predict(model, batch, args.device, args.samples, args.warmup)
     median = statistics.median(times)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if args.device == 'cuda'
             else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
