@@ -103,7 +103,11 @@ def time_parts(repeats: int = 7) -> dict:
     valid = torch.ones(1, 4, dtype=torch.bool)
     rel = torch.eye(4, dtype=torch.float64).repeat(4, 1, 1)
     rel[:, 0, 3] = 2.0
-    calls = dict(TemporalSelfAttention=lambda f=TemporalSelfAttention(64, 4).eval(): f(cur, hist, valid),
+    tsa = TemporalSelfAttention(64, 4).eval()
+    values = tsa.project_frames(hist[0])[None]  # what the streaming cache holds per frame
+    calls = dict(TemporalSelfAttention=lambda: tsa(cur, hist, valid),
+                 TemporalSelfAttention_folded_cached_values=lambda: tsa.forward_folded(
+                     cur, values, hist[:, -1], valid, rel[None], (-40.0, -40.0, 40.0, 40.0)),
                  ConcatConvFusion=lambda f=ConcatConvFusion(64, 4).eval(): f(cur, hist, valid),
                  warp_bev_4_frames=lambda: warp_bev(hist[0], rel, (-40.0, -40.0, 40.0, 40.0)))
     out = {}
