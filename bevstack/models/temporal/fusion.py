@@ -13,10 +13,25 @@ import math
 import torch
 import torch.nn as nn
 
-from ...registry import ENCODERS
 import torch.nn.functional as F
 
-__all__ = ['TemporalSelfAttention', 'ConcatConvFusion']
+from ...registry import ENCODERS
+from .bev_warp import grid_cur2prev
+
+__all__ = ['TemporalSelfAttention', 'ConcatConvFusion', 'sample_frames']
+
+
+def _pointwise(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """A Linear applied to every cell of channel-first (B, C, N) features -> (B, C_out, N) (one bmm;
+    a 1x1 conv2d takes the slow im2col path on CPU)."""
+    return torch.baddbmm(linear.bias[None, :, None], linear.weight[None].expand(x.shape[0], -1, -1), x)
+
+
+def _sample(values: torch.Tensor, grid: torch.Tensor, shape) -> torch.Tensor:
+    """grid_sample of (G, D, H, W) maps at (..., N, P, 2) locations (G maps in front) -> ``shape``."""
+    g, n, p = values.shape[0], grid.shape[-3], grid.shape[-2]
+    return F.grid_sample(values, grid.reshape(g, n, p, 2), mode='bilinear', padding_mode='zeros',
+                         align_corners=False).view(shape)
 
 
 def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor, k: int) -> None:
@@ -43,6 +58,15 @@ def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.
     wts = weights.permute(3, 0, 2, 1, 4).to(sampled.dtype)  # (L, B, M, Q, P)
     out = torch.einsum('lbmdqp,lbmqp->bqmd', sampled, wts)
     return out.reshape(b, q, m * d)
+
+
+def _apply_affine(affine: torch.Tensor, locations: torch.Tensor) -> torch.Tensor:
+    """affine (B, k, 2, 3) on grid locations (k, B, M, N, P, 2) -> moved locations, same shape
+    (written out per coordinate: a broadcast ``@`` over the (M, N, P) axes is ~5x slower on CPU)."""
+    a = affine.transpose(0, 1).to(locations.dtype)[:, :, None, None, None]  # (k, B, 1, 1, 1, 2, 3)
+    x, y = locations.unbind(-1)
+    return torch.stack([a[..., 0, 0] * x + a[..., 0, 1] * y + a[..., 0, 2],
+                        a[..., 1, 0] * x + a[..., 1, 1] * y + a[..., 1, 2]], -1)
 
 
 @ENCODERS.register_module()
@@ -88,34 +112,65 @@ class TemporalSelfAttention(nn.Module):
         nn.init.zeros_(self.output_proj.weight)
         nn.init.zeros_(self.output_proj.bias)
 
-    def forward(self, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        _check_inputs(type(self).__name__, cur, hist, valid, self.num_history)
-        b, c, h, w = cur.shape
-        m, lv, p = self.num_heads, self.num_levels, self.num_points
-        n = h * w
-        query = cur.flatten(2).transpose(1, 2)  # (B, N, C)
-        q_in = torch.cat([query, hist[:, -1].flatten(2).transpose(1, 2)], -1)  # (B, N, 2C): query + newest
-        offsets = self.sampling_offsets(q_in).view(b, n, m, lv, p, 2)  # (x=col, y=row) in cells
-        logits = self.attention_weights(q_in).view(b, n, m, lv, p)
-        level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
-        mask_bias = torch.zeros(level_ok.shape, dtype=logits.dtype, device=logits.device)
-        logits = logits + mask_bias.masked_fill(~level_ok, float('-inf'))[:, None, None, :, None]
-        weights = logits.flatten(3).softmax(-1).view(b, n, m, lv, p)
-        ref = self._reference(h, w, cur)  # (N, 2) normalised (x=col, y=row)
-        scale = cur.new_tensor([1.0 / w, 1.0 / h])
-        locations = ref[None, :, None, None, None] + offsets * scale  # (B, N, M, L, P, 2)
-        values = self._project_values(hist, cur)  # (L, B, M, D, H, W)
-        sampled = sample_frames(values, locations, weights)  # (B, N, Cv)
-        out = self.drop(self.output_proj(sampled))
-        return cur + out.transpose(1, 2).reshape(b, c, h, w)
+    supports_folded_alignment = True  # see forward_folded: no dense warp of the history needed
 
-    def _project_values(self, hist: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
-        """value_proj as a 1x1 conv on the channel-first frames -> (L, B, M, D, H, W), no transposes."""
-        b, k, c, h, w = hist.shape
-        weight = self.value_proj.weight[:, :, None, None]
-        frames = torch.cat([hist, cur[:, None]], 1).transpose(0, 1).reshape((k + 1) * b, c, h, w)
-        values = F.conv2d(frames, weight, self.value_proj.bias)  # (L*B, Cv, H, W)
-        return values.view(k + 1, b, self.num_heads, -1, h, w)
+    def forward(self, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The common fusion signature: ``hist`` already warped into the current frame."""
+        _check_inputs(type(self).__name__, cur, hist, valid, self.num_history)
+        b, k = hist.shape[:2]
+        values = self.project_frames(hist.flatten(0, 1)).view(b, k, self.value_dims, *cur.shape[2:])
+        return self.attend(cur, hist[:, -1], values, valid, None)
+
+    def forward_folded(self, cur: torch.Tensor, hist_values: torch.Tensor, newest_aligned: torch.Tensor,
+                       valid: torch.Tensor, prev2cur: torch.Tensor, bev_range) -> torch.Tensor:
+        """Ego motion folded into the sampling locations (BEVFormer): each location is moved by the
+        relative pose into its frame and the *unwarped* values are read there.
+
+        hist_values (B, k, Cv, H, W) = ``project_frames`` of the unwarped history (cached once per
+        frame when streaming); newest_aligned (B, C, H, W) the newest history frame warped into the
+        current frame (the offsets' input); prev2cur (B, k, 4, 4).  Equals ``forward`` on the warped
+        history up to the bilinear re-interpolation of the warp (exactly on cell centres).
+        """
+        k = self.num_history
+        if hist_values.shape[:3] != (cur.shape[0], k, self.value_dims) or prev2cur.shape[:2] != (cur.shape[0], k):
+            raise ValueError(f'{type(self).__name__}.forward_folded: expected hist_values (B, {k}, '
+                             f'{self.value_dims}, H, W) and prev2cur (B, {k}, 4, 4), got '
+                             f'{tuple(hist_values.shape)} and {tuple(prev2cur.shape)}')
+        return self.attend(cur, newest_aligned, hist_values, valid, grid_cur2prev(prev2cur, bev_range))
+
+    def project_frames(self, frames: torch.Tensor) -> torch.Tensor:
+        """value_proj as a 1x1 conv on channel-first frames: (N, C, H, W) -> (N, Cv, H, W)."""
+        return _pointwise(self.value_proj, frames.flatten(2)).view(frames.shape[0], -1, *frames.shape[2:])
+
+    def attend(self, cur: torch.Tensor, newest: torch.Tensor, hist_values: torch.Tensor, valid: torch.Tensor,
+               theta) -> torch.Tensor:
+        """Channel-first deformable sampling of k history frames + the current BEV -> fused (B, C, H, W).
+        ``theta`` (B, k, 2, 3) moves each history level's grid_sample locations (None: aligned)."""
+        b, c, h, w = cur.shape
+        m, k, p = self.num_heads, self.num_history, self.num_points
+        lv, n, n_off = k + 1, h * w, self.num_heads * self.num_levels * self.num_points * 2
+        weight = torch.cat([self.sampling_offsets.weight, self.attention_weights.weight])  # (S, 2C)
+        bias = torch.cat([self.sampling_offsets.bias, self.attention_weights.bias])
+        # one pass over concat(query, newest aligned history) without materialising the concat
+        both = torch.baddbmm(bias[None, :, None], weight[None, :, :c].expand(b, -1, -1), cur.flatten(2))
+        both = torch.baddbmm(both, weight[None, :, c:].expand(b, -1, -1), newest.flatten(2))  # (B, S, N)
+        offsets = both[:, :n_off].reshape(b, m, lv, p, 2, n)  # (x=col, y=row) in cells
+        logits = both[:, n_off:].reshape(b, m, lv, p, n)
+        level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
+        logits = logits.masked_fill(~level_ok[:, None, :, None, None], float('-inf'))
+        weights = logits.view(b, m, lv * p, n).softmax(2).view(b, m, lv, p, n).permute(2, 0, 1, 4, 3)  # (L, B, M, N, P)
+        ref = 2 * self._reference(h, w, cur) - 1  # (N, 2) grid_sample (x=col, y=row) in [-1, 1]
+        scale = cur.new_tensor([2.0 / w, 2.0 / h])
+        grid = ref[:, None] + offsets.permute(2, 0, 1, 5, 3, 4) * scale  # (L, B, M, N, P, 2)
+        hist_grid = grid[:-1] if theta is None else _apply_affine(theta, grid[:-1])
+        d = self.value_dims // m
+        cur_values = _pointwise(self.value_proj, cur.flatten(2))  # (B, Cv, N)
+        s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), hist_grid, (k, b, m, d, n, p))
+        s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (1, b, m, d, n, p))
+        out = ((s_hist * weights[:-1, :, :, None]).sum((0, 5)) +
+               (s_cur * weights[-1:, :, :, None]).sum((0, 5)))  # (B, M, D, N)
+        out = _pointwise(self.output_proj, out.view(b, m * d, n))  # (B, C, N)
+        return cur + self.drop(out.view(b, c, h, w))
 
     @staticmethod
     def _reference(h: int, w: int, like: torch.Tensor) -> torch.Tensor:
