@@ -19,7 +19,7 @@ import torch  # noqa: E402
 from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
 from bevstack.engine.build import is_data_error, register_builtins  # noqa: E402
 from bevstack.registry import BuildError  # noqa: E402
-from bevstack.engine import (CheckpointError, build_dataloader, build_dataset,  # noqa: E402
+from bevstack.engine import (CheckpointError, build_dataset, build_eval_dataloader,  # noqa: E402
                              build_metrics, build_model, default_device, init_dist,
                              load_checkpoint, load_model_weights, run_inference, setup_env)
 from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa: E402
@@ -110,8 +110,8 @@ def main(argv=None) -> int:
                            source=args.checkpoint)
         data = cfg.get('data') or {}
         dataset = build_dataset(data, args.split)
-        loader = build_dataloader(dataset, int(data.get('samples_per_gpu', 1)),
-                                  int(data.get('workers_per_gpu', 0)), 0, train=False)
+        loader = build_eval_dataloader(model, dataset, int(data.get('samples_per_gpu', 1)),
+                                       int(data.get('workers_per_gpu', 0)))
         metrics = [] if args.format_only else build_metrics(
             (cfg.get('evaluation') or {}).get('metrics', []), dataset, args.eval)
         det_metric, format_only_det = detection_formatter(cfg, metrics, dataset)

@@ -11,7 +11,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from ..registry import DATASETS, MODELS, BuildError
-from .dist import barrier, get_rank
+from .dist import barrier, get_rank, get_world_size
 from .sampler import EpochSeededDataset, ResumableSampler
 
 __all__ = ['register_builtins', 'setup_env', 'set_seed', 'build_model', 'build_dataset', 'build_dataloader',
@@ -130,3 +130,14 @@ def build_dataloader(dataset, samples_per_gpu: int, workers_per_gpu: int, seed: 
                       drop_last=drop_last, pin_memory=torch.cuda.is_available(),
                       generator=torch.Generator(),  # keeps the global RNG untouched per epoch
                       persistent_workers=False)
+
+
+def build_eval_dataloader(model, dataset, samples_per_gpu: int, workers_per_gpu: int,
+                          seed: int = 0) -> DataLoader:
+    """The evaluation loader for ``model``: a streaming (temporal) model gets whole scenes in time
+    order, rank r of w taking scenes r, r + w, ... (docs/temporal.md); others the plain loader."""
+    from ..models.temporal.streaming import build_streaming_loader, is_streaming_model
+    if is_streaming_model(model):
+        return build_streaming_loader(dataset, samples_per_gpu, workers_per_gpu, seed,
+                                      num_replicas=get_world_size(), rank=get_rank())
+    return build_dataloader(dataset, samples_per_gpu, workers_per_gpu, seed, train=False)

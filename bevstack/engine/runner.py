@@ -13,7 +13,8 @@ import torch
 from torch import nn
 
 from .. import __version__
-from .build import build_dataloader, build_dataset, build_model, default_device
+from .build import (build_dataloader, build_dataset, build_eval_dataloader, build_model,
+                    default_device)
 from .checkpoint import (get_rng_state, load_checkpoint, load_model_weights, save_checkpoint,
                          set_rng_state, unwrap_model)
 from .dist import (all_gather_object, all_reduce_dict, any_across_ranks, barrier, get_rank,
@@ -320,8 +321,9 @@ class Runner:
         if self._val_loader is None:
             data = self.cfg.get('data') or {}
             val_set = build_dataset(data, 'val')
-            self._val_loader = build_dataloader(val_set, self.samples_per_gpu, self.workers_per_gpu,
-                                                self.seed, train=False)
+            self._val_loader = build_eval_dataloader(unwrap_model(self.model), val_set,
+                                                     self.samples_per_gpu, self.workers_per_gpu,
+                                                     self.seed)
         metrics = build_metrics(self.eval_cfg['metrics'], self._val_loader.dataset.dataset)
         results = run_inference(unwrap_model(self.model), self._val_loader, metrics,
                                    self.device, log=self.log)
