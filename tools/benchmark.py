@@ -152,14 +152,9 @@ def time_stream(model, frames, device, warm) -> list:
     with torch.inference_mode():
         for i, frame in enumerate(frames):
             frame = {k: v.to(device) if torch.is_tensor(v) else v for k, v in frame.items()}
-            if device == 'cuda':
-                torch.cuda.synchronize()
-            start = time.perf_counter()
-            model(frame, mode='predict')
-            if device == 'cuda':
-                torch.cuda.synchronize()
+            elapsed = timed_predict(model, frame, device)
             if i >= warm:
-                times.append((time.perf_counter() - start) * 1000)
+                times.append(elapsed)
     return times
 
 
@@ -203,20 +198,26 @@ def count_flops(model: torch.nn.Module, batch: dict) -> dict:
                 self_attn_gflops=self_attn)
 
 
+def timed_predict(model, batch: dict, device: str) -> float:
+    """Milliseconds of one ``mode='predict'`` pass (CUDA synchronised on both sides)."""
+    if device == 'cuda':
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    model(batch, mode='predict')
+    if device == 'cuda':
+        torch.cuda.synchronize()
+    return (time.perf_counter() - start) * 1000
+
+
 def time_predict(model, batch, device, samples, warmup) -> list:
     model = model.to(device).eval()
     batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
     times = []
     with torch.inference_mode():
         for i in range(warmup + samples):
-            if device == 'cuda':
-                torch.cuda.synchronize()
-            start = time.perf_counter()
-            model(batch, mode='predict')
-            if device == 'cuda':
-                torch.cuda.synchronize()
+            elapsed = timed_predict(model, batch, device)
             if i >= warmup:
-                times.append((time.perf_counter() - start) * 1000)
+                times.append(elapsed)
     return times
 
 
