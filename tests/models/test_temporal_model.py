@@ -164,3 +164,23 @@ def test_scene_shard_sampler_gives_whole_scenes_in_time_order():
     ranks = [[i for _, i in SceneShardSampler(_DS(), 2, r)] for r in range(2)]
     assert ranks == [[1, 0, 3, 5], [2, 4]]
     assert sorted(ranks[0] + ranks[1]) == list(range(6))
+
+
+def test_gru_reads_each_past_step_where_the_agent_was_in_that_frame():
+    """The head samples the *unwarped* history at the past position moved into that frame's ego frame."""
+    head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=4, bev_channels=2,
+                                 hidden_dims=8, num_modes=2, fut_steps=3, past_steps=2)
+    k, drive = 2, (20.0, 10.0)  # the ego drove +x: 20 m since frame 0, 10 m since frame 1
+    prev2cur = torch.eye(4, dtype=torch.float64).repeat(1, k, 1, 1)
+    prev2cur[0, :, 0, 3] = -torch.tensor(drive, dtype=torch.float64)  # a static point moves back in x
+    past = torch.tensor([[[5.5, 3.5], [7.5, 3.5]]])  # (A=1, k, 2) in the current ego frame
+    hist = torch.zeros(1, k, 2, 80, 80)  # 1 m cells, row = x + 40, col = y + 40
+    for s in range(k):
+        x_prev = past[0, s, 0] + drive[s]
+        hist[0, s, 0, int(x_prev + 40), int(past[0, s, 1] + 40)] = s + 1.0
+    temporal = dict(hist_raw=hist, hist_valid=torch.ones(1, k, dtype=torch.bool), prev2cur=prev2cur)
+    y, mask = head.step_features(torch.zeros(1, 2, 80, 80), temporal, [torch.zeros(1, 4)],
+                                 [torch.tensor([[9.5, 3.5]])], [past], [torch.ones(1, k, dtype=torch.bool)])
+    assert y.shape == (1, k + 1, 6) and mask.all()
+    assert torch.allclose(y[0, :k, 4], torch.tensor([1.0, 2.0]))  # each frame's own spike
+    assert y[0, k, 4] == 0  # the current step reads the current BEV

@@ -1,6 +1,8 @@
 """Task heads over BEV features (HEADS registry): detection, map segmentation, motion."""
 from .. import losses  # noqa: F401  (the heads build their default losses by name)
 from .decoder import BEVDeformableCrossAttention, QueryDecoderLayer
+from .center_det_head import CenterDetHead
 from .det_head import QuantifyDetHead
+from .heatmap_query_init import HeatmapQueryInit
 from .gru_motion_head import GRUMotionHead
 from .map_seg_head import BEVMapSegHead

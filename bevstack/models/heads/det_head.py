@@ -16,10 +16,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE, DETECTION_CLASSES
-from ...registry import HEADS, LOSSES
+from ...registry import HEADS, LOSSES, MODELS
 from ..utils.box_coder import CENTER_IDX, CODE_SIZE, decode_boxes, denormalize_centers, encode_boxes
 from ..utils.hungarian import HungarianAssigner3D
 from .decoder import QueryDecoderLayer
+from .heatmap_query_init import HeatmapQueryInit  # noqa: F401  (registers query_init's type)
 
 __all__ = ['QuantifyDetHead', 'attribute_mask']
 
@@ -64,7 +65,8 @@ class QuantifyDetHead(nn.Module):
                  loss_cls: Optional[dict] = None, loss_bbox: Optional[dict] = None,
                  loss_attr_weight: float = 0.2, assigner: Optional[dict] = None,
                  max_num: int = 300, score_threshold: float = 0.0,
-                 post_center_range: Optional[Sequence[float]] = None, with_attr: bool = True):
+                 post_center_range: Optional[Sequence[float]] = None, with_attr: bool = True,
+                 query_init: Optional[dict] = None):
         super().__init__()
         if len(pc_range) != 6:
             raise ValueError(f'QuantifyDetHead: pc_range must be (x_min, y_min, z_min, x_max, y_max, '
@@ -76,8 +78,17 @@ class QuantifyDetHead(nn.Module):
         self.embed_dims, self.num_query, self.num_classes = embed_dims, num_query, num_classes
         self.max_num, self.score_threshold = min(max_num, num_query * num_classes), score_threshold
         self.post_center_range = post_center_range
-        self.query_embedding = nn.Embedding(num_query, 2 * embed_dims)  # (query_pos | query)
-        self.reference_points = nn.Linear(embed_dims, 3)
+        # queries: learned (DETR3D) or, with ``query_init=dict(type='HeatmapQueryInit')``, the peaks
+        # of a BEV centre heatmap (TransFusion; heatmap_query_init.py)
+        self.query_init = None
+        if query_init is not None:
+            init_cfg = dict(embed_dims=embed_dims, num_classes=num_classes, num_query=num_query,
+                            pc_range=self.pc_range)
+            init_cfg.update(query_init)
+            self.query_init = MODELS.build(init_cfg)
+        else:
+            self.query_embedding = nn.Embedding(num_query, 2 * embed_dims)  # (query_pos | query)
+            self.reference_points = nn.Linear(embed_dims, 3)
         self.layers = nn.ModuleList(
             QueryDecoderLayer(embed_dims, num_heads, ffn_dims, num_points, dropout, copy.deepcopy(self_attn))
             for _ in range(num_layers))
@@ -100,18 +111,25 @@ class QuantifyDetHead(nn.Module):
         prior = -math.log((1 - 0.01) / 0.01)  # focal-loss prior p = 0.01
         for branch in self.cls_branches:
             nn.init.constant_(branch[-1].bias, prior)
-        nn.init.xavier_uniform_(self.reference_points.weight)
-        nn.init.zeros_(self.reference_points.bias)
+        if self.query_init is None:
+            nn.init.xavier_uniform_(self.reference_points.weight)
+            nn.init.zeros_(self.reference_points.bias)
 
     # ------------------------------------------------------------------ forward
     def forward(self, bev: torch.Tensor) -> Dict[str, object]:
         """bev (B, C, H, W) -> per-layer ``cls_scores`` [(B, Nq, n_cls)], ``bbox_preds`` [(B, Nq, 10)]
-        (centre in ego metres), ``queries`` (B, Nq, C) of the last layer and ``attr_logits``."""
+        (centre in ego metres), ``queries`` (B, Nq, C) of the last layer and ``attr_logits``; with a
+        heatmap query init also its ``init`` outputs (heatmap logits, peak scores)."""
         b = bev.shape[0]
-        query_pos, query = self.query_embedding.weight.split(self.embed_dims, dim=1)
-        query_pos = query_pos.unsqueeze(0).expand(b, -1, -1)  # (B, Nq, C)
-        query = query.unsqueeze(0).expand(b, -1, -1)
-        ref = self.reference_points(query_pos).sigmoid()  # (B, Nq, 3) in [0, 1]
+        init = None
+        if self.query_init is not None:
+            init = self.query_init(bev)
+            query, query_pos, ref = init['query'], init['query_pos'], init['ref']  # (B, Nq, C|C|3)
+        else:
+            query_pos, query = self.query_embedding.weight.split(self.embed_dims, dim=1)
+            query_pos = query_pos.unsqueeze(0).expand(b, -1, -1)  # (B, Nq, C)
+            query = query.unsqueeze(0).expand(b, -1, -1)
+            ref = self.reference_points(query_pos).sigmoid()  # (B, Nq, 3) in [0, 1]
         cls_scores, bbox_preds = [], []
         center_idx = list(CENTER_IDX)
         for layer, cls_branch, reg_branch in zip(self.layers, self.cls_branches, self.reg_branches):
@@ -124,7 +142,8 @@ class QuantifyDetHead(nn.Module):
             bbox_preds.append(codes)
             ref = new_ref.detach()  # iterative refinement; gradients stay within a layer
         attr_logits = self.attr_branch(query) if self.attr_branch is not None else None
-        return dict(cls_scores=cls_scores, bbox_preds=bbox_preds, queries=query, attr_logits=attr_logits)
+        return dict(cls_scores=cls_scores, bbox_preds=bbox_preds, queries=query, attr_logits=attr_logits,
+                    init=init)
 
     # --------------------------------------------------------------------- loss
     def _targets(self, batch: dict) -> Tuple[List[torch.Tensor], List[torch.Tensor]]:
@@ -169,6 +188,8 @@ class QuantifyDetHead(nn.Module):
             prefix = '' if i == n_layers - 1 else f'd{i}.'
             losses[f'{prefix}loss_cls'] = loss_cls
             losses[f'{prefix}loss_bbox'] = loss_bbox
+        if out['init'] is not None:
+            losses['loss_heatmap'] = self.query_init.loss(out['init']['heat_logits'], gt_boxes, gt_labels)
         if out['attr_logits'] is not None:
             losses['loss_attr'] = self._attr_loss(out['attr_logits'], batch, assign)
         if context is not None:
@@ -195,7 +216,10 @@ class QuantifyDetHead(nn.Module):
                 context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
         """Top-k (query, class) pairs of the last layer -> per sample boxes (K, 9), scores, labels, attrs."""
         out = self(bev)
-        scores_all = out['cls_scores'][-1].sigmoid().flatten(1)  # (B, Nq*n_cls)
+        scores_all = out['cls_scores'][-1].sigmoid()  # (B, Nq, n_cls)
+        if out['init'] is not None:  # TransFusion: decoder score x the query's heatmap peak score
+            scores_all = scores_all * out['init']['peak_scores'][..., None]
+        scores_all = scores_all.flatten(1)  # (B, Nq*n_cls)
         boxes_all = decode_boxes(out['bbox_preds'][-1])  # (B, Nq, 9)
         scores, flat_idx = scores_all.topk(self.max_num, dim=1)
         labels, query_idx = flat_idx % self.num_classes, flat_idx // self.num_classes

@@ -1,9 +1,10 @@
 """TemporalGRUMotionHead: Eq. (5) first over the k observed steps, then the future cascade (Eq. 6).
 
 Per agent and observed step s (oldest first, the current frame last) the input is
-y_s = concat(F_det, F_bev,s(p_s)) (Eq. 4): the detection query and the aligned history BEV
-``batch['temporal']['hist_bev'][:, s]`` sampled at the agent's position p_s at that step (the
-fused BEV at the centre for the current step).  An observation GRU runs over the valid steps
+y_s = concat(F_det, F_bev,s(p_s)) (Eq. 4): the detection query and the history BEV of step s
+sampled at the agent's position p_s at that step (the fused BEV at the centre for the current
+step).  p_s is moved into frame s's own ego frame with ``prev2cur`` and the *unwarped* history
+``batch['temporal']['hist_raw']`` is read there, so no dense warp of the history is needed.  An observation GRU runs over the valid steps
 (a masked step leaves the hidden state untouched), and its state seeds the cascaded per-step
 GRU cells and decoders of :class:`GRUMotionHead` (reused by composition, same losses).
 Past positions: in training the matched GT's ``gt_past`` offsets (teacher forcing, masked with
@@ -17,6 +18,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import HEADS
+from ..temporal.bev_warp import points_cur2prev
 from .bev_sampling import sample_bev
 from .gru_motion_head import GRUMotionHead
 
@@ -28,6 +30,7 @@ class TemporalGRUMotionHead(nn.Module):
     """Agents' (query, positions over k past steps + now) -> (A, K, T, 2) trajectories + (A, K) logits."""
 
     requires = ('det',)
+    reads_aligned_history = False  # it samples the unwarped history at moved positions instead
 
     def __init__(self, pc_range: Sequence[float], query_dims: int = 256, bev_channels: int = 256,
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
@@ -75,10 +78,11 @@ class TemporalGRUMotionHead(nn.Module):
                       past_mask: List[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
         """Per sample queries (A_b, Cq), centres (A_b, 2), past positions (A_b, k, 2) and masks
         (A_b, k) -> y_steps (sum A_b, k + 1, Cq + C) and step_mask (sum A_b, k + 1)."""
-        hist, valid = temporal['hist_bev'], temporal['hist_valid']  # (B, k, C, H, W), (B, k)
+        hist, valid = temporal['hist_raw'], temporal['hist_valid']  # (B, k, C, H, W), (B, k)
         rng, ys, masks = self.base._bev_range(), [], []
         for i, (q, c, p, m) in enumerate(zip(queries, centers, past_xy, past_mask)):  # over the B samples
-            f_past = sample_bev(hist[i], p.detach().transpose(0, 1), rng).transpose(0, 1)  # (A, k, C)
+            p_prev = points_cur2prev(p.detach(), temporal['prev2cur'][i])  # (A, k, 2) in each frame s
+            f_past = sample_bev(hist[i], p_prev.transpose(0, 1), rng).transpose(0, 1)  # (A, k, C)
             f_now = sample_bev(bev[i:i + 1], c[None].detach(), rng)[0]  # (A, C)
             f_bev = torch.cat([f_past, f_now[:, None]], 1)  # (A, k + 1, C)
             ys.append(torch.cat([q[:, None].expand(-1, f_bev.shape[1], -1), f_bev], -1))
@@ -91,9 +95,9 @@ class TemporalGRUMotionHead(nn.Module):
         if temporal is None:
             raise KeyError("TemporalGRUMotionHead needs batch['temporal'] (aligned history BEVs): use "
                            "model.type='TemporalMultiTaskBEVDetector' with a TemporalBEVEncoder")
-        if temporal['hist_bev'].shape[1] != self.past_steps:
+        if temporal['hist_raw'].shape[1] != self.past_steps:
             raise ValueError(f"TemporalGRUMotionHead: past_steps={self.past_steps} but the encoder keeps "
-                             f"{temporal['hist_bev'].shape[1]} history frames; set them equal")
+                             f"{temporal['hist_raw'].shape[1]} history frames; set them equal")
         return temporal
 
     def _backtrack(self, boxes: torch.Tensor) -> torch.Tensor:

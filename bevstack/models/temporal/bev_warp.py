@@ -15,7 +15,8 @@ import torch
 import torch.nn.functional as F
 
 
-__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev', 'grid_cur2prev']
+__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev', 'grid_cur2prev',
+           'points_cur2prev']
 
 
 def aug_ego2global(ego2global: torch.Tensor, bev_aug: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -83,3 +84,12 @@ def grid_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> torch.T
     the ``theta`` of ``F.affine_grid``."""
     unit = normalised_cur2prev(prev2cur, bev_range)
     return torch.cat([unit[..., :2], (unit[..., :2].sum(-1) + 2 * unit[..., 2] - 1)[..., None]], -1)
+
+
+def points_cur2prev(xy: torch.Tensor, prev2cur: torch.Tensor) -> torch.Tensor:
+    """(A, k, 2) ego (x, y) in the current frame, poses (k, 4, 4) prev -> cur -> the same points in
+    each previous frame s (A, k, 2): where the unwarped BEV of frame s holds them (planar part only)."""
+    cur2prev = torch.linalg.inv(prev2cur.to(torch.float64))  # (k, 4, 4)
+    rot, trans = cur2prev[:, :2, :2], cur2prev[:, :2, 3]
+    moved = torch.einsum('sij,asj->asi', rot, xy.to(torch.float64)) + trans[None]
+    return moved.to(xy.dtype)

@@ -3,9 +3,10 @@
 With a clip batch (``hist_img`` from ``datasets.clips.ClipDataset``) the history BEVs are
 recomputed from the history images; without one, in eval mode, they come from the encoder's
 streaming cache.  The heads see the fused BEV (the detection head's velocity regression
-included) and ``batch['temporal']`` = ``dict(hist_valid (B, k), prev2cur (B, k, 4, 4), hist_bev (B, k, C,
-H, W) aligned)`` for heads that read the past (``TemporalGRUMotionHead``); ``hist_bev`` (a dense warp) is
-computed only when such a head is present.
+included) and ``batch['temporal']`` = ``dict(hist_valid (B, k), prev2cur (B, k, 4, 4), hist_raw (B, k, C,
+H, W) unwarped)`` for heads that read the past (``TemporalGRUMotionHead`` samples ``hist_raw`` at
+positions moved with ``prev2cur``); ``hist_bev`` (the densely aligned history) is added only when a
+head sets ``reads_aligned_history = True``.
 """
 from __future__ import annotations
 
@@ -18,8 +19,6 @@ from ..detectors.multitask_bev import MultiTaskBEVDetector
 
 __all__ = ['TemporalMultiTaskBEVDetector']
 
-# heads that read the densely aligned history (a head may also set ``reads_aligned_history = True``)
-ALIGNED_HISTORY_HEADS = ('TemporalGRUMotionHead',)
 
 
 def _metas_matrix(metas, key: str, device) -> torch.Tensor:
@@ -76,7 +75,7 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                                                    _metas_matrix(metas, 'bev_aug', cur.device))
         fused, aligned = self.bev_encoder.fuse_history(cur, hist, prev2cur, valid, values,
                                                        need_aligned=self.reads_aligned_history)
-        batch['temporal'] = dict(hist_valid=valid, prev2cur=prev2cur)
+        batch['temporal'] = dict(hist_valid=valid, prev2cur=prev2cur, hist_raw=hist)
         if aligned is not None:
             batch['temporal']['hist_bev'] = aligned
         return fused
@@ -84,8 +83,7 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
     @property
     def reads_aligned_history(self) -> bool:
         """Whether a head reads ``batch['temporal']['hist_bev']`` (the dense warp is skipped otherwise)."""
-        return any(getattr(h, 'reads_aligned_history', type(h).__name__ in ALIGNED_HISTORY_HEADS)
-                   for h in self.heads.values())
+        return any(getattr(h, 'reads_aligned_history', False) for h in self.heads.values())
 
     # the batch is copied so that ``batch['temporal']`` never leaks into the caller's dict
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:

@@ -1,0 +1,194 @@
+"""CenterDetHead: dense 3D detection on the BEV map (CenterPoint, as in BEVDet / BEVDepth).
+
+A small conv tower adds spatial context to the BEV; a per-class centre heatmap marks object
+centres and a per-cell regression gives each cell's box (centre offset in the cell, log sizes,
+z, sin/cos yaw, velocity). Training: Gaussian focal loss on the heatmap, L1 on the box code at
+each GT's centre cell (no matching, every gradient is local), attribute cross-entropy there.
+Inference: 3 x 3 max-pool NMS on the heatmap, top-k peaks, the boxes of their cells.
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE, DETECTION_CLASSES
+from ...registry import HEADS
+from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
+from .det_head import DEFAULT_CODE_WEIGHTS, attribute_mask
+
+__all__ = ['CenterDetHead']
+
+CELL_CODE = 10  # (off_x, off_y, log w, log l, z, log h, sin, cos, vx, vy); offsets in cells, in [0, 1)
+_MAX_LOG_SIZE = 4.0  # exp(4) = 55 m: keeps an untrained regressor's sizes finite
+
+
+def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+def _branch(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(_conv_bn_relu(cin, cin), nn.Conv2d(cin, cout, 1))
+
+
+@HEADS.register_module()
+class CenterDetHead(nn.Module):
+    """BEV (B, C, H, W) over ``pc_range`` -> boxes; the same ``det.*`` context as QuantifyDetHead.
+
+    Context (read by the motion head): ``det.queries`` (B, H*W, C_mid) per-cell features,
+    ``det.boxes`` (B, H*W, 9) per-cell boxes; ``det.assign`` (loss: (centre cell, GT index) per
+    sample) or ``det.keep`` (predict: the cells of the returned boxes).
+    """
+
+    def __init__(self, pc_range: Sequence[float], in_channels: int = 256, mid_channels: int = 64,
+                 num_convs: int = 2, class_names: Sequence[str] = DETECTION_CLASSES,
+                 code_weights=DEFAULT_CODE_WEIGHTS, loss_heatmap_weight: float = 1.0,
+                 loss_bbox_weight: float = 0.25, loss_attr_weight: float = 0.2, min_radius: int = 2,
+                 min_overlap: float = 0.1, nms_kernel: int = 3, max_num: int = 300,
+                 score_threshold: float = 0.0, post_center_range: Optional[Sequence[float]] = None,
+                 with_attr: bool = True):
+        super().__init__()
+        if len(pc_range) != 6:
+            raise ValueError(f'CenterDetHead: pc_range must be (x_min, y_min, z_min, x_max, y_max, z_max), '
+                             f'got {pc_range!r}')
+        if len(code_weights) != CELL_CODE:
+            raise ValueError(f'CenterDetHead: code_weights needs {CELL_CODE} numbers, got {code_weights!r}')
+        if nms_kernel % 2 != 1:
+            raise ValueError(f'CenterDetHead: nms_kernel must be odd, got {nms_kernel}')
+        self.pc_range = tuple(float(v) for v in pc_range)
+        self.num_classes = len(class_names)
+        self.loss_weights = dict(heatmap=loss_heatmap_weight, bbox=loss_bbox_weight, attr=loss_attr_weight)
+        self.min_radius, self.min_overlap, self.nms_kernel = min_radius, min_overlap, nms_kernel
+        self.max_num, self.score_threshold, self.post_center_range = max_num, score_threshold, post_center_range
+        layers = [_conv_bn_relu(in_channels if i == 0 else mid_channels, mid_channels) for i in range(num_convs)]
+        self.tower = nn.Sequential(*layers) if layers else nn.Conv2d(in_channels, mid_channels, 1)
+        self.heatmap = _branch(mid_channels, self.num_classes)
+        nn.init.constant_(self.heatmap[-1].bias, -math.log((1 - 0.1) / 0.1))  # prior 0.1 (CenterPoint)
+        self.regression = _branch(mid_channels, CELL_CODE)
+        self.attr = nn.Conv2d(mid_channels, len(ATTRIBUTES), 1) if with_attr else None
+        self.register_buffer('code_weights', torch.tensor(code_weights, dtype=torch.float32), persistent=False)
+        self.register_buffer('attr_mask', attribute_mask(class_names), persistent=False)
+        defaults = [DEFAULT_ATTRIBUTE.get(n, '') for n in class_names]
+        self.register_buffer('default_attr', torch.tensor([ATTRIBUTES.index(n) if n else -1 for n in defaults]),
+                             persistent=False)
+
+    @property
+    def bev_range(self) -> Tuple[float, float, float, float]:
+        r = self.pc_range
+        return (r[0], r[1], r[3], r[4])
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, bev: torch.Tensor) -> Dict[str, Optional[torch.Tensor]]:
+        """bev (B, C, H, W) -> ``heat_logits`` (B, n_cls, H, W), ``reg`` (B, 10, H, W),
+        ``attr_logits`` (B, n_attr, H, W) or None, ``feats`` (B, C_mid, H, W)."""
+        feats = self.tower(bev)
+        attr = self.attr(feats) if self.attr is not None else None
+        return dict(heat_logits=self.heatmap(feats), reg=self.regression(feats), attr_logits=attr, feats=feats)
+
+    def decode_cells(self, reg: torch.Tensor) -> torch.Tensor:
+        """reg (B, 10, H, W) -> every cell's box (B, H*W, 9) in ego metres."""
+        b, _, h, w = reg.shape
+        x_min, y_min, x_max, y_max = self.bev_range
+        rows = torch.arange(h, device=reg.device, dtype=reg.dtype).view(1, h, 1)
+        cols = torch.arange(w, device=reg.device, dtype=reg.dtype).view(1, 1, w)
+        x = x_min + (rows + reg[:, 0]) * ((x_max - x_min) / h)  # (B, H, W)
+        y = y_min + (cols + reg[:, 1]) * ((y_max - y_min) / w)
+        sizes = reg[:, [2, 3, 5]].clamp(max=_MAX_LOG_SIZE).exp()  # w, l, h
+        yaw = torch.atan2(reg[:, 6], reg[:, 7])
+        boxes = torch.stack([x, y, reg[:, 4], sizes[:, 0], sizes[:, 1], sizes[:, 2], yaw, reg[:, 8], reg[:, 9]], 1)
+        return boxes.flatten(2).transpose(1, 2)  # (B, H*W, 9)
+
+    # --------------------------------------------------------------------- loss
+    def _cell_targets(self, boxes: torch.Tensor, grid_hw) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(M, 9) GT -> inside GT indices (M',), their centre cells (M',) and cell codes (M', 10)."""
+        h, w = grid_hw
+        x_min, y_min, x_max, y_max = self.bev_range
+        row, col, inside = centre_cells(boxes, grid_hw, self.bev_range)
+        idx = inside.nonzero().flatten()
+        bx, row, col = boxes[idx], row[idx], col[idx]
+        off_x = (bx[:, 0] - x_min) * (h / (x_max - x_min)) - row
+        off_y = (bx[:, 1] - y_min) * (w / (y_max - y_min)) - col
+        log_size = bx[:, 3:6].clamp(min=1e-3).log()
+        code = torch.stack([off_x, off_y, log_size[:, 0], log_size[:, 1], bx[:, 2], log_size[:, 2],
+                            bx[:, 6].sin(), bx[:, 6].cos(), bx[:, 7], bx[:, 8]], -1)
+        return idx, row * w + col, code
+
+    def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """Heatmap focal loss + L1 on the GT centre cells' codes + attribute cross-entropy."""
+        for key in ('gt_boxes', 'gt_labels'):
+            if key not in batch:
+                raise KeyError(f"CenterDetHead.loss: batch has no '{key}' (keys: {sorted(batch)})")
+        out = self(bev)
+        heat, reg = out['heat_logits'], out['reg']
+        grid = heat.shape[-2:]
+        boxes = [bx.to(reg.dtype) for bx in batch['gt_boxes']]
+        target_heat = torch.stack([centre_heatmap(bx, lb, self.num_classes, grid, self.bev_range, self.min_radius,
+                                                  self.min_overlap) for bx, lb in zip(boxes, batch['gt_labels'])])
+        assign, preds, codes = [], [], []
+        for i, bx in enumerate(boxes):  # over the B samples; each is vectorised over its boxes
+            gt_idx, cells, code = self._cell_targets(bx, grid)
+            assign.append((cells, gt_idx))
+            preds.append(reg[i].flatten(1)[:, cells].T)  # (M', 10)
+            codes.append(code)
+        pred, code = torch.cat(preds), torch.cat(codes)
+        num = max(float(code.shape[0]), 1.0)
+        weight = self.code_weights * torch.isfinite(code).to(code.dtype)  # no velocity -> no penalty
+        losses = dict(loss_heatmap=self.loss_weights['heatmap'] * gaussian_focal_loss(heat, target_heat),
+                      loss_bbox=self.loss_weights['bbox'] * ((pred - torch.nan_to_num(code)).abs() * weight).sum() / num)
+        if out['attr_logits'] is not None:
+            losses['loss_attr'] = self._attr_loss(out['attr_logits'], batch, assign)
+        if context is not None:
+            context['det.queries'] = out['feats'].flatten(2).transpose(1, 2)
+            context['det.boxes'] = self.decode_cells(reg)
+            context['det.assign'] = assign
+        return losses
+
+    def _attr_loss(self, attr_logits: torch.Tensor, batch: dict, assign) -> torch.Tensor:
+        gt_attrs = batch.get('gt_attrs')
+        if gt_attrs is None:
+            return attr_logits.sum() * 0.0
+        logits = torch.cat([attr_logits[i].flatten(1)[:, cells].T for i, (cells, _) in enumerate(assign)])
+        target = torch.cat([gt_attrs[i][g] for i, (_, g) in enumerate(assign)])
+        valid = target >= 0
+        if not valid.any():
+            return attr_logits.sum() * 0.0
+        return self.loss_weights['attr'] * F.cross_entropy(logits[valid], target[valid])
+
+    # ------------------------------------------------------------------ predict
+    @torch.no_grad()
+    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
+                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
+        """Top ``max_num`` heatmap peaks -> per sample boxes (K, 9), scores, labels, attrs."""
+        out = self(bev)
+        scores, labels, cells = top_peaks(out['heat_logits'].sigmoid(), self.max_num, self.nms_kernel)  # (B, K)
+        boxes_all = self.decode_cells(out['reg'])  # (B, H*W, 9)
+        results, keeps = [], []
+        for i in range(bev.shape[0]):  # per sample (B is small); everything inside is vectorised
+            boxes = boxes_all[i, cells[i]]
+            keep = scores[i] > self.score_threshold
+            if self.post_center_range is not None:
+                lo = boxes.new_tensor(self.post_center_range[:3])
+                hi = boxes.new_tensor(self.post_center_range[3:6])
+                keep &= ((boxes[:, :3] >= lo) & (boxes[:, :3] <= hi)).all(-1)
+            cell, lab = cells[i][keep], labels[i][keep]
+            results.append(dict(boxes=boxes[keep].float(), scores=scores[i][keep].float(), labels=lab,
+                                attrs=self._decode_attrs(out['attr_logits'], i, cell, lab)))
+            keeps.append(cell)
+        if context is not None:
+            context['det.queries'] = out['feats'].flatten(2).transpose(1, 2)
+            context['det.boxes'] = boxes_all
+            context['det.keep'] = keeps
+        return results
+
+    def _decode_attrs(self, attr_logits, i: int, cells: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Best attribute allowed for each box's class; -1 for classes without attributes."""
+        mask = self.attr_mask[labels]  # (K, n_attr)
+        if attr_logits is None:  # documented class defaults (constants.DEFAULT_ATTRIBUTE)
+            return self.default_attr[labels]
+        logits = attr_logits[i].flatten(1)[:, cells].T.masked_fill(~mask, float('-inf'))
+        attrs = logits.argmax(-1)
+        return torch.where(mask.any(-1), attrs, torch.full_like(attrs, -1))
