@@ -113,6 +113,7 @@ class NuScenesDataset(Dataset):
         results.update(
             sample_idx=idx, data_root=self.data_root, classes=self.classes,
             test_mode=self.test_mode, ego2global=rec['ego2global'].copy(), cam_names=cam_names,
+            lidar2ego=rec['lidar2ego'].copy(),
             ego2img=np.stack([rec['cams'][c]['ego2img'] for c in cam_names]) if cam_names
             else np.zeros((0, 4, 4)), bev_aug=np.eye(4),
             gt_traj=rec['gt_fut_traj'].copy(), gt_traj_mask=rec['gt_fut_mask'].copy(),

@@ -126,7 +126,8 @@ def test_gathered_camera_read_equals_masked_read():
     valid[1, 3, 0] = True  # batch 1 hits one query only: padding rows must read nothing
     offsets = torch.randn(b, n_q, m, n_lvl, n_z, n_p, 2) * 0.05
     weights = torch.rand(b, n_q, m, n_lvl, n_z, n_p)
-    gathered = sca._read_camera(values, ref_locs, valid, offsets, weights)
-    masked = sca._sample(values, ref_locs, valid, offsets, weights)
+    cam_weight = valid.float() * torch.rand(b, n_q, n_z)  # e.g. a depth prior's weights
+    gathered = sca._read_camera(values, ref_locs, valid, cam_weight, offsets, weights)
+    masked = sca._sample(values, ref_locs, cam_weight, offsets, weights)
     torch.testing.assert_close(gathered, masked)
     assert gathered[1].abs().sum(-1).nonzero().flatten().tolist() == [3]

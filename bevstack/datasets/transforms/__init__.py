@@ -7,8 +7,9 @@ from .filters import ObjectClassFilter, ObjectRangeFilter, ObjectValidFilter, se
 from .map_raster import LocationGeometry, MapRasterizer
 from .motion_targets import MotionTargets
 from .formatting import FormatSample
+from .points_depth import PointsToDepth
 
 __all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDistortion',
            'ResizeCropFlipImage', 'GlobalRotScaleFlipBEV', 'ObjectClassFilter',
            'ObjectRangeFilter', 'ObjectValidFilter', 'select_objects', 'MapRasterizer',
-           'LocationGeometry', 'MotionTargets', 'FormatSample']
+           'LocationGeometry', 'MotionTargets', 'FormatSample', 'PointsToDepth']

@@ -63,5 +63,7 @@ class FormatSample:
                 sample[key] = torch.as_tensor(arr, dtype=dtype)
         if 'gt_map' in results:
             sample['gt_map'] = torch.as_tensor(np.asarray(results['gt_map']), dtype=torch.uint8)
+        if 'gt_depth' in results:  # (N_cam, H / ds, W / ds) metres, 0 = no LiDAR point (PointsToDepth)
+            sample['gt_depth'] = torch.as_tensor(np.asarray(results['gt_depth']), dtype=torch.float32)
         sample['meta'] = build_meta(results)
         return sample

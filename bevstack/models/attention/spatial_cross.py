@@ -10,15 +10,17 @@ from torch import nn
 from bevstack.registry import ATTENTION
 from .deformable import ms_deform_sample
 from .multihead import add_pos
+from ..depth.depth_weight import depth_weights
 
 
 def project_reference_points(ref_points: torch.Tensor, ego2img: torch.Tensor,
-                             img_shape: Tuple[int, int], eps: float = 1e-5):
+                             img_shape: Tuple[int, int], eps: float = 1e-5, return_depth: bool = False):
     """Project ego-frame points into every camera.
 
     ref_points (B, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4) -> (u d, v d, d, 1).
     Returns float32 normalised image locations (B, N_cam, Nq, D, 2) as (u / W, v / H) and
-    ``valid`` (B, N_cam, Nq, D): in front of the camera (d > eps) and inside the image.
+    ``valid`` (B, N_cam, Nq, D): in front of the camera (d > eps) and inside the image;
+    with ``return_depth`` also the camera depth d (B, N_cam, Nq, D).
     """
     height, width = float(img_shape[0]), float(img_shape[1])
     ref_points = ref_points.float()  # u*d reaches ~1e5: never project in half precision
@@ -32,7 +34,7 @@ def project_reference_points(ref_points: torch.Tensor, ego2img: torch.Tensor,
     locs = uv / uv.new_tensor([width, height])
     valid = ((depth > eps) & (locs[..., 0] > 0) & (locs[..., 0] < 1)
              & (locs[..., 1] > 0) & (locs[..., 1] < 1))
-    return locs, valid
+    return (locs, valid, depth) if return_depth else (locs, valid)
 
 
 @ATTENTION.register_module()
@@ -103,14 +105,14 @@ class SpatialCrossAttention(nn.Module):
         return values
 
     @staticmethod
-    def _sample(cam_values, ref_locs, cam_valid, offsets, weights) -> torch.Tensor:
-        """ref_locs (B, Q, D, 2), cam_valid (B, Q, D), offsets (B, Q, M, L, D, P, 2), weights
-        (B, Q, M, L, D, P) -> (B, Q, C); anchors the camera does not see get weight 0."""
+    def _sample(cam_values, ref_locs, cam_weight, offsets, weights) -> torch.Tensor:
+        """ref_locs (B, Q, D, 2), cam_weight (B, Q, D) (0 where the camera does not see the anchor),
+        offsets (B, Q, M, L, D, P, 2), weights (B, Q, M, L, D, P) -> (B, Q, C)."""
         locs = ref_locs[:, :, None, None, :, None, :] + offsets  # (B, Q, M, L, D, P, 2)
-        w = weights * cam_valid[:, :, None, None, :, None].to(weights.dtype)
+        w = weights * cam_weight[:, :, None, None, :, None].to(weights.dtype)
         return ms_deform_sample(cam_values, locs.flatten(4, 5), w.flatten(4, 5))
 
-    def _read_camera(self, cam_values, ref_locs, cam_valid, offsets, weights) -> torch.Tensor:
+    def _read_camera(self, cam_values, ref_locs, cam_valid, cam_weight, offsets, weights) -> torch.Tensor:
         """One camera's reads for every query (B, Nq, C): zero for queries it does not see.
 
         Only the queries that hit the camera are sampled: they are gathered (hits first, padded
@@ -119,7 +121,7 @@ class SpatialCrossAttention(nn.Module):
         """
         hit = cam_valid.any(-1)  # (B, Nq)
         if hit.device.type == 'meta' or not self.gather_hits:
-            return self._sample(cam_values, ref_locs, cam_valid, offsets, weights)
+            return self._sample(cam_values, ref_locs, cam_weight, offsets, weights)
         b, n_q = hit.shape
         counts = hit.sum(1)  # (B,)
         max_hits = int(counts.max())
@@ -132,8 +134,8 @@ class SpatialCrossAttention(nn.Module):
             idx = order.view(b, max_hits, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
             return torch.gather(x, 1, idx)
 
-        sel_valid = take(cam_valid) & keep[..., None]  # padded rows read nothing
-        sampled = self._sample(cam_values, take(ref_locs), sel_valid, take(offsets),
+        sel_weight = take(cam_weight) * keep[..., None].to(cam_weight.dtype)  # padded rows read nothing
+        sampled = self._sample(cam_values, take(ref_locs), sel_weight, take(offsets),
                                take(weights))  # (B, K, C)
         index = order[..., None].expand(-1, -1, self.embed_dims)
         out = sampled.new_zeros(b, n_q, self.embed_dims)
@@ -141,14 +143,18 @@ class SpatialCrossAttention(nn.Module):
 
     def forward(self, query: torch.Tensor, mlvl_feats: Sequence[torch.Tensor],
                 ref_points_3d: torch.Tensor, ego2img: torch.Tensor, img_shape,
-                query_pos: torch.Tensor = None) -> torch.Tensor:
+                query_pos: torch.Tensor = None, depth: dict = None) -> torch.Tensor:
         """query (B, Nq, C); mlvl_feats per level (B, N_cam, C, H_l, W_l); ref_points_3d
-        (B or 1, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4); img_shape (H, W) of the input."""
+        (B or 1, Nq, D, 3) ego xyz; ego2img (B, N_cam, 4, 4); img_shape (H, W) of the input;
+        ``depth = dict(probs, range)`` weights each anchor by its depth's probability there."""
         self._check_inputs(query, mlvl_feats, ref_points_3d, ego2img)
         b, n_q, _ = query.shape
         m, n_lvl, n_z, n_p = self.num_heads, self.num_levels, self.num_z_anchors, self.num_points
         ref = ref_points_3d.expand(b, -1, -1, -1)
-        ref_locs, valid = project_reference_points(ref, ego2img, img_shape, self.eps)
+        ref_locs, valid, cam_depth = project_reference_points(ref, ego2img, img_shape, self.eps, return_depth=True)
+        cam_weight = valid.to(query.dtype)  # (B, N_cam, Nq, D)
+        if depth is not None:
+            cam_weight = cam_weight * depth_weights(depth['probs'], ref_locs, cam_depth, depth['range'])
         q_in = add_pos(query, query_pos)
         level_hw = query.new_tensor([[f.shape[-1], f.shape[-2]] for f in mlvl_feats])  # (L, 2) W, H
         offsets = self.sampling_offsets(q_in).view(b, n_q, m, n_lvl, n_z, n_p, 2)
@@ -159,7 +165,7 @@ class SpatialCrossAttention(nn.Module):
         total = query.new_zeros(b, n_q, self.embed_dims)
         for cam in range(ego2img.shape[1]):  # a loop over cameras; queries/points are vectorised
             cam_values = [v[:, cam] for v in values]  # per level (B, M, d_h, H_l, W_l)
-            total = total + self._read_camera(cam_values, ref_locs[:, cam], valid[:, cam],
+            total = total + self._read_camera(cam_values, ref_locs[:, cam], valid[:, cam], cam_weight[:, cam],
                                               offsets, weights)
         hits = valid.any(-1).sum(1).clamp(min=1).to(total.dtype)  # (B, Nq) cameras hit
         return self.dropout(self.output_proj(total / hits[..., None]))

@@ -46,10 +46,13 @@ class MultiTaskBEVDetector(nn.Module):
     """Camera-only multi-task BEV model; ``forward(batch, mode='loss'|'predict'|'tensor')``."""
 
     def __init__(self, img_backbone: dict, bev_encoder: dict, heads: dict, img_neck: Optional[dict] = None,
-                 task_weights: Optional[Dict[str, float]] = None):
+                 task_weights: Optional[Dict[str, float]] = None, depth_net: Optional[dict] = None):
         super().__init__()
         self.img_backbone = BACKBONES.build(img_backbone)
         self.img_neck = NECKS.build(img_neck) if img_neck is not None else None
+        # optional camera depth distribution (models/depth): a lifting prior for the encoder's
+        # cross-attention, trained on LiDAR depth (``gt_depth`` from the PointsToDepth transform)
+        self.depth_net = NECKS.build(depth_net) if depth_net is not None else None
         self.bev_encoder = ENCODERS.build(bev_encoder)
         built = {name: HEADS.build(cfg) for name, cfg in (heads or {}).items() if cfg is not None}
         if not built:
@@ -82,7 +85,12 @@ class MultiTaskBEVDetector(nn.Module):
         if self.img_neck is not None:
             feats = self.img_neck(feats)
         mlvl = [f.view(b, n, *f.shape[1:]) for f in feats]  # (B, N_cam, C, H_l, W_l)
-        return self.bev_encoder(mlvl, batch['ego2img'], self._img_shape(batch))
+        if self.depth_net is None:
+            return self.bev_encoder(mlvl, batch['ego2img'], self._img_shape(batch))
+        depth_logits = self.depth_net(mlvl)  # (B, N_cam, D, H_f, W_f)
+        batch['depth_logits'] = depth_logits  # read by loss() (which works on a copy of the batch)
+        depth = dict(probs=depth_logits.softmax(2), range=self.depth_net.depth_range)
+        return self.bev_encoder(mlvl, batch['ego2img'], self._img_shape(batch), depth=depth)
 
     # --------------------------------------------------------------- forward
     def forward(self, batch: dict, mode: str = 'loss'):
@@ -96,9 +104,16 @@ class MultiTaskBEVDetector(nn.Module):
 
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
         """Flat dict ``'{task}.{name}'`` of scalar losses, each multiplied by ``task_weights[task]``."""
+        batch = dict(batch)  # extract_bev may add keys (depth_logits); the caller's dict stays as it was
         bev = self.extract_bev(batch)
         context: dict = {}
         losses: Dict[str, torch.Tensor] = {}
+        if self.depth_net is not None:
+            if 'gt_depth' not in batch:
+                raise KeyError("MultiTaskBEVDetector has a depth_net but the batch has no 'gt_depth': add "
+                               "dict(type='PointsToDepth', downsample=<the depth level's stride>) to the train "
+                               'pipeline after the augmentations')
+            losses['depth.loss_depth'] = self.depth_net.loss(batch['depth_logits'], batch['gt_depth'].to(bev))
         for name in self.head_order:
             weight = self.task_weights[name]
             for key, value in self.heads[name].loss(bev, batch, context).items():
@@ -108,6 +123,7 @@ class MultiTaskBEVDetector(nn.Module):
     @torch.no_grad()
     def predict(self, batch: dict) -> List[dict]:
         """One dict per sample with the contract's keys of every configured head (CPU tensors)."""
+        batch = dict(batch)
         bev = self.extract_bev(batch)
         metas = batch.get('metas') or [{} for _ in range(bev.shape[0])]
         results = [dict(sample_token=m.get('sample_token')) for m in metas]
@@ -119,6 +135,7 @@ class MultiTaskBEVDetector(nn.Module):
 
     def forward_tensor(self, batch: dict) -> Dict[str, object]:
         """Raw outputs: ``bev`` and ``head(bev)`` of every head that needs no other head."""
+        batch = dict(batch)
         bev = self.extract_bev(batch)
         out: Dict[str, object] = dict(bev=bev)
         for name in self.head_order:

@@ -56,11 +56,12 @@ class BEVEncoderLayer(nn.Module):
         self.norms = nn.ModuleList(nn.LayerNorm(embed_dims) for _ in range(3))
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, query, bev_pos, mlvl_feats, ref_points_3d, ego2img, img_shape):
-        """query (B, N_bev, C) -> (B, N_bev, C)."""
+    def forward(self, query, bev_pos, mlvl_feats, ref_points_3d, ego2img, img_shape, depth=None):
+        """query (B, N_bev, C) -> (B, N_bev, C); ``depth`` (optional) weights the cross-attention."""
         query = self.norms[0](query + self.drop(self.self_attn(query, query_pos=bev_pos)))
+        extra = {} if depth is None else dict(depth=depth)
         cross = self.cross_attn(query, mlvl_feats, ref_points_3d, ego2img, img_shape,
-                                query_pos=bev_pos)
+                                query_pos=bev_pos, **extra)
         query = self.norms[1](query + cross)
         return self.norms[2](query + self.ffn(query))
 
@@ -120,14 +121,16 @@ class QuantifyBEVEncoder(nn.Module):
         return self.positional_encoding(self.bev_h, self.bev_w).to(self.bev_queries.weight)
 
     def forward(self, mlvl_feats: Sequence[torch.Tensor], ego2img: torch.Tensor,
-                img_shape) -> torch.Tensor:
+                img_shape, depth: dict = None) -> torch.Tensor:
         """mlvl_feats: per level (B, N_cam, C, H_l, W_l); ego2img (B, N_cam, 4, 4) for the
-        network input image of size img_shape (H, W) -> BEV features (B, C, bev_h, bev_w)."""
+        network input image of size img_shape (H, W) -> BEV features (B, C, bev_h, bev_w).
+        ``depth = dict(probs=(B, N_cam, D, Hf, Wf), range=(min, max))`` (a DepthNet's output)
+        weights every reference point by its depth's probability (models/depth)."""
         batch = mlvl_feats[0].shape[0]
         hw = _img_hw(img_shape)
         query = self.bev_queries.weight[None].expand(batch, -1, -1)  # (B, N_bev, C)
         bev_pos = self.bev_pos().flatten(2).transpose(1, 2).expand(batch, -1, -1)  # (B, N_bev, C)
         ref = self.ref_points_3d.to(query.dtype)  # (1, N_bev, D, 3)
         for layer in self.layers:
-            query = layer(query, bev_pos, mlvl_feats, ref, ego2img, hw)
+            query = layer(query, bev_pos, mlvl_feats, ref, ego2img, hw, depth)
         return query.transpose(1, 2).reshape(batch, self.embed_dims, self.bev_h, self.bev_w)

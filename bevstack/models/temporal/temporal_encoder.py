@@ -67,9 +67,10 @@ class TemporalBEVEncoder(nn.Module):
         self._last_frame_idx: Dict[str, int] = {}
 
     # ----------------------------------------------------------------- pieces
-    def forward(self, mlvl_feats, ego2img, img_shape) -> torch.Tensor:
-        """The spatial BEV (B, C, H, W) of one frame."""
-        return self.spatial(mlvl_feats, ego2img, img_shape)
+    def forward(self, mlvl_feats, ego2img, img_shape, depth: Optional[dict] = None) -> torch.Tensor:
+        """The spatial BEV (B, C, H, W) of one frame (``depth``: the spatial encoder's depth prior)."""
+        extra = {} if depth is None else dict(depth=depth)
+        return self.spatial(mlvl_feats, ego2img, img_shape, **extra)
 
     def bev_pos(self) -> torch.Tensor:
         return self.spatial.bev_pos()
