@@ -1,6 +1,6 @@
 # Table IV ablation twin of quantify_r18_synthetic_tiny.py: standard softmax self-attention in the BEV
-# encoder and the detection decoder instead of Quantify attention; nothing else changes.
+# encoder instead of Quantify attention (the demo's dense CenterDetHead has no attention); nothing else
+# changes.
 _base_ = ['./quantify_r18_synthetic_tiny.py']
 
-model = dict(bev_encoder=dict(self_attn=dict(type='MultiheadAttention')),
-             heads=dict(det=dict(self_attn=dict(type='MultiheadAttention'))))
+model = dict(bev_encoder=dict(self_attn=dict(type='MultiheadAttention')))

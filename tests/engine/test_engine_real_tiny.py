@@ -13,10 +13,10 @@ METRICS = "[{'type': 'NuScenesDetectionMetric'}, {'type': 'BEVMapSegMetric'}, {'
 
 
 def _overrides(root, info):
-    """The tiny config, smaller still (64x112 images, 25x25 BEV, 20 queries), on the fixture world."""
+    """The tiny config, smaller still (64x112 images, 25x25 BEV, 20 boxes), on the fixture world."""
     opts = ['data.samples_per_gpu=1', 'runner.max_epochs=1', 'runner.max_iters=2',
             'lr_config.warmup_iters=1', f'evaluation.metrics={METRICS}', 'evaluation.interval=1',
-            'evaluation.save_best=det/NDS', 'model.heads.det.num_query=20', 'log_config.interval=1',
+            'evaluation.save_best=det/NDS', 'model.heads.det.max_num=20', 'log_config.interval=1',
             'model.bev_encoder.bev_h=25', 'model.bev_encoder.bev_w=25',
             # the synthetic_tiny dataset rasterises the map at 0.3 m: 200 x 100 cells
             'model.heads.map.map_size=(200,100)', 'model.heads.map.num_upsample=2']
@@ -35,7 +35,7 @@ def test_two_iterations_of_the_tiny_config_then_test(synthetic_root, synthetic_i
     run_tool('train.py', CONFIG, '--work-dir', wd, '--cfg-options', *opts, timeout=400)
     records = [json.loads(x) for x in (wd / 'metrics.jsonl').read_text().splitlines()]
     train = [r for r in records if r['mode'] == 'train']
-    assert [r['iter'] for r in train] == [1, 2] and 'det.loss_cls' in train[0]
+    assert [r['iter'] for r in train] == [1, 2] and 'det.loss_heatmap' in train[0]
     assert any(r['mode'] == 'val' and 'det/NDS' in r for r in records)
     ckpt = torch.load(wd / 'latest.pth', weights_only=True)
     assert ckpt['meta']['iter'] == 2

@@ -30,7 +30,7 @@ def test_user_head_from_own_file_via_custom_imports(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert 'HEAD-OK' in proc.stdout
-    assert "'center.loss_center'" in proc.stdout and "'det.loss_cls'" in proc.stdout
+    assert "'center.loss_center'" in proc.stdout and "'det.loss_heatmap'" in proc.stdout
 
     # A typo in the user's type name names the closest registered head.
     (project / 'configs' / 'typo.py').write_text(config_src.replace("type='BEVCenterHead'",

@@ -12,7 +12,7 @@ bench = importlib.util.module_from_spec(SPEC)
 SPEC.loader.exec_module(bench)
 
 TINY = os.path.join(ROOT, 'configs', 'quantify', 'quantify_r18_synthetic_tiny.py')
-SMALL = ['model.bev_encoder.bev_h=12', 'model.bev_encoder.bev_w=12', 'model.heads.det.num_query=10',
+SMALL = ['model.bev_encoder.bev_h=12', 'model.bev_encoder.bev_w=12', 'model.heads.det.max_num=10',
          'model.heads.det.max_num=8']
 
 

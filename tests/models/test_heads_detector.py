@@ -51,12 +51,14 @@ def shrink(model_cfg):
     enc = cfg['bev_encoder']
     enc.update(bev_h=8, bev_w=8, num_layers=1)
     det = cfg['heads']['det']
-    det.update(num_query=12, num_layers=2, max_num=10)
+    if det['type'] == 'QuantifyDetHead':
+        det.update(num_query=12, num_layers=2)
+    det.update(max_num=10)
     cfg['heads']['map'].update(map_size=(40, 24))
     return cfg
 
 
-def tiny_batch(b=2, h=32, w=64, counts=(3, 2)):
+def tiny_batch(b=2, h=32, w=64, counts=(3, 2), depth_stride=8):
     g = torch.Generator().manual_seed(0)
     ego2img = torch.zeros(b, 6, 4, 4)
     yaws = torch.arange(6) * (2 * torch.pi / 6)
@@ -67,6 +69,7 @@ def tiny_batch(b=2, h=32, w=64, counts=(3, 2)):
         ego2img[:, cam, :3, :3] = k @ rot
         ego2img[:, cam, 3, 3] = 1
     batch = dict(img=torch.randn(b, 6, 3, h, w, generator=g), ego2img=ego2img,
+                 gt_depth=torch.rand(b, 6, h // depth_stride, w // depth_stride, generator=g) * 60,
                  gt_map=(torch.rand(b, len(MAP_CLASSES), 40, 24, generator=g) > 0.7).to(torch.uint8),
                  metas=[dict(sample_token=f'tok{i}', img_shape=(h, w)) for i in range(b)])
     batch.update(make_targets(list(counts)))
@@ -80,8 +83,9 @@ def test_detector_builds_from_config_and_trains_one_step(path):
     model = DETECTORS.build(shrink(cfg['model']))
     batch = tiny_batch()
     losses = model(batch, mode='loss')
-    for key in ('det.loss_cls', 'det.loss_bbox', 'det.d0.loss_cls', 'det.loss_attr', 'map.loss_bce',
-                'map.loss_dice', 'motion.loss_reg', 'motion.loss_cls'):
+    det_keys = (('det.loss_cls', 'det.loss_bbox', 'det.d0.loss_cls') if cfg['model']['heads']['det']['type'] ==
+                'QuantifyDetHead' else ('det.loss_heatmap', 'det.loss_bbox'))
+    for key in det_keys + ('det.loss_attr', 'map.loss_bce', 'map.loss_dice', 'motion.loss_reg', 'motion.loss_cls'):
         assert key in losses and losses[key].ndim == 0 and torch.isfinite(losses[key]), key
     sum(v for k, v in losses.items() if 'loss' in k).backward()
     trainable = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
@@ -94,9 +98,13 @@ def test_std_twins_differ_only_in_attention_type():
         a, b = model_section(quantify), model_section(std)
         assert a['model']['bev_encoder']['self_attn']['type'] == 'QuantifyAttention'
         assert b['model']['bev_encoder']['self_attn']['type'] == 'MultiheadAttention'
-        assert b['model']['heads']['det']['self_attn']['type'] == 'MultiheadAttention'
+        with_decoder = 'self_attn' in a['model']['heads']['det']  # the dense CenterDetHead has no attention
+        if with_decoder:
+            assert b['model']['heads']['det']['self_attn']['type'] == 'MultiheadAttention'
         for cfg in (a, b):
-            cfg['model']['bev_encoder']['self_attn']['type'] = cfg['model']['heads']['det']['self_attn']['type'] = 'X'
+            cfg['model']['bev_encoder']['self_attn']['type'] = 'X'
+            if with_decoder:
+                cfg['model']['heads']['det']['self_attn']['type'] = 'X'
         assert a == b
 
 
@@ -147,7 +155,7 @@ def test_task_weights_scale_losses_and_missing_dependency_is_clear():
     torch.manual_seed(1)
     out = DETECTORS.build(weighted).eval()(batch, mode='loss')
     torch.testing.assert_close(out['map.loss_dice'], 3.0 * ref['map.loss_dice'])
-    torch.testing.assert_close(out['det.loss_cls'], ref['det.loss_cls'])
+    torch.testing.assert_close(out['det.loss_bbox'], ref['det.loss_bbox'])
     orphan = copy.deepcopy(base)
     orphan['heads'].pop('det')
     with pytest.raises(BuildError, match="requires head 'det'"):

@@ -15,7 +15,7 @@ SPEC.loader.exec_module(bench)
 CFG_DIR = os.path.join(ROOT, 'configs', 'quantify')
 TEMPORAL = os.path.join(CFG_DIR, 'quantify_r18_synthetic_tiny_temporal.py')
 SINGLE = os.path.join(CFG_DIR, 'quantify_r18_synthetic_tiny.py')
-HEADS = ['model.heads.det.num_query=10', 'model.heads.det.max_num=8']
+HEADS = ['model.heads.det.max_num=8']
 SMALL_T = ['model.bev_encoder.spatial.bev_h=12', 'model.bev_encoder.spatial.bev_w=12'] + HEADS
 SMALL_S = ['model.bev_encoder.bev_h=12', 'model.bev_encoder.bev_w=12'] + HEADS
 

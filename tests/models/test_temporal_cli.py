@@ -54,7 +54,7 @@ def test_temporal_tiny_config_trains_two_iterations_and_tests_streaming(world_wi
     for split in ('train', 'val', 'test'):
         opts += [f'data.{split}.data_root={world_with_images}', f'data.{split}.pipeline.1.final_size={small}']
     opts += ['data.train.split=clip_train', 'model.bev_encoder.spatial.bev_h=40', 'model.bev_encoder.spatial.bev_w=40',
-             'model.heads.det.num_query=30', 'model.heads.det.max_num=30']
+             'model.heads.det.max_num=30']
     wd = tmp_path / 'wd'
     _run('train.py', CONFIG, '--work-dir', wd, '--cfg-options', *opts)
     with open(wd / 'metrics.jsonl') as f:
