@@ -1,9 +1,10 @@
-# Demo-size model: ResNet-18 + 3-level FPN (64 ch, strides 8/16/32), 100 x 100 BEV over +-51.2 m (1.02 m
+# Demo-size model: ResNet-18 + 4-level FPN (64 ch, strides 4/8/16/32), 100 x 100 BEV over +-51.2 m (1.02 m
 # cells, the dataset's box_range) with 2 pillar heights (z = 0 m and 2 m), one encoder layer, the dense
 # CenterDetHead (a centre heatmap learns in minutes where 100 Hungarian-matched queries did not:
 # docs/benchmarks.md), 224 x 128 images, 200 x 100 map raster (0.3 m, the dataset's map_raster): trains
-# on 2 CPU cores in minutes. The stride-8 level gives the lifting finer image rows (ground-contact depth
-# cues); it doubled mAP and map mIoU over strides 16/32 at the same schedule.
+# on 2 CPU cores in minutes. The stride-4/8 levels give the lifting finer image rows (ground-contact
+# depth cues): after 2 epochs mAP 0.005 -> 0.012 -> 0.031 and map mIoU 0.12 -> 0.14 -> 0.34 for strides
+# 16/32 -> 8/16/32 -> 4/8/16/32 (docs/benchmarks_engine.md).
 # 100 x 100 BEV tokens is where the attention form matters: standard self-attention over 10k tokens
 # costs ~26 GFLOPs, Quantify attention ~0.3 (the Table IV ablation twin is *_std_attn.py).
 _base_ = ['../_base_/datasets/synthetic_tiny.py', '../_base_/schedules/cpu_demo.py',
@@ -13,15 +14,15 @@ img_size = (128, 224)  # (H, W), equal to configs/_base_/datasets/synthetic_tiny
 
 model = dict(
     type='MultiTaskBEVDetector',
-    img_backbone=dict(type='ResNet', depth=18, out_indices=(1, 2, 3), frozen_stages=-1, norm_eval=False,
+    img_backbone=dict(type='ResNet', depth=18, out_indices=(0, 1, 2, 3), frozen_stages=-1, norm_eval=False,
                       init_cfg=None),
-    img_neck=dict(type='FPN', in_channels=[128, 256, 512], out_channels=64, num_outs=3),
+    img_neck=dict(type='FPN', in_channels=[64, 128, 256, 512], out_channels=64, num_outs=4),
     bev_encoder=dict(
         type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
         pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
         self_attn=dict(type='QuantifyAttention', num_heads=4),
         cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
-        ffn_dims=128, num_cams=6, num_levels=3, dropout=0.0),
+        ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
     heads=dict(
         det=dict(type='CenterDetHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), in_channels=64,
                  mid_channels=64, num_convs=2, max_num=100,

@@ -18,7 +18,7 @@ model = dict(
             pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
             self_attn=dict(type='QuantifyAttention', num_heads=4),
             cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
-            ffn_dims=128, num_cams=6, num_levels=3, dropout=0.0),
+            ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
         fusion=dict(type='TemporalSelfAttention')),  # defaults: 4 heads x 1 point per frame, 32-ch values
     heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5)),
 )

@@ -1,6 +1,6 @@
 # The demo's short schedule (2 CPU cores, ~15 min of training on the default synthetic world:
 # 320 train samples, ~1 s per iteration of 2 samples): a higher lr with a short warm-up,
-# evaluation every 2 epochs (docs/training.md, docs/benchmarks_engine.md).
+# evaluation every 3 epochs (docs/training.md, docs/benchmarks_engine.md).
 optimizer = dict(
     type='AdamW', lr=1e-3, weight_decay=0.01,
     paramwise_cfg=dict(custom_keys={'img_backbone': dict(lr_mult=0.1)}))
@@ -8,4 +8,4 @@ lr_config = dict(policy='cosine', warmup_iters=50, warmup_ratio=0.1, min_lr_rati
 grad_clip = dict(max_norm=35, norm_type=2)
 accumulate_steps = 1
 runner = dict(max_epochs=6)
-val_interval = 2  # evaluate every 2 epochs (and after the last)
+val_interval = 3  # evaluate every 3 epochs (and after the last)
