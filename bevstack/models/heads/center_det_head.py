@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE, DETECTION_CLASSES
 from ...registry import HEADS
+from ..utils.det_common import attribute_loss, family_attributes, keep_boxes
 from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
 from .det_head import DEFAULT_CODE_WEIGHTS, attribute_mask
 
@@ -148,15 +149,9 @@ class CenterDetHead(nn.Module):
         return losses
 
     def _attr_loss(self, attr_logits: torch.Tensor, batch: dict, assign) -> torch.Tensor:
-        gt_attrs = batch.get('gt_attrs')
-        if gt_attrs is None:
-            return attr_logits.sum() * 0.0
+        """Cross-entropy on the assigned predictions whose GT has an attribute (gt_attrs >= 0)."""
         logits = torch.cat([attr_logits[i].flatten(1)[:, cells].T for i, (cells, _) in enumerate(assign)])
-        target = torch.cat([gt_attrs[i][g] for i, (_, g) in enumerate(assign)])
-        valid = target >= 0
-        if not valid.any():
-            return attr_logits.sum() * 0.0
-        return self.loss_weights['attr'] * F.cross_entropy(logits[valid], target[valid])
+        return attribute_loss(logits, batch, assign, self.loss_weights['attr'], attr_logits)
 
     # ------------------------------------------------------------------ predict
     @torch.no_grad()
@@ -169,26 +164,14 @@ class CenterDetHead(nn.Module):
         results, keeps = [], []
         for i in range(bev.shape[0]):  # per sample (B is small); everything inside is vectorised
             boxes = boxes_all[i, cells[i]]
-            keep = scores[i] > self.score_threshold
-            if self.post_center_range is not None:
-                lo = boxes.new_tensor(self.post_center_range[:3])
-                hi = boxes.new_tensor(self.post_center_range[3:6])
-                keep &= ((boxes[:, :3] >= lo) & (boxes[:, :3] <= hi)).all(-1)
+            keep = keep_boxes(boxes, scores[i], self.score_threshold, self.post_center_range)
             cell, lab = cells[i][keep], labels[i][keep]
+            logits = out['attr_logits'][i].flatten(1)[:, cell].T if out['attr_logits'] is not None else None
             results.append(dict(boxes=boxes[keep].float(), scores=scores[i][keep].float(), labels=lab,
-                                attrs=self._decode_attrs(out['attr_logits'], i, cell, lab)))
+                                attrs=family_attributes(logits, lab, self.attr_mask, self.default_attr)))
             keeps.append(cell)
         if context is not None:
             context['det.queries'] = out['feats'].flatten(2).transpose(1, 2)
             context['det.boxes'] = boxes_all
             context['det.keep'] = keeps
         return results
-
-    def _decode_attrs(self, attr_logits, i: int, cells: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-        """Best attribute allowed for each box's class; -1 for classes without attributes."""
-        mask = self.attr_mask[labels]  # (K, n_attr)
-        if attr_logits is None:  # documented class defaults (constants.DEFAULT_ATTRIBUTE)
-            return self.default_attr[labels]
-        logits = attr_logits[i].flatten(1)[:, cells].T.masked_fill(~mask, float('-inf'))
-        attrs = logits.argmax(-1)
-        return torch.where(mask.any(-1), attrs, torch.full_like(attrs, -1))

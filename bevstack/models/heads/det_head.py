@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE, DETECTION_CLASSES
 from ...registry import HEADS, LOSSES, MODELS
+from ..utils.det_common import attribute_loss, family_attributes, keep_boxes
 from ..utils.box_coder import CENTER_IDX, CODE_SIZE, decode_boxes, denormalize_centers, encode_boxes
 from ..utils.hungarian import HungarianAssigner3D
 from .decoder import QueryDecoderLayer
@@ -199,16 +200,9 @@ class QuantifyDetHead(nn.Module):
         return losses
 
     def _attr_loss(self, attr_logits: torch.Tensor, batch: dict, assign) -> torch.Tensor:
-        """Cross-entropy on matched queries whose GT has an attribute (gt_attrs >= 0)."""
-        gt_attrs = batch.get('gt_attrs')
-        if gt_attrs is None:
-            return attr_logits.sum() * 0.0
+        """Cross-entropy on the assigned predictions whose GT has an attribute (gt_attrs >= 0)."""
         logits = torch.cat([attr_logits[i, p] for i, (p, _) in enumerate(assign)])
-        target = torch.cat([gt_attrs[i][g] for i, (_, g) in enumerate(assign)])
-        valid = target >= 0
-        if not valid.any():
-            return attr_logits.sum() * 0.0
-        return self.loss_attr_weight * F.cross_entropy(logits[valid], target[valid])
+        return attribute_loss(logits, batch, assign, self.loss_attr_weight, attr_logits)
 
     # ------------------------------------------------------------------ predict
     @torch.no_grad()
@@ -225,27 +219,15 @@ class QuantifyDetHead(nn.Module):
         labels, query_idx = flat_idx % self.num_classes, flat_idx // self.num_classes
         results, keeps = [], []
         for i in range(bev.shape[0]):  # per sample (B is small); everything inside is vectorised
-            keep = scores[i] > self.score_threshold
             boxes = boxes_all[i, query_idx[i]]
-            if self.post_center_range is not None:
-                lo = boxes.new_tensor(self.post_center_range[:3])
-                hi = boxes.new_tensor(self.post_center_range[3:6])
-                keep &= ((boxes[:, :3] >= lo) & (boxes[:, :3] <= hi)).all(-1)
+            keep = keep_boxes(boxes, scores[i], self.score_threshold, self.post_center_range)
             q, lab = query_idx[i][keep], labels[i][keep]
+            logits = out['attr_logits'][i, q] if out['attr_logits'] is not None else None
             results.append(dict(boxes=boxes[keep].float(), scores=scores[i][keep].float(), labels=lab,
-                                attrs=self._decode_attrs(out['attr_logits'], i, q, lab)))
+                                attrs=family_attributes(logits, lab, self.attr_mask, self.default_attr)))
             keeps.append(q)
         if context is not None:
             context['det.queries'] = out['queries']
             context['det.boxes'] = boxes_all
             context['det.keep'] = keeps
         return results
-
-    def _decode_attrs(self, attr_logits, i: int, query_idx: torch.Tensor, labels: torch.Tensor):
-        """Best attribute allowed for each box's class; -1 for classes without attributes."""
-        mask = self.attr_mask[labels]  # (K, n_attr)
-        if attr_logits is None:  # documented class defaults (constants.DEFAULT_ATTRIBUTE)
-            return self.default_attr[labels]
-        logits = attr_logits[i, query_idx].masked_fill(~mask, float('-inf'))
-        attrs = logits.argmax(-1)
-        return torch.where(mask.any(-1), attrs, torch.full_like(attrs, -1))

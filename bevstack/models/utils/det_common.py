@@ -1,0 +1,44 @@
+"""Steps both detection heads share: the attribute loss, which top-k boxes to keep, their attributes."""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ['attribute_loss', 'keep_boxes', 'family_attributes']
+
+
+def attribute_loss(logits: torch.Tensor, batch: dict, assign, weight: float, anchor: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the assigned predictions' attribute logits (P, n_attr), in assignment order,
+    against their GT's ``gt_attrs`` where >= 0; a zero that keeps ``anchor`` in the graph otherwise."""
+    gt_attrs = batch.get('gt_attrs')
+    if gt_attrs is None:
+        return anchor.sum() * 0.0
+    target = torch.cat([gt_attrs[i][g] for i, (_, g) in enumerate(assign)])
+    valid = target >= 0
+    if not valid.any():
+        return anchor.sum() * 0.0
+    return weight * F.cross_entropy(logits[valid], target[valid])
+
+
+def keep_boxes(boxes: torch.Tensor, scores: torch.Tensor, score_threshold: float,
+               post_center_range: Optional[Sequence[float]]) -> torch.Tensor:
+    """(K, 9) boxes, (K,) scores -> (K,) bool: above the threshold, centre inside the range."""
+    keep = scores > score_threshold
+    if post_center_range is not None:
+        lo = boxes.new_tensor(post_center_range[:3])
+        hi = boxes.new_tensor(post_center_range[3:6])
+        keep &= ((boxes[:, :3] >= lo) & (boxes[:, :3] <= hi)).all(-1)
+    return keep
+
+
+def family_attributes(logits: Optional[torch.Tensor], labels: torch.Tensor, attr_mask: torch.Tensor,
+                      default_attr: torch.Tensor) -> torch.Tensor:
+    """(K, n_attr) logits or None, (K,) labels -> the best attribute allowed for each box's class
+    family (``attr_mask``), -1 for classes without attributes; None: the class defaults."""
+    if logits is None:  # documented class defaults (constants.DEFAULT_ATTRIBUTE)
+        return default_attr[labels]
+    mask = attr_mask[labels]  # (K, n_attr)
+    attrs = logits.masked_fill(~mask, float('-inf')).argmax(-1)
+    return torch.where(mask.any(-1), attrs, torch.full_like(attrs, -1))
