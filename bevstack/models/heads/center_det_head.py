@@ -15,11 +15,11 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE, DETECTION_CLASSES
+from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS
-from ..utils.det_common import attribute_loss, family_attributes, keep_boxes
+from ..utils.det_common import attribute_loss, attribute_tables, family_attributes, keep_boxes
 from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
-from .det_head import DEFAULT_CODE_WEIGHTS, attribute_mask
+from .det_head import DEFAULT_CODE_WEIGHTS
 
 __all__ = ['CenterDetHead']
 
@@ -72,10 +72,9 @@ class CenterDetHead(nn.Module):
         self.regression = _branch(mid_channels, CELL_CODE)
         self.attr = nn.Conv2d(mid_channels, len(ATTRIBUTES), 1) if with_attr else None
         self.register_buffer('code_weights', torch.tensor(code_weights, dtype=torch.float32), persistent=False)
-        self.register_buffer('attr_mask', attribute_mask(class_names), persistent=False)
-        defaults = [DEFAULT_ATTRIBUTE.get(n, '') for n in class_names]
-        self.register_buffer('default_attr', torch.tensor([ATTRIBUTES.index(n) if n else -1 for n in defaults]),
-                             persistent=False)
+        attr_mask, default_attr = attribute_tables(class_names)
+        self.register_buffer('attr_mask', attr_mask, persistent=False)
+        self.register_buffer('default_attr', default_attr, persistent=False)
 
     @property
     def bev_range(self) -> Tuple[float, float, float, float]:
@@ -106,13 +105,11 @@ class CenterDetHead(nn.Module):
     # --------------------------------------------------------------------- loss
     def _cell_targets(self, boxes: torch.Tensor, grid_hw) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(M, 9) GT -> inside GT indices (M',), their centre cells (M',) and cell codes (M', 10)."""
-        h, w = grid_hw
-        x_min, y_min, x_max, y_max = self.bev_range
-        row, col, inside = centre_cells(boxes, grid_hw, self.bev_range)
+        w = grid_hw[1]
+        row, col, inside, pos = centre_cells(boxes, grid_hw, self.bev_range, with_position=True)
         idx = inside.nonzero().flatten()
         bx, row, col = boxes[idx], row[idx], col[idx]
-        off_x = (bx[:, 0] - x_min) * (h / (x_max - x_min)) - row
-        off_y = (bx[:, 1] - y_min) * (w / (y_max - y_min)) - col
+        off_x, off_y = (pos[idx] - torch.stack([row, col], -1).to(pos.dtype)).unbind(-1)  # in [0, 1) cells
         log_size = bx[:, 3:6].clamp(min=1e-3).log()
         code = torch.stack([off_x, off_y, log_size[:, 0], log_size[:, 1], bx[:, 2], log_size[:, 2],
                             bx[:, 6].sin(), bx[:, 6].cos(), bx[:, 7], bx[:, 8]], -1)

@@ -15,9 +15,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE, DETECTION_CLASSES
+from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS, LOSSES, MODELS
-from ..utils.det_common import attribute_loss, family_attributes, keep_boxes
+from ..utils.det_common import attribute_loss, attribute_tables, family_attributes, keep_boxes
 from ..utils.box_coder import CENTER_IDX, CODE_SIZE, decode_boxes, denormalize_centers, encode_boxes
 from ..utils.hungarian import HungarianAssigner3D
 from .decoder import QueryDecoderLayer
@@ -30,12 +30,7 @@ DEFAULT_CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)  # BEV
 
 def attribute_mask(classes: Sequence[str] = DETECTION_CLASSES) -> torch.Tensor:
     """(n_cls, n_attr) bool: attributes that share the prefix of the class's default attribute."""
-    mask = torch.zeros(len(classes), len(ATTRIBUTES), dtype=torch.bool)
-    for i, name in enumerate(classes):
-        prefix = DEFAULT_ATTRIBUTE.get(name, '').split('.')[0]
-        if prefix:
-            mask[i] = torch.tensor([a.split('.')[0] == prefix for a in ATTRIBUTES])
-    return mask
+    return attribute_tables(classes)[0]
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
@@ -99,10 +94,9 @@ class QuantifyDetHead(nn.Module):
         self.loss_attr_weight = loss_attr_weight
         self.register_buffer('code_weights', torch.tensor(code_weights, dtype=torch.float32),
                              persistent=False)
-        self.register_buffer('attr_mask', attribute_mask(class_names), persistent=False)
-        defaults = [DEFAULT_ATTRIBUTE.get(n, '') for n in class_names]
-        self.register_buffer('default_attr', torch.tensor([ATTRIBUTES.index(n) if n else -1 for n in defaults]),
-                             persistent=False)
+        attr_mask, default_attr = attribute_tables(class_names)
+        self.register_buffer('attr_mask', attr_mask, persistent=False)
+        self.register_buffer('default_attr', default_attr, persistent=False)
         self.loss_cls = LOSSES.build(loss_cls or dict(type='FocalLoss', alpha=0.25, gamma=2.0, loss_weight=2.0))
         self.loss_bbox = LOSSES.build(loss_bbox or dict(type='L1Loss', loss_weight=0.25))
         self.assigner = HungarianAssigner3D(**(assigner or {}))

@@ -75,15 +75,18 @@ def gaussian_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float
     return (pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1.0)
 
 
-def centre_cells(boxes: torch.Tensor, grid_hw: Sequence[int], bev_range: Sequence[float]
-                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(M, >=2) ego boxes -> integer (row, col) of each centre's cell (M,) x 2 and an inside mask (M,)."""
+def centre_cells(boxes: torch.Tensor, grid_hw: Sequence[int], bev_range: Sequence[float],
+                 with_position: bool = False):
+    """(M, >=2) ego boxes -> integer (row, col) of each centre's cell (M,) x 2 and an inside mask (M,);
+    with ``with_position`` also the continuous (row, col) grid position (M, 2) they were floored from."""
     h, w = grid_hw
     x_min, y_min, x_max, y_max = bev_range
-    row = ((boxes[:, 0] - x_min) * (h / (x_max - x_min))).floor()
-    col = ((boxes[:, 1] - y_min) * (w / (y_max - y_min))).floor()
+    pos = torch.stack([(boxes[:, 0] - x_min) * (h / (x_max - x_min)),
+                       (boxes[:, 1] - y_min) * (w / (y_max - y_min))], -1)  # (M, 2) in cells
+    row, col = pos.floor().unbind(-1)
     inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-    return row.long(), col.long(), inside
+    out = (row.long(), col.long(), inside)
+    return out + (pos,) if with_position else out
 
 
 def top_peaks(heat: torch.Tensor, k: int, kernel: int = 3) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -1,12 +1,28 @@
 """Steps both detection heads share: the attribute loss, which top-k boxes to keep, their attributes."""
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
 
-__all__ = ['attribute_loss', 'keep_boxes', 'family_attributes']
+from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE
+
+__all__ = ['attribute_tables', 'attribute_loss', 'keep_boxes', 'family_attributes']
+
+
+def attribute_tables(classes: Sequence[str]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """(n_cls, n_attr) bool: the attributes sharing the prefix of each class's default attribute
+    (``vehicle.*``, ``cycle.*``, ``pedestrian.*``), and (n_cls,) that default's index (-1: none)."""
+    mask = torch.zeros(len(classes), len(ATTRIBUTES), dtype=torch.bool)
+    defaults = torch.full((len(classes),), -1, dtype=torch.long)
+    for i, name in enumerate(classes):  # 10 classes, once at construction
+        default = DEFAULT_ATTRIBUTE.get(name, '')
+        if default:
+            prefix = default.split('.')[0]
+            mask[i] = torch.tensor([a.split('.')[0] == prefix for a in ATTRIBUTES])
+            defaults[i] = ATTRIBUTES.index(default)
+    return mask, defaults
 
 
 def attribute_loss(logits: torch.Tensor, batch: dict, assign, weight: float, anchor: torch.Tensor) -> torch.Tensor:
