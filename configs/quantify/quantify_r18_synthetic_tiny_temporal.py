@@ -5,6 +5,7 @@
 # (ClipDataset: key frame + up to 4 previous key frames of its scene, same augmentation); val/test
 # stream the scenes in order and keep the previous BEVs in a cache (one backbone pass per frame).
 # Swap the fusion for the aligned-concat + conv baseline: --cfg-options model.bev_encoder.fusion.type=ConcatConvFusion
+# (model.bev_encoder.motion=None drops the motion cost volume)
 _base_ = ['./quantify_r18_synthetic_tiny.py']
 
 
@@ -19,8 +20,14 @@ model = dict(
             self_attn=dict(type='QuantifyAttention', num_heads=4),
             cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
             ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
-        fusion=dict(type='TemporalSelfAttention')),  # defaults: 4 heads x 1 point per frame, 32-ch values
-    heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5)),
+        fusion=dict(type='TemporalSelfAttention'),  # defaults: 4 heads x 1 point per frame, 32-ch values
+        # a cost volume of the newest frame pair (+-6 cells every 2): states the motion the
+        # velocity regression needs instead of leaving it to learned offsets
+        motion=dict(type='BEVMotionCorrelation', max_disp=6, stride=2)),
+    # the motion head sees each observed step's offset and extrapolates the box velocity; trained on
+    # the same backtracked past as at inference
+    heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
+                           train_past='velocity', velocity_prior=True)),
 )
 
 data = dict(train=dict(type='ClipDataset', num_history=4, history_seconds=2.0))

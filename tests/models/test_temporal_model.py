@@ -34,7 +34,9 @@ def _shrink_temporal(cfg, fusion='TemporalSelfAttention'):
 def build(fusion='TemporalSelfAttention', seed=0):
     torch.manual_seed(seed)
     model = DETECTORS.build(_shrink_temporal(hd.model_section(TINY_T)['model'], fusion))
-    for p in model.bev_encoder.fusion.parameters():  # let the history matter (fresh fusion = identity)
+    fresh = list(model.bev_encoder.fusion.parameters())
+    fresh += list(model.bev_encoder.motion.parameters()) if model.bev_encoder.motion is not None else []
+    for p in fresh:  # let the history matter (a fresh fusion or motion cue = identity)
         torch.nn.init.normal_(p, std=0.2)
     return model.eval()
 
@@ -135,6 +137,26 @@ def test_gru_consumes_exactly_the_valid_observed_steps():
     assert torch.allclose(t3[[0, 2]], trajs[[0, 2]]) and not torch.allclose(t3[1], trajs[1])
 
 
+def test_velocity_prior_extrapolates_the_box_velocity_and_offsets_reach_the_gru():
+    torch.manual_seed(0)
+    head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8,
+                                 hidden_dims=16, num_modes=3, fut_steps=4, past_steps=2, velocity_prior=True)
+    for dec in head.base.decoders:  # no learned displacement: only the prior is left
+        torch.nn.init.zeros_(dec.weight)
+        torch.nn.init.zeros_(dec.bias)
+    y, mask = torch.randn(2, 3, 16), torch.ones(2, 3, dtype=torch.bool)
+    velocity = torch.tensor([[4.0, -2.0], [0.0, 1.0]])
+    trajs, _ = head(y, mask, velocity=velocity)
+    t = torch.arange(1, 5, dtype=torch.float32) * 0.5
+    expected = velocity[:, None, None] * t[None, None, :, None]  # (A, 1, T, 2)
+    assert torch.allclose(trajs, expected.expand(-1, 3, -1, -1), atol=1e-6)
+    offsets = torch.zeros(2, 3, 2)
+    offsets[1, 0] = torch.tensor([-3.0, 0.0])  # agent 1 was 3 m behind one step ago
+    _, logits0 = head(y, mask, torch.zeros(2, 3, 2), velocity)
+    _, logits1 = head(y, mask, offsets, velocity)
+    assert torch.allclose(logits0[0], logits1[0]) and not torch.allclose(logits0[1], logits1[1])
+
+
 def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
     torch.manual_seed(0)
     single = DETECTORS.build(hd.shrink(hd.model_section(TINY)['model']))
@@ -142,8 +164,8 @@ def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
     report = load_single_frame_weights(model, dict(state_dict=single.state_dict()), source='single.pth')
     new = report['newly_initialised']
     assert report['unexpected'] == [] and report['mismatched'] == []
-    assert new and all(k.startswith(('bev_encoder.fusion.', 'heads.motion.obs_gru.', 'heads.motion.step_embed.'))
-                       for k in new)
+    assert new and all(k.startswith(('bev_encoder.fusion.', 'bev_encoder.motion.', 'heads.motion.obs_gru.',
+                                     'heads.motion.step_embed.', 'heads.motion.offset_proj.')) for k in new)
     assert any(k.startswith('bev_encoder.fusion.') for k in new) and 'heads.motion.obs_gru.weight_ih' in new
     sd, ref = model.state_dict(), single.state_dict()
     assert torch.equal(sd['bev_encoder.spatial.bev_queries.weight'], ref['bev_encoder.bev_queries.weight'])

@@ -14,6 +14,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+from ..utils.precision import IMG_PRECISIONS, image_autocast
 
 __all__ = ['MultiTaskBEVDetector', 'order_heads']
 
@@ -46,8 +47,15 @@ class MultiTaskBEVDetector(nn.Module):
     """Camera-only multi-task BEV model; ``forward(batch, mode='loss'|'predict'|'tensor')``."""
 
     def __init__(self, img_backbone: dict, bev_encoder: dict, heads: dict, img_neck: Optional[dict] = None,
-                 task_weights: Optional[Dict[str, float]] = None, depth_net: Optional[dict] = None):
+                 task_weights: Optional[Dict[str, float]] = None, depth_net: Optional[dict] = None,
+                 img_precision: Optional[str] = None):
         super().__init__()
+        if img_precision not in IMG_PRECISIONS:
+            raise ValueError(f'MultiTaskBEVDetector: img_precision must be one of {IMG_PRECISIONS}, '
+                             f'got {img_precision!r}')
+        # 'bf16': the backbone + neck under bfloat16 autocast where the device has native kernels
+        # (models/utils/precision.py); the features leave it as fp32
+        self.img_precision = img_precision
         self.img_backbone = BACKBONES.build(img_backbone)
         self.img_neck = NECKS.build(img_neck) if img_neck is not None else None
         # optional camera depth distribution (models/depth): a lifting prior for the encoder's
@@ -81,10 +89,11 @@ class MultiTaskBEVDetector(nn.Module):
         if img.ndim != 5:
             raise ValueError(f"batch['img'] must be (B, N_cam, 3, H, W), got {tuple(img.shape)}")
         b, n = img.shape[:2]
-        feats = self.img_backbone(img.flatten(0, 1))  # tuple of (B*N, C_l, H_l, W_l)
-        if self.img_neck is not None:
-            feats = self.img_neck(feats)
-        mlvl = [f.view(b, n, *f.shape[1:]) for f in feats]  # (B, N_cam, C, H_l, W_l)
+        with image_autocast(self.img_precision, img.device):
+            feats = self.img_backbone(img.flatten(0, 1))  # tuple of (B*N, C_l, H_l, W_l)
+            if self.img_neck is not None:
+                feats = self.img_neck(feats)
+        mlvl = [f.float().view(b, n, *f.shape[1:]) for f in feats]  # (B, N_cam, C, H_l, W_l)
         if self.depth_net is None:
             return self.bev_encoder(mlvl, batch['ego2img'], self._img_shape(batch))
         depth_logits = self.depth_net(mlvl)  # (B, N_cam, D, H_f, W_f)

@@ -8,7 +8,10 @@ step).  p_s is moved into frame s's own ego frame with ``prev2cur`` and the *unw
 (a masked step leaves the hidden state untouched), and its state seeds the cascaded per-step
 GRU cells and decoders of :class:`GRUMotionHead` (reused by composition, same losses).
 Past positions: in training the matched GT's ``gt_past`` offsets (teacher forcing, masked with
-``gt_past_mask``); at inference the constant-velocity backtrack of the predicted box.
+``gt_past_mask``) or, with ``train_past='velocity'`` (as at inference), the constant-velocity
+backtrack of the predicted box.  Each step's input also carries its offset from the current
+centre, so the GRU sees the observed motion itself.  ``velocity_prior``: the decoded trajectory is
+a residual on the box velocity's constant-velocity extrapolation (future steps ``step_seconds`` apart).
 """
 from __future__ import annotations
 
@@ -25,6 +28,13 @@ from .gru_motion_head import GRUMotionHead
 __all__ = ['TemporalGRUMotionHead']
 
 
+def _offsets(centers: List[torch.Tensor], past: List[torch.Tensor]) -> torch.Tensor:
+    """Per sample centres (A_b, 2) and past positions (A_b, k, 2) -> (sum A_b, k + 1, 2) offsets
+    from the current centre (0 for the current step)."""
+    offs = [torch.cat([p - c.detach()[:, None], torch.zeros_like(c)[:, None]], 1) for c, p in zip(centers, past)]
+    return torch.cat(offs).detach()
+
+
 @HEADS.register_module()
 class TemporalGRUMotionHead(nn.Module):
     """Agents' (query, positions over k past steps + now) -> (A, K, T, 2) trajectories + (A, K) logits."""
@@ -35,7 +45,7 @@ class TemporalGRUMotionHead(nn.Module):
     def __init__(self, pc_range: Sequence[float], query_dims: int = 256, bev_channels: int = 256,
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
-                 loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
+                 velocity_prior: bool = False, loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
         super().__init__()
         if train_past not in ('gt', 'velocity'):
             raise ValueError(f"TemporalGRUMotionHead: train_past must be 'gt' or 'velocity', got {train_past!r}")
@@ -44,20 +54,30 @@ class TemporalGRUMotionHead(nn.Module):
         self.past_steps, self.step_seconds, self.train_past = int(past_steps), float(step_seconds), train_past
         self.step_embed = nn.Embedding(past_steps + 1, hidden_dims)
         self.obs_gru = nn.GRUCell(hidden_dims, hidden_dims)  # Eq. (5) over the observed steps
+        self.offset_proj = nn.Linear(2, hidden_dims)  # a step's position relative to now (metres / 10)
+        self.velocity_prior = bool(velocity_prior)
 
     # ------------------------------------------------------------------ forward
-    def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """y_steps (A, S, Cq + C_bev), step_mask (A, S) bool (S = past_steps + 1, current last)
-        -> trajectories (A, K, T, 2) and mode logits (A, K)."""
+    def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
+                velocity: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """y_steps (A, S, Cq + C_bev), step_mask (A, S) bool (S = past_steps + 1, current last),
+        offsets (A, S, 2) each step's position minus the current one (m), velocity (A, 2) m/s
+        (used with ``velocity_prior``) -> trajectories (A, K, T, 2) and mode logits (A, K)."""
         a, s = y_steps.shape[:2]
         if s != self.past_steps + 1 or tuple(step_mask.shape) != (a, s):
             raise ValueError(f'TemporalGRUMotionHead: expected y_steps (A, {self.past_steps + 1}, C) and a '
                              f'matching mask, got {tuple(y_steps.shape)} and {tuple(step_mask.shape)}')
         x = self.base.input_proj(y_steps) + self.step_embed.weight[None]  # (A, S, D)
+        if offsets is not None:
+            x = x + self.offset_proj(offsets.to(x.dtype) / 10.0)
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        return self._rollout(h)
+        trajs, logits = self._rollout(h)
+        if self.velocity_prior and velocity is not None:
+            t_fut = torch.arange(1, self.base.fut_steps + 1, device=trajs.device, dtype=trajs.dtype) * self.step_seconds
+            trajs = trajs + velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]
+        return trajs, logits
 
     def _rollout(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D)."""
@@ -130,7 +150,7 @@ class TemporalGRUMotionHead(nn.Module):
             raise ValueError(f'TemporalGRUMotionHead: gt_traj has {gt.shape[1]} future steps, the head '
                              f'predicts {self.base.fut_steps}; set heads.motion.fut_steps to match')
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
-        trajs, logits = self(y, step_mask)
+        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9])
         return self.base._wta_losses(trajs, logits, gt, mask)
 
     # ------------------------------------------------------------------ predict
@@ -145,8 +165,9 @@ class TemporalGRUMotionHead(nn.Module):
         queries = [ctx['det.queries'][i, q] for i, q in enumerate(keep)]
         past = [self._backtrack(b) for b in boxes]
         pmask = [torch.ones(p.shape[:2], dtype=torch.bool, device=p.device) for p in past]
-        y, step_mask = self.step_features(bev, temporal, queries, [b[:, :2] for b in boxes], past, pmask)
-        trajs, logits = self(y, step_mask)
+        centers = [b[:, :2] for b in boxes]
+        y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
+        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9])
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]

@@ -44,7 +44,8 @@ def _stack_slots(slots: list, like: torch.Tensor) -> torch.Tensor:
 class TemporalBEVEncoder(nn.Module):
     """``forward`` = the spatial encoder; ``align`` + ``fuse`` add the history (see module doc)."""
 
-    def __init__(self, spatial: dict, fusion: dict, num_history: int = 4, history_seconds: float = 2.0):
+    def __init__(self, spatial: dict, fusion: dict, num_history: int = 4, history_seconds: float = 2.0,
+                 motion: Optional[dict] = None):
         super().__init__()
         self.spatial = ENCODERS.build(spatial)
         embed = getattr(self.spatial, 'embed_dims', None)
@@ -56,6 +57,14 @@ class TemporalBEVEncoder(nn.Module):
             raise ValueError(f"TemporalBEVEncoder: fusion num_history={fusion['num_history']} but the "
                              f'encoder keeps num_history={num_history}; drop one of them')
         self.fusion = ENCODERS.build(fusion)
+        # optional explicit motion cue on the newest frame pair, added to the fused BEV
+        # (e.g. dict(type='BEVMotionCorrelation'), motion_correlation.py)
+        self.motion = None
+        if motion is not None:
+            motion = dict(motion)
+            if embed is not None:
+                motion.setdefault('embed_dims', embed)
+            self.motion = ENCODERS.build(motion)
         self.num_history, self.history_seconds = int(num_history), float(history_seconds)
         pc = getattr(self.spatial, 'pc_range', None)
         if pc is None or len(pc) != 6:
@@ -113,13 +122,16 @@ class TemporalBEVEncoder(nn.Module):
         """
         if not self.folds_alignment:
             aligned = self.warp(hist_bev, prev2cur)
-            return self.fuse(cur_bev, aligned, valid), aligned
-        aligned = self.warp(hist_bev, prev2cur) if need_aligned else None
-        newest = aligned[:, -1] if aligned is not None else self.warp(hist_bev[:, -1:], prev2cur[:, -1:])[:, 0]
-        if hist_values is None:
-            b, k = hist_bev.shape[:2]
-            hist_values = self.fusion.project_frames(hist_bev.flatten(0, 1)).view(b, k, -1, *hist_bev.shape[3:])
-        fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range)
+            fused, newest = self.fuse(cur_bev, aligned, valid), aligned[:, -1]
+        else:
+            aligned = self.warp(hist_bev, prev2cur) if need_aligned else None
+            newest = aligned[:, -1] if aligned is not None else self.warp(hist_bev[:, -1:], prev2cur[:, -1:])[:, 0]
+            if hist_values is None:
+                b, k = hist_bev.shape[:2]
+                hist_values = self.fusion.project_frames(hist_bev.flatten(0, 1)).view(b, k, -1, *hist_bev.shape[3:])
+            fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range)
+        if self.motion is not None:
+            fused = fused + self.motion(cur_bev, newest, valid[:, -1])
         return fused, aligned
 
     # --------------------------------------------------------------- streaming

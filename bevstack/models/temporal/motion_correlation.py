@@ -1,0 +1,73 @@
+"""BEVMotionCorrelation: a local correlation between the current BEV and the newest aligned one.
+
+A moving object's features sit a few cells away from where they were 0.5 s earlier (a car at
+10 m/s moves ~5 cells of 1 m). A deformable attention has to *learn* offsets that large; a cost
+volume states them: for every cell, the cosine similarity of its feature with the previous
+frame's features at each displacement of a window (every ``stride`` cells out to ``max_disp``) (FlowNet's correlation layer,
+Dosovitskiy et al. 2015). The volume, plus its soft-argmax displacement (cells), goes through
+two 1x1 layers whose last starts at zero, and is added to the fused BEV: the velocity regression
+reads the motion, and a freshly added module leaves the model's output unchanged.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ...registry import ENCODERS
+from .fusion import _pointwise
+
+__all__ = ['BEVMotionCorrelation', 'local_correlation']
+
+
+def local_correlation(cur: torch.Tensor, prev: torch.Tensor, max_disp: int, stride: int = 1) -> torch.Tensor:
+    """cur, prev (B, C, H, W) -> (B, D, H, W): sum_c cur[c, r, q] * prev[c, r + dr, q + dq] for
+    dr, dq in range(-max_disp, max_disp + 1, stride), dr-major; zeros outside the raster.
+    One product per displacement (D small tensors beat one (B, C, D, H, W) unfold ~5x on CPU)."""
+    d, (h, w) = max_disp, cur.shape[-2:]
+    padded = F.pad(prev, (d, d, d, d))  # (B, C, H + 2d, W + 2d)
+    shifts = range(0, 2 * d + 1, stride)
+    return torch.stack([(cur * padded[:, :, i:i + h, j:j + w]).sum(1) for i in shifts for j in shifts], 1)
+
+
+@ENCODERS.register_module()
+class BEVMotionCorrelation(nn.Module):
+    """(cur (B, C, H, W), newest aligned previous BEV (B, C, H, W), valid (B,)) -> motion features (B, C, H, W)."""
+
+    def __init__(self, embed_dims: int = 256, corr_dims: int = 16, max_disp: int = 6, stride: int = 2,
+                 hidden_dims: int = 32, temperature: float = 0.1):
+        super().__init__()
+        if max_disp < 1 or stride < 1 or max_disp % stride:
+            raise ValueError(f'BEVMotionCorrelation: max_disp ({max_disp}) must be a positive multiple of '
+                             f'stride ({stride}) cells')
+        self.embed_dims, self.temperature = embed_dims, float(temperature)
+        self.max_disp, self.stride = int(max_disp), int(stride)
+        self.key_proj = nn.Linear(embed_dims, corr_dims)  # shared by both frames: a metric space
+        n_disp = (2 * max_disp // stride + 1) ** 2
+        self.hidden = nn.Linear(n_disp + 2, hidden_dims)
+        self.out = nn.Linear(hidden_dims, embed_dims)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+        span = torch.arange(-max_disp, max_disp + 1, stride, dtype=torch.float32)
+        disp = torch.stack(torch.meshgrid(span, span, indexing='ij'), -1).reshape(-1, 2)  # (D, 2) (dr, dq)
+        self.register_buffer('displacements', disp, persistent=False)
+
+    def _keys(self, bev: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> unit-length keys (B, C_k, H, W)."""
+        keys = _pointwise(self.key_proj, bev.flatten(2)).view(bev.shape[0], -1, *bev.shape[2:])
+        return F.normalize(keys, dim=1)
+
+    def flow(self, corr: torch.Tensor) -> torch.Tensor:
+        """Correlation (B, D, N) -> soft-argmax displacement (B, 2, N) in cells (rows, cols)."""
+        prob = (corr / self.temperature).softmax(1)
+        return torch.matmul(self.displacements.t().to(prob.dtype), prob)
+
+    def forward(self, cur: torch.Tensor, prev_aligned: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        if cur.shape != prev_aligned.shape or cur.ndim != 4 or valid.shape != cur.shape[:1]:
+            raise ValueError(f'BEVMotionCorrelation: expected cur and prev (B, C, H, W) and valid (B,), got '
+                             f'{tuple(cur.shape)}, {tuple(prev_aligned.shape)} and {tuple(valid.shape)}')
+        corr = local_correlation(self._keys(cur), self._keys(prev_aligned), self.max_disp, self.stride)
+        corr = corr.flatten(2)  # (B, D, N)
+        x = torch.cat([corr, self.flow(corr) / self.max_disp], 1)  # (B, D + 2, N)
+        motion = _pointwise(self.out, torch.relu(_pointwise(self.hidden, x))).view_as(cur)  # (B, C, H, W)
+        return motion * valid.to(motion.dtype)[:, None, None, None]

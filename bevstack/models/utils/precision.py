@@ -1,0 +1,45 @@
+"""Reduced-precision image features: bfloat16 autocast for the conv backbone and neck.
+
+bfloat16 keeps fp32's exponent range, so it needs no loss scaling; on a CPU with native bf16
+kernels (AVX512-BF16 or AMX, oneDNN) a ResNet-18 forward + backward runs ~2x faster. Where the
+device has no native bf16 the context falls back to fp32 (with one log line), never to a slow path.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+from typing import Optional
+
+import torch
+
+__all__ = ['IMG_PRECISIONS', 'bf16_native', 'image_autocast']
+
+logger = logging.getLogger(__name__)
+IMG_PRECISIONS = (None, 'fp32', 'bf16')
+_warned: set = set()
+
+
+def bf16_native(device: torch.device) -> bool:
+    """Whether ``device`` runs bfloat16 convolutions natively."""
+    if device.type == 'cuda':
+        return torch.cuda.is_bf16_supported()
+    if device.type == 'cpu':
+        is_bf16 = getattr(torch.cpu, '_is_avx512_bf16_supported', lambda: False)
+        is_amx = getattr(torch.cpu, '_is_amx_tile_supported', lambda: False)
+        return torch.backends.mkldnn.is_available() and (is_bf16() or is_amx())
+    return False
+
+
+def image_autocast(precision: Optional[str], device: torch.device):
+    """A context for the image backbone + neck: bf16 autocast when asked for and native, else none."""
+    if precision in (None, 'fp32'):
+        return contextlib.nullcontext()
+    if precision != 'bf16':
+        raise ValueError(f"img_precision must be one of {IMG_PRECISIONS}, got {precision!r}")
+    if not bf16_native(device):
+        if device.type not in _warned:
+            _warned.add(device.type)
+            logger.warning(f"img_precision='bf16': this {device.type} has no native bfloat16 kernels "
+                           f"(AVX512-BF16/AMX or a bf16 GPU); the image backbone runs in fp32")
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)

@@ -1,0 +1,52 @@
+"""img_precision='bf16': the image backbone + neck under bfloat16 autocast, fp32 features out,
+close to the fp32 model, gradients in fp32; a device without native bf16 falls back to fp32."""
+import logging
+
+import pytest
+import torch
+
+import bevstack.models  # noqa: F401
+import test_heads_detector as hd
+from bevstack.models.utils import precision
+from bevstack.registry import DETECTORS
+
+TINY = 'configs/quantify/quantify_r18_synthetic_tiny.py'
+
+
+def _pair(img_precision):
+    cfg = hd.shrink(hd.model_section(TINY)['model'])
+    torch.manual_seed(0)
+    ref = DETECTORS.build(cfg).eval()
+    torch.manual_seed(0)
+    low = DETECTORS.build(dict(cfg, img_precision=img_precision)).eval()
+    return ref, low
+
+
+@pytest.mark.skipif(not precision.bf16_native(torch.device('cpu')), reason='this CPU has no native bfloat16')
+def test_bf16_backbone_gives_fp32_features_close_to_fp32_and_fp32_gradients():
+    ref, low = _pair('bf16')
+    batch = hd.tiny_batch()
+    with torch.no_grad():
+        a, b = ref.extract_bev(dict(batch)), low.extract_bev(dict(batch))
+    assert b.dtype == torch.float32 and not torch.equal(a, b)  # the backbone really ran in bf16
+    assert (a - b).norm() / a.norm() < 0.05
+    low.train()
+    sum(v for k, v in low(batch, mode='loss').items() if 'loss' in k).backward()
+    grad = low.img_backbone.conv1.weight.grad
+    assert grad is not None and grad.dtype == torch.float32 and torch.isfinite(grad).all()
+
+
+def test_without_native_bf16_the_model_runs_fp32_and_says_so(monkeypatch, caplog):
+    monkeypatch.setattr(precision, 'bf16_native', lambda device: False)
+    monkeypatch.setattr(precision, '_warned', set())
+    ref, low = _pair('bf16')
+    batch = hd.tiny_batch()
+    with caplog.at_level(logging.WARNING), torch.no_grad():
+        assert torch.equal(ref.extract_bev(dict(batch)), low.extract_bev(dict(batch)))
+    assert 'no native bfloat16' in caplog.text
+
+
+def test_unknown_precision_fails_with_the_choices():
+    cfg = hd.shrink(hd.model_section(TINY)['model'])
+    with pytest.raises(Exception, match=r"img_precision must be one of \(None, 'fp32', 'bf16'\), got 'fp16'"):
+        DETECTORS.build(dict(cfg, img_precision='fp16'))
