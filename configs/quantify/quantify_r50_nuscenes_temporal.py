@@ -16,8 +16,11 @@ model = dict(
             self_attn=dict(type='QuantifyAttention', num_heads=8),
             cross_attn=dict(type='SpatialCrossAttention', num_points=8, num_heads=8),
             ffn_dims=512, num_cams=6, num_levels=4, dropout=0.1),
-        fusion=dict(type='TemporalSelfAttention', num_heads=8, num_points=4, dropout=0.1)),
-    heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5)),
+        fusion=dict(type='TemporalSelfAttention', num_heads=8, num_points=4, dropout=0.1),
+        # 0.512 m cells: +-12 cells covers 12 m/s over the 0.5 s frame gap
+        motion=dict(type='BEVMotionCorrelation', corr_dims=32, max_disp=12, stride=2, hidden_dims=64)),
+    heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
+                           train_past='velocity', velocity_prior=True)),
 )
 
 data = dict(train=dict(type='ClipDataset', num_history=4, history_seconds=2.0))

@@ -119,6 +119,17 @@ def test_trains_on_clips_and_the_history_gets_gradients_through_the_fusion(fusio
         model(dict(frames[0]), mode='loss')
 
 
+def test_nuscenes_temporal_config_builds_and_trains_on_a_clip():
+    torch.manual_seed(0)
+    model = DETECTORS.build(_shrink_temporal(hd.model_section('configs/quantify/quantify_r50_nuscenes_temporal.py')['model']))
+    assert model.bev_encoder.motion is not None and model.heads['motion'].velocity_prior
+    frames = [_frame(t) for t in range(3)]
+    batch = _clip(frames, 2)
+    batch.update(hd.make_targets([3]))
+    losses = model.train()(batch, mode='loss')
+    assert all(torch.isfinite(v) for v in losses.values()) and 'motion.loss_reg' in losses
+
+
 def test_gru_consumes_exactly_the_valid_observed_steps():
     torch.manual_seed(0)
     head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8,

@@ -130,7 +130,8 @@ class TemporalGRUMotionHead(nn.Module):
         """GRUMotionHead's winner-takes-all losses on the matched agents."""
         ctx = self.base._need(context, ('det.queries', 'det.boxes', 'det.assign'))
         temporal = self._temporal(batch)
-        for key in ('gt_traj', 'gt_traj_mask', 'gt_past', 'gt_past_mask'):
+        needed = ('gt_traj', 'gt_traj_mask') + (('gt_past', 'gt_past_mask') if self.train_past == 'gt' else ())
+        for key in needed:
             if key not in batch:
                 raise KeyError(f"TemporalGRUMotionHead.loss: batch has no '{key}' (keys: {sorted(batch)})")
         assign = ctx['det.assign']
