@@ -33,4 +33,7 @@ model = dict(
         motion=dict(type='GRUMotionHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=64,
                     bev_channels=64, hidden_dims=64, num_modes=6, fut_steps=12)),
     task_weights=dict(det=1.0, map=1.0, motion=0.5),
+    # backbone + FPN under bfloat16 autocast where the CPU/GPU has native bf16 (fp32 elsewhere): ~2x
+    # faster convolutions, the 7th epoch in the demo's 20 minutes (docs/models.md)
+    img_precision='bf16',
 )

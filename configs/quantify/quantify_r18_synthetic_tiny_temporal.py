@@ -21,9 +21,9 @@ model = dict(
             cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
             ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
         fusion=dict(type='TemporalSelfAttention'),  # defaults: 4 heads x 1 point per frame, 32-ch values
-        # a cost volume of the newest frame pair (+-6 cells every 2): states the motion the
+        # a cost volume of the newest frame pair (+-6 cells every 3): states the motion the
         # velocity regression needs instead of leaving it to learned offsets
-        motion=dict(type='BEVMotionCorrelation', max_disp=6, stride=2)),
+        motion=dict(type='BEVMotionCorrelation', max_disp=6, stride=3)),
     # the motion head sees each observed step's offset and extrapolates the box velocity; trained on
     # the same backtracked past as at inference
     heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,

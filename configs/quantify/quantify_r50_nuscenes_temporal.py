@@ -18,7 +18,7 @@ model = dict(
             ffn_dims=512, num_cams=6, num_levels=4, dropout=0.1),
         fusion=dict(type='TemporalSelfAttention', num_heads=8, num_points=4, dropout=0.1),
         # 0.512 m cells: +-12 cells covers 12 m/s over the 0.5 s frame gap
-        motion=dict(type='BEVMotionCorrelation', corr_dims=32, max_disp=12, stride=2, hidden_dims=64)),
+        motion=dict(type='BEVMotionCorrelation', corr_dims=32, max_disp=12, stride=3, hidden_dims=64)),
     heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
                            train_past='velocity', velocity_prior=True)),
 )

@@ -34,7 +34,7 @@ def local_correlation(cur: torch.Tensor, prev: torch.Tensor, max_disp: int, stri
 class BEVMotionCorrelation(nn.Module):
     """(cur (B, C, H, W), newest aligned previous BEV (B, C, H, W), valid (B,)) -> motion features (B, C, H, W)."""
 
-    def __init__(self, embed_dims: int = 256, corr_dims: int = 16, max_disp: int = 6, stride: int = 2,
+    def __init__(self, embed_dims: int = 256, corr_dims: int = 16, max_disp: int = 6, stride: int = 3,
                  hidden_dims: int = 32, temperature: float = 0.1):
         super().__init__()
         if max_disp < 1 or stride < 1 or max_disp % stride:
