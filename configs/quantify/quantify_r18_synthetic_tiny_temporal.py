@@ -26,8 +26,12 @@ model = dict(
         motion=dict(type='BEVMotionCorrelation', max_disp=6, stride=3)),
     # the motion head sees each observed step's offset and extrapolates the box velocity; trained on
     # the same backtracked past as at inference
-    heads=dict(motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
-                           train_past='velocity', velocity_prior=True)),
+    heads=dict(
+        # box velocity = the cost volume's flow (cells per 0.5 s -> m/s, supervised with the GT
+        # velocity: loss_flow) + the regressed residual
+        det=dict(velocity_from_flow=True, flow_seconds=0.5),
+        motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
+                    train_past='velocity', velocity_prior=True)),
 )
 
 data = dict(train=dict(type='ClipDataset', num_history=4, history_seconds=2.0))

@@ -51,7 +51,8 @@ class CenterDetHead(nn.Module):
                  loss_bbox_weight: float = 0.25, loss_attr_weight: float = 0.2, min_radius: int = 2,
                  min_overlap: float = 0.1, nms_kernel: int = 3, max_num: int = 300,
                  score_threshold: float = 0.0, post_center_range: Optional[Sequence[float]] = None,
-                 with_attr: bool = True):
+                 with_attr: bool = True, velocity_from_flow: bool = False, flow_seconds: float = 0.5,
+                 loss_flow_weight: float = 0.2):
         super().__init__()
         if len(pc_range) != 6:
             raise ValueError(f'CenterDetHead: pc_range must be (x_min, y_min, z_min, x_max, y_max, z_max), '
@@ -65,6 +66,10 @@ class CenterDetHead(nn.Module):
         self.loss_weights = dict(heatmap=loss_heatmap_weight, bbox=loss_bbox_weight, attr=loss_attr_weight)
         self.min_radius, self.min_overlap, self.nms_kernel = min_radius, min_overlap, nms_kernel
         self.max_num, self.score_threshold, self.post_center_range = max_num, score_threshold, post_center_range
+        # temporal models: velocity = the encoder's flow (batch['temporal']['flow'], cells moved in
+        # flow_seconds) + the regressed residual; the flow itself is supervised with the GT velocity
+        self.velocity_from_flow, self.flow_seconds = bool(velocity_from_flow), float(flow_seconds)
+        self.loss_weights['flow'] = loss_flow_weight
         layers = [_conv_bn_relu(in_channels if i == 0 else mid_channels, mid_channels) for i in range(num_convs)]
         self.tower = nn.Sequential(*layers) if layers else nn.Conv2d(in_channels, mid_channels, 1)
         self.heatmap = _branch(mid_channels, self.num_classes)
@@ -88,6 +93,27 @@ class CenterDetHead(nn.Module):
         feats = self.tower(bev)
         attr = self.attr(feats) if self.attr is not None else None
         return dict(heat_logits=self.heatmap(feats), reg=self.regression(feats), attr_logits=attr, feats=feats)
+
+    def flow_velocity(self, flow: torch.Tensor) -> torch.Tensor:
+        """Flow (B, 2, H, W): where each cell's content was ``flow_seconds`` ago, in cells (rows ~ +x,
+        cols ~ +y) -> the velocity (B, 2, H, W) in m/s that moved it here."""
+        x_min, y_min, x_max, y_max = self.bev_range
+        h, w = flow.shape[-2:]
+        cell = flow.new_tensor([(x_max - x_min) / h, (y_max - y_min) / w])
+        return -flow * cell[None, :, None, None] / self.flow_seconds
+
+    def _outputs(self, bev: torch.Tensor, batch: Optional[dict]) -> Dict[str, Optional[torch.Tensor]]:
+        """``forward`` plus, with ``velocity_from_flow``, the flow velocity added to the velocity code."""
+        out = self(bev)
+        if not self.velocity_from_flow:
+            return out
+        flow = ((batch or {}).get('temporal') or {}).get('flow')
+        if flow is None:
+            raise KeyError("CenterDetHead(velocity_from_flow=True) needs batch['temporal']['flow']: a "
+                           "TemporalMultiTaskBEVDetector whose bev_encoder has motion=dict(type='BEVMotionCorrelation')")
+        out['flow_vel'] = self.flow_velocity(flow.to(out['reg'].dtype))
+        out['reg'] = torch.cat([out['reg'][:, :8], out['reg'][:, 8:] + out['flow_vel']], 1)
+        return out
 
     def decode_cells(self, reg: torch.Tensor) -> torch.Tensor:
         """reg (B, 10, H, W) -> every cell's box (B, H*W, 9) in ego metres."""
@@ -120,7 +146,7 @@ class CenterDetHead(nn.Module):
         for key in ('gt_boxes', 'gt_labels'):
             if key not in batch:
                 raise KeyError(f"CenterDetHead.loss: batch has no '{key}' (keys: {sorted(batch)})")
-        out = self(bev)
+        out = self._outputs(bev, batch)
         heat, reg = out['heat_logits'], out['reg']
         grid = heat.shape[-2:]
         boxes = [bx.to(reg.dtype) for bx in batch['gt_boxes']]
@@ -139,11 +165,24 @@ class CenterDetHead(nn.Module):
                       loss_bbox=self.loss_weights['bbox'] * ((pred - torch.nan_to_num(code)).abs() * weight).sum() / num)
         if out['attr_logits'] is not None:
             losses['loss_attr'] = self._attr_loss(out['attr_logits'], batch, assign)
+        if 'flow_vel' in out:
+            losses['loss_flow'] = self._flow_loss(out['flow_vel'], batch, assign, codes)
         if context is not None:
             context['det.queries'] = out['feats'].flatten(2).transpose(1, 2)
             context['det.boxes'] = self.decode_cells(reg)
             context['det.assign'] = assign
         return losses
+
+    def _flow_loss(self, flow_vel: torch.Tensor, batch: dict, assign, codes) -> torch.Tensor:
+        """L1 (m/s) of the flow velocity at the GT centre cells, for GTs with a velocity in samples
+        that have a previous frame."""
+        has_prev = batch['temporal']['hist_valid'][:, -1].bool()
+        pred = torch.cat([flow_vel[i].flatten(1)[:, cells].T for i, (cells, _) in enumerate(assign)])  # (M, 2)
+        target = torch.cat([code[:, 8:10] for code in codes])
+        ok = torch.isfinite(target).all(-1) & torch.cat([has_prev[i].expand(len(code)) for i, code in enumerate(codes)])
+        if not ok.any():
+            return flow_vel.sum() * 0.0
+        return self.loss_weights['flow'] * (pred[ok] - target[ok]).abs().sum(-1).mean()
 
     def _attr_loss(self, attr_logits: torch.Tensor, batch: dict, assign) -> torch.Tensor:
         """Cross-entropy on the assigned predictions whose GT has an attribute (gt_attrs >= 0)."""
@@ -155,7 +194,7 @@ class CenterDetHead(nn.Module):
     def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
                 context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
         """Top ``max_num`` heatmap peaks -> per sample boxes (K, 9), scores, labels, attrs."""
-        out = self(bev)
+        out = self._outputs(bev, batch)
         scores, labels, cells = top_peaks(out['heat_logits'].sigmoid(), self.max_num, self.nms_kernel)  # (B, K)
         boxes_all = self.decode_cells(out['reg'])  # (B, H*W, 9)
         results, keeps = [], []

@@ -6,7 +6,9 @@ volume states them: for every cell, the cosine similarity of its feature with th
 frame's features at each displacement of a window (every ``stride`` cells out to ``max_disp``) (FlowNet's correlation layer,
 Dosovitskiy et al. 2015). The volume, plus its soft-argmax displacement (cells), goes through
 two 1x1 layers whose last starts at zero, and is added to the fused BEV: the velocity regression
-reads the motion, and a freshly added module leaves the model's output unchanged.
+reads the motion, and a freshly added module leaves the model's output unchanged. The flow is also
+returned (``batch['temporal']['flow']``): CenterDetHead(velocity_from_flow=True) turns it into a
+velocity prior and supervises it with the GT velocity.
 """
 from __future__ import annotations
 
@@ -32,7 +34,9 @@ def local_correlation(cur: torch.Tensor, prev: torch.Tensor, max_disp: int, stri
 
 @ENCODERS.register_module()
 class BEVMotionCorrelation(nn.Module):
-    """(cur (B, C, H, W), newest aligned previous BEV (B, C, H, W), valid (B,)) -> motion features (B, C, H, W)."""
+    """(cur (B, C, H, W), newest aligned previous BEV (B, C, H, W), valid (B,)) -> motion features
+    (B, C, H, W) and the flow (B, 2, H, W): where each cell's content was, in cells (rows, cols)
+    from the cell (zeros for a sample without a previous frame)."""
 
     def __init__(self, embed_dims: int = 256, corr_dims: int = 16, max_disp: int = 6, stride: int = 3,
                  hidden_dims: int = 32, temperature: float = 0.1):
@@ -68,6 +72,8 @@ class BEVMotionCorrelation(nn.Module):
                              f'{tuple(cur.shape)}, {tuple(prev_aligned.shape)} and {tuple(valid.shape)}')
         corr = local_correlation(self._keys(cur), self._keys(prev_aligned), self.max_disp, self.stride)
         corr = corr.flatten(2)  # (B, D, N)
-        x = torch.cat([corr, self.flow(corr) / self.max_disp], 1)  # (B, D + 2, N)
+        flow = self.flow(corr)  # (B, 2, N) cells
+        x = torch.cat([corr, flow / self.max_disp], 1)  # (B, D + 2, N)
         motion = _pointwise(self.out, torch.relu(_pointwise(self.hidden, x))).view_as(cur)  # (B, C, H, W)
-        return motion * valid.to(motion.dtype)[:, None, None, None]
+        keep = valid.to(motion.dtype)[:, None, None, None]
+        return motion * keep, flow.view(cur.shape[0], 2, *cur.shape[2:]) * keep

@@ -6,7 +6,7 @@ streaming cache.  The heads see the fused BEV (the detection head's velocity reg
 included) and ``batch['temporal']`` = ``dict(hist_valid (B, k), prev2cur (B, k, 4, 4), hist_raw (B, k, C,
 H, W) unwarped)`` for heads that read the past (``TemporalGRUMotionHead`` samples ``hist_raw`` at
 positions moved with ``prev2cur``); ``hist_bev`` (the densely aligned history) is added only when a
-head sets ``reads_aligned_history = True``.
+head sets ``reads_aligned_history = True``; ``flow`` (B, 2, H, W) when the encoder has a motion module.
 """
 from __future__ import annotations
 
@@ -73,9 +73,11 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                            'hist_ego2global, ...): wrap the dataset in dict(type="ClipDataset", dataset=...)')
         prev2cur = self.bev_encoder.relative_poses(poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
                                                    _metas_matrix(metas, 'bev_aug', cur.device))
-        fused, aligned = self.bev_encoder.fuse_history(cur, hist, prev2cur, valid, values,
-                                                       need_aligned=self.reads_aligned_history)
+        fused, aligned, flow = self.bev_encoder.fuse_history(cur, hist, prev2cur, valid, values,
+                                                             need_aligned=self.reads_aligned_history)
         batch['temporal'] = dict(hist_valid=valid, prev2cur=prev2cur, hist_raw=hist)
+        if flow is not None:
+            batch['temporal']['flow'] = flow
         if aligned is not None:
             batch['temporal']['hist_bev'] = aligned
         return fused

@@ -113,8 +113,9 @@ class TemporalBEVEncoder(nn.Module):
 
     def fuse_history(self, cur_bev: torch.Tensor, hist_bev: torch.Tensor, prev2cur: torch.Tensor,
                      valid: torch.Tensor, hist_values: Optional[torch.Tensor] = None,
-                     need_aligned: bool = True) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
-        """Fused BEV and (when ``need_aligned`` or the fusion needs it) the densely aligned history.
+                     need_aligned: bool = True) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+        """Fused BEV, (when ``need_aligned`` or the fusion needs it) the densely aligned history and
+        (with a ``motion`` module) its flow (B, 2, H, W) in cells, else None.
 
         A folding fusion (TemporalSelfAttention) samples the unwarped history itself, so only the
         newest frame is warped (its offsets' input) unless a head reads the aligned history;
@@ -130,9 +131,11 @@ class TemporalBEVEncoder(nn.Module):
                 b, k = hist_bev.shape[:2]
                 hist_values = self.fusion.project_frames(hist_bev.flatten(0, 1)).view(b, k, -1, *hist_bev.shape[3:])
             fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range)
+        flow = None
         if self.motion is not None:
-            fused = fused + self.motion(cur_bev, newest, valid[:, -1])
-        return fused, aligned
+            motion, flow = self.motion(cur_bev, newest, valid[:, -1])
+            fused = fused + motion
+        return fused, aligned, flow
 
     # --------------------------------------------------------------- streaming
     def reset_cache(self) -> None:
