@@ -16,7 +16,7 @@ TINY = 'configs/quantify/quantify_r18_synthetic_tiny.py'
 def _pair(img_precision):
     cfg = hd.shrink(hd.model_section(TINY)['model'])
     torch.manual_seed(0)
-    ref = DETECTORS.build(cfg).eval()
+    ref = DETECTORS.build(dict(cfg, img_precision=None)).eval()  # the tiny config itself asks for bf16
     torch.manual_seed(0)
     low = DETECTORS.build(dict(cfg, img_precision=img_precision)).eval()
     return ref, low
