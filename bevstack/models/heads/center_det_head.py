@@ -179,7 +179,8 @@ class CenterDetHead(nn.Module):
         has_prev = batch['temporal']['hist_valid'][:, -1].bool()
         pred = torch.cat([flow_vel[i].flatten(1)[:, cells].T for i, (cells, _) in enumerate(assign)])  # (M, 2)
         target = torch.cat([code[:, 8:10] for code in codes])
-        ok = torch.isfinite(target).all(-1) & torch.cat([has_prev[i].expand(len(code)) for i, code in enumerate(codes)])
+        counts = torch.tensor([len(code) for code in codes], device=has_prev.device)
+        ok = torch.isfinite(target).all(-1) & has_prev.repeat_interleave(counts)
         if not ok.any():
             return flow_vel.sum() * 0.0
         return self.loss_weights['flow'] * (pred[ok] - target[ok]).abs().sum(-1).mean()

@@ -95,9 +95,10 @@ def time_rounds(models: dict, frames: list, device: str, rounds: int):
 
 
 def time_parts(repeats: int = 7) -> dict:
-    """Median ms of each fusion and of warping 4 frames, on a (1, 64, 100, 100) BEV."""
+    """Median ms of each fusion, the motion cost volume and of warping 4 frames, on a (1, 64, 100, 100) BEV."""
     from bevstack.models.temporal.bev_warp import warp_bev
     from bevstack.models.temporal.fusion import ConcatConvFusion, TemporalSelfAttention
+    from bevstack.models.temporal.motion_correlation import BEVMotionCorrelation
     g = torch.Generator().manual_seed(0)
     cur, hist = torch.randn(1, 64, 100, 100, generator=g), torch.randn(1, 4, 64, 100, 100, generator=g)
     valid = torch.ones(1, 4, dtype=torch.bool)
@@ -109,7 +110,8 @@ def time_parts(repeats: int = 7) -> dict:
                  TemporalSelfAttention_folded_cached_values=lambda: tsa.forward_folded(
                      cur, values, hist[:, -1], valid, rel[None], (-40.0, -40.0, 40.0, 40.0)),
                  ConcatConvFusion=lambda f=ConcatConvFusion(64, 4).eval(): f(cur, hist, valid),
-                 warp_bev_4_frames=lambda: warp_bev(hist[0], rel, (-40.0, -40.0, 40.0, 40.0)))
+                 warp_bev_4_frames=lambda: warp_bev(hist[0], rel, (-40.0, -40.0, 40.0, 40.0)),
+                 BEVMotionCorrelation=lambda m=BEVMotionCorrelation(64).eval(): m(cur, hist[:, -1], valid[:, -1]))
     out = {}
     with torch.inference_mode():
         for name, call in calls.items():

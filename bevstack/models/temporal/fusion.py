@@ -18,10 +18,10 @@ import torch.nn.functional as F
 from ...registry import ENCODERS
 from .bev_warp import grid_cur2prev
 
-__all__ = ['TemporalSelfAttention', 'ConcatConvFusion', 'sample_frames']
+__all__ = ['TemporalSelfAttention', 'ConcatConvFusion', 'sample_frames', 'pointwise_linear']
 
 
-def _pointwise(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+def pointwise_linear(linear: nn.Linear, x: torch.Tensor) -> torch.Tensor:
     """A Linear applied to every cell of channel-first (B, C, N) features -> (B, C_out, N) (one bmm;
     a 1x1 conv2d takes the slow im2col path on CPU)."""
     return torch.baddbmm(linear.bias[None, :, None], linear.weight[None].expand(x.shape[0], -1, -1), x)
@@ -140,7 +140,7 @@ class TemporalSelfAttention(nn.Module):
 
     def project_frames(self, frames: torch.Tensor) -> torch.Tensor:
         """value_proj as a 1x1 conv on channel-first frames: (N, C, H, W) -> (N, Cv, H, W)."""
-        return _pointwise(self.value_proj, frames.flatten(2)).view(frames.shape[0], -1, *frames.shape[2:])
+        return pointwise_linear(self.value_proj, frames.flatten(2)).view(frames.shape[0], -1, *frames.shape[2:])
 
     def attend(self, cur: torch.Tensor, newest: torch.Tensor, hist_values: torch.Tensor, valid: torch.Tensor,
                theta) -> torch.Tensor:
@@ -164,12 +164,12 @@ class TemporalSelfAttention(nn.Module):
         grid = ref[:, None] + offsets.permute(2, 0, 1, 5, 3, 4) * scale  # (L, B, M, N, P, 2)
         hist_grid = grid[:-1] if theta is None else _apply_affine(theta, grid[:-1])
         d = self.value_dims // m
-        cur_values = _pointwise(self.value_proj, cur.flatten(2))  # (B, Cv, N)
+        cur_values = pointwise_linear(self.value_proj, cur.flatten(2))  # (B, Cv, N)
         s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), hist_grid, (k, b, m, d, n, p))
         s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (1, b, m, d, n, p))
         out = ((s_hist * weights[:-1, :, :, None]).sum((0, 5)) +
                (s_cur * weights[-1:, :, :, None]).sum((0, 5)))  # (B, M, D, N)
-        out = _pointwise(self.output_proj, out.view(b, m * d, n))  # (B, C, N)
+        out = pointwise_linear(self.output_proj, out.view(b, m * d, n))  # (B, C, N)
         return cur + self.drop(out.view(b, c, h, w))
 
     @staticmethod

@@ -17,7 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...registry import ENCODERS
-from .fusion import _pointwise
+from .fusion import pointwise_linear
 
 __all__ = ['BEVMotionCorrelation', 'local_correlation']
 
@@ -58,7 +58,7 @@ class BEVMotionCorrelation(nn.Module):
 
     def _keys(self, bev: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> unit-length keys (B, C_k, H, W)."""
-        keys = _pointwise(self.key_proj, bev.flatten(2)).view(bev.shape[0], -1, *bev.shape[2:])
+        keys = pointwise_linear(self.key_proj, bev.flatten(2)).view(bev.shape[0], -1, *bev.shape[2:])
         return F.normalize(keys, dim=1)
 
     def flow(self, corr: torch.Tensor) -> torch.Tensor:
@@ -74,6 +74,6 @@ class BEVMotionCorrelation(nn.Module):
         corr = corr.flatten(2)  # (B, D, N)
         flow = self.flow(corr)  # (B, 2, N) cells
         x = torch.cat([corr, flow / self.max_disp], 1)  # (B, D + 2, N)
-        motion = _pointwise(self.out, torch.relu(_pointwise(self.hidden, x))).view_as(cur)  # (B, C, H, W)
+        motion = pointwise_linear(self.out, torch.relu(pointwise_linear(self.hidden, x))).view_as(cur)  # (B, C, H, W)
         keep = valid.to(motion.dtype)[:, None, None, None]
         return motion * keep, flow.view(cur.shape[0], 2, *cur.shape[2:]) * keep
