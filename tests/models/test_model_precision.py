@@ -50,3 +50,37 @@ def test_unknown_precision_fails_with_the_choices():
     cfg = hd.shrink(hd.model_section(TINY)['model'])
     with pytest.raises(Exception, match=r"img_precision must be one of \(None, 'fp32', 'bf16'\), got 'fp16'"):
         DETECTORS.build(dict(cfg, img_precision='fp16'))
+
+
+def _center_heads():
+    from bevstack.registry import HEADS
+    kw = dict(type='CenterDetHead', pc_range=(-8.0, -8.0, -1.0, 8.0, 8.0, 3.0), in_channels=16, mid_channels=16)
+    torch.manual_seed(0)
+    ref = HEADS.build(kw).eval()
+    low = HEADS.build(dict(kw, conv_precision='bf16')).eval()
+    low.load_state_dict(ref.state_dict())
+    return ref, low
+
+
+@pytest.mark.skipif(not precision.bf16_native(torch.device('cpu')), reason='this CPU has no native bfloat16')
+def test_center_head_bf16_convs_give_fp32_outputs_close_to_fp32():
+    ref, low = _center_heads()
+    bev = torch.randn(2, 16, 20, 20)
+    with torch.no_grad():
+        a, b = ref(bev), low(bev)
+    for key in ('heat_logits', 'reg', 'feats', 'attr_logits'):
+        assert b[key].dtype == torch.float32 and not torch.equal(a[key], b[key])  # really ran in bf16
+        assert (a[key] - b[key]).norm() / a[key].norm() < 0.05, key
+
+
+def test_center_head_without_native_bf16_runs_fp32_and_a_bad_value_names_the_choices(monkeypatch, caplog):
+    monkeypatch.setattr(precision, 'bf16_native', lambda device: False)
+    monkeypatch.setattr(precision, '_warned', set())
+    ref, low = _center_heads()
+    bev = torch.randn(1, 16, 20, 20)
+    with caplog.at_level(logging.WARNING), torch.no_grad():
+        assert torch.equal(ref(bev)['reg'], low(bev)['reg'])
+    assert "heads.det.conv_precision='bf16'" in caplog.text and 'CenterDetHead' in caplog.text
+    from bevstack.registry import HEADS
+    with pytest.raises(Exception, match=r"conv_precision must be one of \(None, 'fp32', 'bf16'\), got 'half'"):
+        HEADS.build(dict(type='CenterDetHead', pc_range=(-8.0, -8.0, -1.0, 8.0, 8.0, 3.0), conv_precision='half'))

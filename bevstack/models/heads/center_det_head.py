@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS
 from ..utils.det_common import attribute_loss, attribute_tables, family_attributes, keep_boxes
+from ..utils.precision import IMG_PRECISIONS, conv_autocast
 from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
 from .det_head import DEFAULT_CODE_WEIGHTS
 
@@ -52,7 +53,7 @@ class CenterDetHead(nn.Module):
                  min_overlap: float = 0.1, nms_kernel: int = 3, max_num: int = 300,
                  score_threshold: float = 0.0, post_center_range: Optional[Sequence[float]] = None,
                  with_attr: bool = True, velocity_from_flow: bool = False, flow_seconds: float = 0.5,
-                 loss_flow_weight: float = 0.2):
+                 loss_flow_weight: float = 0.2, conv_precision: Optional[str] = None):
         super().__init__()
         if len(pc_range) != 6:
             raise ValueError(f'CenterDetHead: pc_range must be (x_min, y_min, z_min, x_max, y_max, z_max), '
@@ -70,6 +71,11 @@ class CenterDetHead(nn.Module):
         # flow_seconds) + the regressed residual; the flow itself is supervised with the GT velocity
         self.velocity_from_flow, self.flow_seconds = bool(velocity_from_flow), float(flow_seconds)
         self.loss_weights['flow'] = loss_flow_weight
+        if conv_precision not in IMG_PRECISIONS:
+            raise ValueError(f'CenterDetHead: conv_precision must be one of {IMG_PRECISIONS}, got {conv_precision!r}')
+        # 'bf16': the 3 x 3 convs (tower and branches) under bfloat16 autocast where it is native; the
+        # 1 x 1 output layers, the decoding and every loss stay fp32 (models/utils/precision.py)
+        self.conv_precision = conv_precision
         layers = [_conv_bn_relu(in_channels if i == 0 else mid_channels, mid_channels) for i in range(num_convs)]
         self.tower = nn.Sequential(*layers) if layers else nn.Conv2d(in_channels, mid_channels, 1)
         self.heatmap = _branch(mid_channels, self.num_classes)
@@ -90,9 +96,13 @@ class CenterDetHead(nn.Module):
     def forward(self, bev: torch.Tensor) -> Dict[str, Optional[torch.Tensor]]:
         """bev (B, C, H, W) -> ``heat_logits`` (B, n_cls, H, W), ``reg`` (B, 10, H, W),
         ``attr_logits`` (B, n_attr, H, W) or None, ``feats`` (B, C_mid, H, W)."""
-        feats = self.tower(bev)
+        with conv_autocast(self.conv_precision, bev.device, 'heads.det.conv_precision', 'the CenterDetHead convs'):
+            feats = self.tower(bev)  # (B, C_mid, H, W)
+            heat_mid, reg_mid = self.heatmap[0](feats), self.regression[0](feats)
+        feats, heat_mid, reg_mid = feats.float(), heat_mid.float(), reg_mid.float()
         attr = self.attr(feats) if self.attr is not None else None
-        return dict(heat_logits=self.heatmap(feats), reg=self.regression(feats), attr_logits=attr, feats=feats)
+        return dict(heat_logits=self.heatmap[1](heat_mid), reg=self.regression[1](reg_mid), attr_logits=attr,
+                    feats=feats)
 
     def flow_velocity(self, flow: torch.Tensor) -> torch.Tensor:
         """Flow (B, 2, H, W): where each cell's content was ``flow_seconds`` ago, in cells (rows ~ +x,

@@ -1,4 +1,4 @@
-"""Reduced-precision image features: bfloat16 autocast for the conv backbone and neck.
+"""Reduced precision for conv stacks: bfloat16 autocast for the image backbone + neck and the dense heads.
 
 bfloat16 keeps fp32's exponent range, so it needs no loss scaling; on a CPU with native bf16
 kernels (AVX512-BF16 or AMX, oneDNN) a ResNet-18 forward + backward runs ~2x faster. Where the
@@ -12,7 +12,7 @@ from typing import Optional
 
 import torch
 
-__all__ = ['IMG_PRECISIONS', 'bf16_native', 'image_autocast']
+__all__ = ['IMG_PRECISIONS', 'bf16_native', 'image_autocast', 'conv_autocast']
 
 logger = logging.getLogger(__name__)
 IMG_PRECISIONS = (None, 'fp32', 'bf16')
@@ -30,16 +30,25 @@ def bf16_native(device: torch.device) -> bool:
     return False
 
 
-def image_autocast(precision: Optional[str], device: torch.device):
-    """A context for the image backbone + neck: bf16 autocast when asked for and native, else none."""
+def conv_autocast(precision: Optional[str], device: torch.device, option: str = 'img_precision',
+                  part: str = 'the image backbone'):
+    """bf16 autocast for a conv stack when asked for (``precision='bf16'``) and native, else none.
+
+    ``option`` names the config key in errors, ``part`` the module in the one-time fp32 warning.
+    """
     if precision in (None, 'fp32'):
         return contextlib.nullcontext()
     if precision != 'bf16':
-        raise ValueError(f"img_precision must be one of {IMG_PRECISIONS}, got {precision!r}")
+        raise ValueError(f"{option} must be one of {IMG_PRECISIONS}, got {precision!r}")
     if not bf16_native(device):
-        if device.type not in _warned:
-            _warned.add(device.type)
-            logger.warning(f"img_precision='bf16': this {device.type} has no native bfloat16 kernels "
-                           f"(AVX512-BF16/AMX or a bf16 GPU); the image backbone runs in fp32")
+        if (device.type, option) not in _warned:
+            _warned.add((device.type, option))
+            logger.warning(f"{option}='bf16': this {device.type} has no native bfloat16 kernels "
+                           f"(AVX512-BF16/AMX or a bf16 GPU); {part} runs in fp32")
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
+
+
+def image_autocast(precision: Optional[str], device: torch.device):
+    """A context for the image backbone + neck: bf16 autocast when asked for and native, else none."""
+    return conv_autocast(precision, device)
