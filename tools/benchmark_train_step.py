@@ -1,4 +1,4 @@
-"""Seconds per training iteration (forward + backward + AdamW step) of a config, and of a variant.
+"""Seconds per training iteration (forward + backward + the config's optimizer step) of a config, and of a variant.
 
     python tools/benchmark_train_step.py CONFIG [--variant KEY=VALUE ...] [--iters 6] [--rounds 2]
                                          [--threads N] [--cfg-options KEY=VALUE ...]
@@ -25,6 +25,7 @@ import bevstack.datasets  # noqa: E402,F401
 import bevstack.models  # noqa: E402,F401
 from bevstack.config import Config, parse_cfg_options  # noqa: E402
 from bevstack.datasets.collate import collate  # noqa: E402
+from bevstack.engine.optim import build_optimizer  # noqa: E402
 from bevstack.registry import DATASETS, MODELS  # noqa: E402
 
 
@@ -40,15 +41,16 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _model_cfg(path: str, options) -> dict:
+def _full_cfg(path: str, options) -> dict:
     cfg = Config.fromfile(path)
     cfg.merge_from_dict(parse_cfg_options(options))
     return cfg.to_dict()
 
 
-def time_iters(model, batch: dict, iters: int) -> list:
-    """Wall seconds of ``iters + 1`` full training steps; the first (warm-up) is dropped."""
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+def time_iters(model, batch: dict, iters: int, optimizer_cfg: dict | None = None) -> list:
+    """Wall seconds of ``iters + 1`` full training steps (the config's optimizer); the first (warm-up)
+    is dropped."""
+    opt = build_optimizer(model, optimizer_cfg or dict(type='AdamW', lr=1e-4))
     model.train()
     times = []
     for _ in range(iters + 1):
@@ -66,16 +68,15 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    base = _model_cfg(args.config, args.cfg_options)
-    variants = {'base': base['model'],
-                'variant': _model_cfg(args.config, args.cfg_options + args.variant)['model']}
+    base = _full_cfg(args.config, args.cfg_options)
+    variants = {'base': base, 'variant': _full_cfg(args.config, args.cfg_options + args.variant)}
     dataset = DATASETS.build(base['data']['train'])
     batch = getattr(dataset, 'collate_fn', collate)([dataset[i] for i in range(base['data'].get('samples_per_gpu', 1))])
     times = {name: [] for name in variants}
     for _ in range(args.rounds):
-        for name, model_cfg in variants.items():
+        for name, cfg in variants.items():
             torch.manual_seed(0)
-            times[name] += time_iters(MODELS.build(model_cfg), batch, args.iters)
+            times[name] += time_iters(MODELS.build(cfg['model']), batch, args.iters, cfg.get('optimizer'))
     med = {name: statistics.median(t) for name, t in times.items()}
     result = dict(config=args.config, variant=args.variant, threads=torch.get_num_threads(),
                   batch=len(batch.get('metas', [])) or None, iters_timed=len(times['base']),
