@@ -25,7 +25,7 @@ model = dict(
         ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
     heads=dict(
         det=dict(type='CenterDetHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), in_channels=64,
-                 mid_channels=64, num_convs=2, max_num=100,
+                 mid_channels=64, num_convs=2, max_num=100, conv_precision='bf16',
                  post_center_range=(-61.2, -61.2, -10.0, 61.2, 61.2, 10.0)),
         map=dict(type='BEVMapSegHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), in_channels=64,
                  mid_channels=64, map_range=(-30.0, -15.0, 30.0, 15.0), map_size=(200, 100),
@@ -33,7 +33,8 @@ model = dict(
         motion=dict(type='GRUMotionHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=64,
                     bev_channels=64, hidden_dims=64, num_modes=6, fut_steps=12)),
     task_weights=dict(det=1.0, map=1.0, motion=0.5),
-    # backbone + FPN under bfloat16 autocast where the CPU/GPU has native bf16 (fp32 elsewhere): ~2x
-    # faster convolutions, the 7th epoch in the demo's 20 minutes (docs/models.md)
+    # backbone + FPN (and the det head's 3x3 convs: conv_precision) under bfloat16 autocast where the
+    # CPU/GPU has native bf16 (fp32 elsewhere): ~2x faster convolutions, more iterations in the demo's
+    # 20 minutes (docs/models.md)
     img_precision='bf16',
 )
