@@ -22,7 +22,8 @@ sys.path.insert(0, ROOT)
 CONFIG = 'configs/quantify/quantify_r18_synthetic_tiny.py'
 DATA_ROOT = 'data/synthetic'
 VERSION = 'v1.0-mini'
-DEMO_WORLD = ('--scenes', '10', '--samples-per-scene', '30', '--image-size', '352x192', '--seed', '0')
+DEMO_WORLD = ('--scenes', '10', '--samples-per-scene', '30', '--image-size', '352x192', '--seed', '0',
+              '--agents-per-scene', '50')
 TARGETS = (('det/mAP', '>=', 0.20), ('map/mIoU', '>=', 0.35))
 MOTION_RATIO = 0.8
 
@@ -82,6 +83,21 @@ def run(cmd, log_path):
     return time.time() - t0
 
 
+def world_mismatch(data_root: str):
+    """How an existing world differs from the demo's (``DEMO_WORLD``), as 'key: found vs demo' strings."""
+    path = os.path.join(data_root, 'synthetic_world.json')
+    if not os.path.isfile(path):
+        return [f'{path} is missing (not a world written by tools/create_data.py synthetic)']
+    with open(path) as f:
+        found = json.load(f)
+    args = dict(zip(DEMO_WORLD[::2], DEMO_WORLD[1::2]))
+    want = {'scenes': int(args['--scenes']), 'samples_per_scene': int(args['--samples-per-scene']),
+            'image_size': [int(v) for v in args['--image-size'].split('x')], 'seed': int(args['--seed']),
+            'agents_per_scene': int(args['--agents-per-scene']), 'version': VERSION}
+    got = dict(found, scenes=len(found.get('scenes', [])))
+    return [f'{k}: {got.get(k)!r} vs {v!r}' for k, v in want.items() if got.get(k) != v]
+
+
 def check_targets(metrics):
     """Lines of the verdict and whether every bar is met."""
     lines, ok = [], True
@@ -123,6 +139,11 @@ def main(argv=None) -> int:
         # 224x128), ~106 s on 2 cores (docs/benchmarks_world.md).
         times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--out', data_root,
                                     '--version', VERSION] + list(DEMO_WORLD), log)
+    else:
+        differs = world_mismatch(data_root)
+        if differs:  # the bars and the 20 minutes were measured on the demo's own world
+            print(f'make demo: {args.data_root} is not the demo world ({"; ".join(differs)}); training on it '
+                  f'anyway. For the demo as measured: rm -rf {args.data_root}', file=sys.stderr)
     opts = ['--cfg-options'] + args.cfg_options if args.cfg_options else []
     times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work_dir, '--resume', 'auto']
                          + opts, log)

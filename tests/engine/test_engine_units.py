@@ -162,3 +162,19 @@ def test_logger_bar_and_records(tmp_path, capsys):
     assert [r['iter'] for r in lines] == [1, 2, 3] and lines[2]['loss'] == 'nan'  # strict JSON
     assert 'a line above the bar' in (tmp_path / 'log.txt').read_text()
     assert '3/3' in capsys.readouterr().err  # tqdm's bar
+
+
+def test_demo_names_how_an_existing_world_differs_from_its_own(tmp_path):
+    import importlib.util
+    import json
+    from engine_helpers import ROOT
+    spec = importlib.util.spec_from_file_location('demo', os.path.join(ROOT, 'tools', 'demo.py'))
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    assert 'is missing' in demo.world_mismatch(str(tmp_path))[0]
+    world = dict(scenes=['s'] * 10, samples_per_scene=30, image_size=[352, 192], seed=0, agents_per_scene=50,
+                 version='v1.0-mini')
+    (tmp_path / 'synthetic_world.json').write_text(json.dumps(world))
+    assert demo.world_mismatch(str(tmp_path)) == []
+    (tmp_path / 'synthetic_world.json').write_text(json.dumps(dict(world, agents_per_scene=100, image_size=[800, 450])))
+    assert demo.world_mismatch(str(tmp_path)) == ['image_size: [800, 450] vs [352, 192]', 'agents_per_scene: 100 vs 50']
