@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS
 from ..utils.det_common import attribute_loss, attribute_tables, family_attributes, keep_boxes
-from ..utils.precision import IMG_PRECISIONS, conv_autocast
+from ..utils.precision import PRECISIONS, conv_autocast
 from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
 from .det_head import DEFAULT_CODE_WEIGHTS
 
@@ -71,8 +71,8 @@ class CenterDetHead(nn.Module):
         # flow_seconds) + the regressed residual; the flow itself is supervised with the GT velocity
         self.velocity_from_flow, self.flow_seconds = bool(velocity_from_flow), float(flow_seconds)
         self.loss_weights['flow'] = loss_flow_weight
-        if conv_precision not in IMG_PRECISIONS:
-            raise ValueError(f'CenterDetHead: conv_precision must be one of {IMG_PRECISIONS}, got {conv_precision!r}')
+        if conv_precision not in PRECISIONS:
+            raise ValueError(f'CenterDetHead: conv_precision must be one of {PRECISIONS}, got {conv_precision!r}')
         # 'bf16': the 3 x 3 convs (tower and branches) under bfloat16 autocast where it is native; the
         # 1 x 1 output layers, the decoding and every loss stay fp32 (models/utils/precision.py)
         self.conv_precision = conv_precision

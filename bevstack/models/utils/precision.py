@@ -12,10 +12,11 @@ from typing import Optional
 
 import torch
 
-__all__ = ['IMG_PRECISIONS', 'bf16_native', 'image_autocast', 'conv_autocast']
+__all__ = ['PRECISIONS', 'IMG_PRECISIONS', 'bf16_native', 'image_autocast', 'conv_autocast']
 
 logger = logging.getLogger(__name__)
-IMG_PRECISIONS = (None, 'fp32', 'bf16')
+PRECISIONS = (None, 'fp32', 'bf16')  # img_precision, CenterDetHead.conv_precision
+IMG_PRECISIONS = PRECISIONS
 _warned: set = set()
 
 
@@ -39,7 +40,7 @@ def conv_autocast(precision: Optional[str], device: torch.device, option: str = 
     if precision in (None, 'fp32'):
         return contextlib.nullcontext()
     if precision != 'bf16':
-        raise ValueError(f"{option} must be one of {IMG_PRECISIONS}, got {precision!r}")
+        raise ValueError(f"{option} must be one of {PRECISIONS}, got {precision!r}")
     if not bf16_native(device):
         if (device.type, option) not in _warned:
             _warned.add((device.type, option))
