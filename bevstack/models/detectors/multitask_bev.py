@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
-from ..utils.precision import IMG_PRECISIONS, image_autocast
+from ..utils.precision import PRECISIONS, conv_autocast
 
 __all__ = ['MultiTaskBEVDetector', 'order_heads']
 
@@ -50,8 +50,8 @@ class MultiTaskBEVDetector(nn.Module):
                  task_weights: Optional[Dict[str, float]] = None, depth_net: Optional[dict] = None,
                  img_precision: Optional[str] = None):
         super().__init__()
-        if img_precision not in IMG_PRECISIONS:
-            raise ValueError(f'MultiTaskBEVDetector: img_precision must be one of {IMG_PRECISIONS}, '
+        if img_precision not in PRECISIONS:
+            raise ValueError(f'MultiTaskBEVDetector: img_precision must be one of {PRECISIONS}, '
                              f'got {img_precision!r}')
         # 'bf16': the backbone + neck under bfloat16 autocast where the device has native kernels
         # (models/utils/precision.py); the features leave it as fp32
@@ -89,7 +89,7 @@ class MultiTaskBEVDetector(nn.Module):
         if img.ndim != 5:
             raise ValueError(f"batch['img'] must be (B, N_cam, 3, H, W), got {tuple(img.shape)}")
         b, n = img.shape[:2]
-        with image_autocast(self.img_precision, img.device):
+        with conv_autocast(self.img_precision, img.device, 'img_precision', 'the image backbone'):
             feats = self.img_backbone(img.flatten(0, 1))  # tuple of (B*N, C_l, H_l, W_l)
             if self.img_neck is not None:
                 feats = self.img_neck(feats)

@@ -12,11 +12,10 @@ from typing import Optional
 
 import torch
 
-__all__ = ['PRECISIONS', 'IMG_PRECISIONS', 'bf16_native', 'image_autocast', 'conv_autocast']
+__all__ = ['PRECISIONS', 'bf16_native', 'conv_autocast']
 
 logger = logging.getLogger(__name__)
 PRECISIONS = (None, 'fp32', 'bf16')  # img_precision, CenterDetHead.conv_precision
-IMG_PRECISIONS = PRECISIONS
 _warned: set = set()
 
 
@@ -31,8 +30,7 @@ def bf16_native(device: torch.device) -> bool:
     return False
 
 
-def conv_autocast(precision: Optional[str], device: torch.device, option: str = 'img_precision',
-                  part: str = 'the image backbone'):
+def conv_autocast(precision: Optional[str], device: torch.device, option: str, part: str):
     """bf16 autocast for a conv stack when asked for (``precision='bf16'``) and native, else none.
 
     ``option`` names the config key in errors, ``part`` the module in the one-time fp32 warning.
@@ -49,7 +47,3 @@ def conv_autocast(precision: Optional[str], device: torch.device, option: str = 
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
 
-
-def image_autocast(precision: Optional[str], device: torch.device):
-    """A context for the image backbone + neck: bf16 autocast when asked for and native, else none."""
-    return conv_autocast(precision, device)
