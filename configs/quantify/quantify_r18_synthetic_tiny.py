@@ -21,7 +21,7 @@ model = dict(
         type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
         pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
         self_attn=dict(type='QuantifyAttention', num_heads=4),
-        cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
+        cross_attn=dict(type='SpatialCrossAttention', num_points=2, num_heads=4),
         ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
     heads=dict(
         det=dict(type='CenterDetHead', pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), in_channels=64,

@@ -12,13 +12,17 @@ _base_ = ['./quantify_r18_synthetic_tiny.py']
 model = dict(
     type='TemporalMultiTaskBEVDetector',
     history_grad=False,  # history BEVs are recomputed without gradients (as BEVFormer's prev_bev)
+    # when streaming, vehicle velocities from the previous frames' detections (sub-cell centres over
+    # 2 s), before the motion head extrapolates them: the BEV features alone do not show a car move
+    # (docs/benchmarks_temporal.md)
+    history_velocity=dict(type='HistoryVelocity'),
     bev_encoder=dict(
         _delete_=True, type='TemporalBEVEncoder', num_history=4, history_seconds=2.0,
         spatial=dict(
             type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
             pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
             self_attn=dict(type='QuantifyAttention', num_heads=4),
-            cross_attn=dict(type='SpatialCrossAttention', num_points=4, num_heads=4),
+            cross_attn=dict(type='SpatialCrossAttention', num_points=2, num_heads=4),
             ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
         fusion=dict(type='TemporalSelfAttention'),  # defaults: 4 heads x 1 point per frame, 32-ch values
         # a cost volume of the newest frame pair (+-6 cells every 3): states the motion the
@@ -31,7 +35,9 @@ model = dict(
         # velocity: loss_flow) + the regressed residual
         det=dict(velocity_from_flow=True, flow_seconds=0.5),
         motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
-                    train_past='velocity', velocity_prior=True)),
+                    train_past='velocity', velocity_prior=True,
+                    # some agents train with their GT velocity: the tracked boxes' velocities at test
+                    gt_velocity_prob=0.7)),
 )
 
 data = dict(train=dict(type='ClipDataset', num_history=4, history_seconds=2.0))

@@ -138,9 +138,14 @@ class MultiTaskBEVDetector(nn.Module):
         results = [dict(sample_token=m.get('sample_token')) for m in metas]
         context: dict = {}
         for name in self.head_order:
-            for res, part in zip(results, self.heads[name].predict(bev, batch, context)):
+            parts = self.refine_predictions(name, self.heads[name].predict(bev, batch, context), batch, context)
+            for res, part in zip(results, parts):
                 res.update({k: v.detach().cpu() if torch.is_tensor(v) else v for k, v in part.items()})
         return results
+
+    def refine_predictions(self, name: str, parts: List[dict], batch: dict, context: dict) -> List[dict]:
+        """Hook between heads at inference (the temporal detector's history velocity); identity here."""
+        return parts
 
     def forward_tensor(self, batch: dict) -> Dict[str, object]:
         """Raw outputs: ``bev`` and ``head(bev)`` of every head that needs no other head."""

@@ -12,6 +12,9 @@ Past positions: in training the matched GT's ``gt_past`` offsets (teacher forcin
 backtrack of the predicted box.  Each step's input also carries its offset from the current
 centre, so the GRU sees the observed motion itself.  ``velocity_prior``: the decoded trajectory is
 a residual on the box velocity's constant-velocity extrapolation (future steps ``step_seconds`` apart).
+``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
+of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
+from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
 """
 from __future__ import annotations
 
@@ -45,8 +48,11 @@ class TemporalGRUMotionHead(nn.Module):
     def __init__(self, pc_range: Sequence[float], query_dims: int = 256, bev_channels: int = 256,
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
-                 velocity_prior: bool = False, loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
+                 velocity_prior: bool = False, gt_velocity_prob: float = 0.0, loss_reg_weight: float = 1.0,
+                 loss_cls_weight: float = 0.5):
         super().__init__()
+        if not 0.0 <= gt_velocity_prob <= 1.0:
+            raise ValueError(f'TemporalGRUMotionHead: gt_velocity_prob must be in [0, 1], got {gt_velocity_prob}')
         if train_past not in ('gt', 'velocity'):
             raise ValueError(f"TemporalGRUMotionHead: train_past must be 'gt' or 'velocity', got {train_past!r}")
         self.base = GRUMotionHead(pc_range, query_dims, bev_channels, hidden_dims, num_modes, fut_steps,
@@ -56,6 +62,7 @@ class TemporalGRUMotionHead(nn.Module):
         self.obs_gru = nn.GRUCell(hidden_dims, hidden_dims)  # Eq. (5) over the observed steps
         self.offset_proj = nn.Linear(2, hidden_dims)  # a step's position relative to now (metres / 10)
         self.velocity_prior = bool(velocity_prior)
+        self.gt_velocity_prob = float(gt_velocity_prob)
 
     # ------------------------------------------------------------------ forward
     def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
@@ -125,6 +132,16 @@ class TemporalGRUMotionHead(nn.Module):
         ago = torch.arange(self.past_steps, 0, -1, device=boxes.device, dtype=boxes.dtype) * self.step_seconds
         return boxes[:, None, :2] - ago[None, :, None] * boxes[:, None, 7:9]
 
+    def _train_velocity(self, boxes: torch.Tensor, batch: dict, i: int, gt_idx: torch.Tensor) -> torch.Tensor:
+        """Matched boxes (A, 9) of sample i; with ``gt_velocity_prob`` some take their GT's (vx, vy)."""
+        if self.gt_velocity_prob <= 0 or 'gt_boxes' not in batch:
+            return boxes
+        gt_vel = batch['gt_boxes'][i][gt_idx][:, 7:9].to(boxes)
+        use = torch.rand(len(boxes), device=boxes.device) < self.gt_velocity_prob
+        out = boxes.clone()
+        out[:, 7:9] = torch.where(use[:, None] & torch.isfinite(gt_vel), gt_vel, boxes[:, 7:9])
+        return out
+
     # --------------------------------------------------------------------- loss
     def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
         """GRUMotionHead's winner-takes-all losses on the matched agents."""
@@ -135,7 +152,7 @@ class TemporalGRUMotionHead(nn.Module):
             if key not in batch:
                 raise KeyError(f"TemporalGRUMotionHead.loss: batch has no '{key}' (keys: {sorted(batch)})")
         assign = ctx['det.assign']
-        boxes = [ctx['det.boxes'][i, p] for i, (p, _) in enumerate(assign)]
+        boxes = [self._train_velocity(ctx['det.boxes'][i, p], batch, i, g) for i, (p, g) in enumerate(assign)]
         queries = [ctx['det.queries'][i, p] for i, (p, _) in enumerate(assign)]
         centers = [b[:, :2] for b in boxes]
         if self.train_past == 'gt':

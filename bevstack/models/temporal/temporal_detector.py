@@ -7,14 +7,16 @@ included) and ``batch['temporal']`` = ``dict(hist_valid (B, k), prev2cur (B, k, 
 H, W) unwarped)`` for heads that read the past (``TemporalGRUMotionHead`` samples ``hist_raw`` at
 positions moved with ``prev2cur``); ``hist_bev`` (the densely aligned history) is added only when a
 head sets ``reads_aligned_history = True``; ``flow`` (B, 2, H, W) when the encoder has a motion module.
+``history_velocity`` (e.g. ``dict(type='HistoryVelocity')``): when streaming, the detection boxes'
+velocities are re-estimated from the previous frames' detections before the motion head reads them.
 """
 from __future__ import annotations
 
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import torch
 
-from ...registry import DETECTORS
+from ...registry import DETECTORS, MODELS
 from ..detectors.multitask_bev import MultiTaskBEVDetector
 
 __all__ = ['TemporalMultiTaskBEVDetector']
@@ -35,12 +37,13 @@ def _metas_matrix(metas, key: str, device) -> torch.Tensor:
 class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
     """Same heads and outputs as MultiTaskBEVDetector; ``bev_encoder`` must be a TemporalBEVEncoder."""
 
-    def __init__(self, *args, history_grad: bool = False, **kwargs):
+    def __init__(self, *args, history_grad: bool = False, history_velocity: Optional[dict] = None, **kwargs):
         super().__init__(*args, **kwargs)
         if not all(hasattr(self.bev_encoder, a) for a in ('align', 'fuse', 'stream_history')):
             raise TypeError(f'TemporalMultiTaskBEVDetector needs bev_encoder=dict(type="TemporalBEVEncoder", '
                             f'...), got {type(self.bev_encoder).__name__}')
         self.history_grad = history_grad  # backpropagate through the history frames (k x the cost)
+        self.history_velocity = MODELS.build(history_velocity) if history_velocity else None
 
     def spatial_bev(self, batch: dict) -> torch.Tensor:
         """The single-frame BEV of ``batch['img']`` (B, C, H, W)."""
@@ -86,6 +89,19 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
     def reads_aligned_history(self) -> bool:
         """Whether a head reads ``batch['temporal']['hist_bev']`` (the dense warp is skipped otherwise)."""
         return any(getattr(h, 'reads_aligned_history', False) for h in self.heads.values())
+
+    def refine_predictions(self, name: str, parts: List[dict], batch: dict, context: dict) -> List[dict]:
+        """Streaming only (a clip batch has no past detections): the det boxes' velocities from
+        ``history_velocity``, written back to the context so the motion head extrapolates them."""
+        if name != 'det' or self.history_velocity is None or 'hist_img' in batch:
+            return parts
+        parts = self.history_velocity(parts, batch['metas'])
+        if 'det.boxes' in context and 'det.keep' in context:
+            boxes = context['det.boxes'].clone()  # (B, H*W, 9)
+            for i, (part, cells) in enumerate(zip(parts, context['det.keep'])):
+                boxes[i, cells, 7:9] = part['boxes'][:, 7:9].to(boxes)
+            context['det.boxes'] = boxes
+        return parts
 
     # the batch is copied so that ``batch['temporal']`` never leaks into the caller's dict
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:

@@ -1,0 +1,163 @@
+"""HistoryVelocity: box velocities from the detections of the previous key frames (streaming only).
+
+A camera BEV at ~1 m cells is too blurred for a feature correlation to see a car move
+(docs/benchmarks_temporal.md), but the detector's sub-cell box centres over the 2 s of history
+are sharp enough.  For each current box of a configured class the hypotheses are *standing still*
+and one constant velocity per same-class box of each past frame within reach (``max_speed``); a
+hypothesis' support is the number of past frames holding a same-class box within
+``support_radius`` of where the hypothesis puts the box then.  A moving hypothesis wins only with
+``min_extra_support`` more frames than standing still (parked rows of cars are ambiguous); the
+winner is refit by least squares over its supporting centres and snapped to zero below
+``static_speed``.  Boxes with too little support keep the head's velocity.  Past centres are moved
+into the current frame with the relative ego pose, so the velocity is over the ground, in the current
+frame's axes (the head's convention).  No parameters: it only changes inference outputs.
+"""
+from __future__ import annotations
+
+from typing import List, Optional, Sequence
+
+import torch
+import torch.nn as nn
+
+from ...constants import DETECTION_CLASSES
+from ...registry import MODELS
+from .bev_warp import aug_ego2global
+from .temporal_encoder import history_window_us
+
+__all__ = ['HistoryVelocity']
+
+# vehicles move metres per key frame; a pedestrian moves less than a box's localisation error in 0.5 s
+VEHICLE_CLASSES = ('car', 'truck', 'bus', 'trailer', 'construction_vehicle', 'motorcycle', 'bicycle')
+
+
+def _frame2global(meta: dict) -> torch.Tensor:
+    if 'ego2global' not in meta:
+        raise KeyError(f"HistoryVelocity: meta of sample {meta.get('sample_token')} has no 'ego2global' "
+                       f'(keys: {sorted(meta)}); velocities from history need every frame\'s pose')
+    aug = meta.get('bev_aug')
+    return aug_ego2global(torch.as_tensor(meta['ego2global'], dtype=torch.float64).reshape(4, 4),
+                          None if aug is None else torch.as_tensor(aug, dtype=torch.float64).reshape(4, 4))
+
+
+@MODELS.register_module()
+class HistoryVelocity(nn.Module):
+    """Per-scene cache of past detections; ``forward(det_results, metas)`` rewrites ``boxes[:, 7:9]``."""
+
+    def __init__(self, classes: Sequence[str] = VEHICLE_CLASSES, num_history: int = 4,
+                 history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 3.0,
+                 max_speed: float = 15.0, min_extra_support: int = 2, min_support: int = 2,
+                 static_speed: float = 2.0):
+        super().__init__()
+        unknown = [c for c in classes if c not in DETECTION_CLASSES]
+        if unknown:
+            raise ValueError(f'HistoryVelocity: unknown classes {unknown}; choose from {list(DETECTION_CLASSES)}')
+        if support_radius <= 0 or max_speed <= 0 or num_history < 1:
+            raise ValueError(f'HistoryVelocity: support_radius ({support_radius}) and max_speed ({max_speed}) '
+                             f'must be > 0 and num_history ({num_history}) >= 1')
+        mask = torch.zeros(len(DETECTION_CLASSES), dtype=torch.bool)
+        mask[[DETECTION_CLASSES.index(c) for c in classes]] = True
+        self.register_buffer('class_mask', mask, persistent=False)
+        self.num_history, self.window_us = int(num_history), history_window_us(history_seconds)
+        self.min_score, self.radius, self.max_speed = float(min_score), float(support_radius), float(max_speed)
+        self.min_extra, self.min_support, self.static_speed = int(min_extra_support), int(min_support), float(static_speed)
+        self.reset_cache()
+
+    def reset_cache(self) -> None:
+        """Forget every past frame (a new scene or a new pass over the data)."""
+        self._scene, self._frames = None, []  # frames: (timestamp us, frame2global, xy (M, 2), labels (M,))
+
+    def train(self, mode: bool = True):
+        self.reset_cache()
+        return super().train(mode)
+
+    @torch.no_grad()
+    def forward(self, det_results: List[dict], metas: Sequence[dict]) -> List[dict]:
+        """Samples in stream order; each result's ``boxes`` (K, 9) gets new (vx, vy) where supported."""
+        for res, meta in zip(det_results, metas):
+            past = self._history_for(meta)
+            cur2global = _frame2global(meta)
+            boxes, labels, scores = res['boxes'], res['labels'].long(), res['scores']
+            sel = self.class_mask.to(labels.device)[labels] & (scores >= self.min_score)
+            xy = boxes[sel, :2].double()
+            if past and len(xy):
+                vel = self._velocities(xy, labels[sel], past, torch.linalg.inv(cur2global), int(meta['timestamp']))
+                boxes = boxes.clone()
+                boxes[sel, 7:9] = torch.where(torch.isnan(vel), boxes[sel, 7:9].double(), vel).to(boxes.dtype)
+                res['boxes'] = boxes
+            self._frames.append((int(meta['timestamp']), cur2global, xy, labels[sel]))
+        return det_results
+
+    def _history_for(self, meta: dict) -> list:
+        scene, ts = meta.get('scene_token'), meta.get('timestamp')
+        if scene is None or ts is None:
+            raise KeyError(f"HistoryVelocity needs meta['scene_token'] and meta['timestamp'] "
+                           f"(sample {meta.get('sample_token')}, keys {sorted(meta)})")
+        if scene != self._scene or (self._frames and int(ts) <= self._frames[-1][0]):
+            self.reset_cache()
+        self._scene = scene
+        self._frames = [f for f in self._frames if int(ts) - f[0] <= self.window_us][-self.num_history:]
+        return self._frames[::-1]  # newest first
+
+    def _velocities(self, xy: torch.Tensor, labels: torch.Tensor, past: list, global2cur: torch.Tensor,
+                    ts: int) -> torch.Tensor:
+        """Current centres (N, 2) -> (N, 2) velocities (NaN: not enough support, keep the head's)."""
+        pts, labs, dts = [], [], []
+        for t, f2g, f_xy, f_lab in past:  # the <= num_history past frames, moved into the current frame
+            m = global2cur @ f2g
+            pts.append((f_xy @ m[:2, :2].T + m[:2, 3]).float())
+            labs.append(f_lab)
+            dts.append((ts - t) * 1e-6)
+        xy, n = xy.float(), len(xy)
+        dt = torch.tensor(dts)                                              # (F,)
+        q, q_lab = torch.cat(pts), torch.cat(labs)                         # (M, 2), (M,)
+        q_dt = torch.cat([dt[i].expand(len(p)) for i, p in enumerate(pts)])  # (M,)
+        # hypotheses (P): standing still for every box, then one constant velocity per reachable
+        # same-class past box (sparse: most pairs are out of reach)
+        reach = (labels[:, None] == q_lab[None]) & (
+            torch.cdist(xy, q) <= self.max_speed * q_dt[None] + self.radius)  # (N, M)
+        own, src = reach.nonzero(as_tuple=True)
+        owner = torch.cat([torch.arange(n), own])                          # (P,)
+        hyp_v = torch.cat([xy.new_zeros(n, 2), (xy[own] - q[src]) / q_dt[src, None]])  # (P, 2)
+        support, resid, match_xy, match_ok = self._support(xy[owner], labels[owner], hyp_v, pts, labs, dt)
+        # per box: the best moving hypothesis (most frames, then tightest) against standing still
+        key = torch.where(torch.arange(len(owner)) < n, torch.full_like(resid, -1e9), support * 1e3 - resid)
+        best_key = torch.full((n,), -1e9).scatter_reduce(0, owner, key, 'amax')
+        is_best = (key == best_key[owner]) & (key > -1e9)
+        best = torch.arange(n).scatter_reduce(0, owner[is_best], torch.nonzero(is_best)[:, 0], 'amin',
+                                              include_self=False)          # (N,) index into P (self: none)
+        moving = (best >= n) & (support[best] >= support[:n] + self.min_extra)
+        best = torch.where(moving, best, torch.arange(n))
+        vel = self._refit(xy, match_xy[best], match_ok[best], dt)
+        vel = torch.where(vel.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(vel), vel)
+        enough = support[best] >= self.min_support
+        return torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
+
+    def _support(self, xy, labels, hyp_v, pts, labs, dt):
+        """Per hypothesis (P): supporting frames, residual, matched centres (P, F, 2) and their mask."""
+        p_n = len(hyp_v)
+        support, resid = torch.zeros(p_n), torch.zeros(p_n)
+        match_xy, match_ok = torch.zeros(p_n, len(pts), 2), torch.zeros(p_n, len(pts), dtype=torch.bool)
+        for f, (p, lab) in enumerate(zip(pts, labs)):  # over the <= num_history frames
+            if not len(p):
+                continue
+            d = torch.cdist(xy - hyp_v * dt[f], p)                          # (P, M_f)
+            d = torch.where(labels[:, None] == lab[None], d, torch.full_like(d, float('inf')))
+            dmin, j = d.min(-1)                                             # (P,)
+            ok = dmin <= self.radius
+            support += ok
+            resid += torch.where(ok, dmin, torch.full_like(dmin, self.radius))
+            match_xy[:, f], match_ok[:, f] = p[j], ok
+        return support, resid, match_xy, match_ok
+
+    @staticmethod
+    def _refit(xy: torch.Tensor, past_xy: torch.Tensor, past_ok: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
+        """Least-squares slope through the current centre (N, 2) and the supporting past ones
+        (N, F, 2) with mask (N, F) at times -dt (F,) -> (N, 2) m/s."""
+        t = torch.cat([torch.zeros(1), -dt])[None].expand(len(xy), -1)               # (N, 1 + F)
+        x = torch.cat([xy[:, None], past_xy], 1)                                      # (N, 1 + F, 2)
+        w = torch.cat([torch.ones_like(past_ok[:, :1]), past_ok], 1).float()          # (N, 1 + F)
+        t_mean = (w * t).sum(1, keepdim=True) / w.sum(1, keepdim=True)
+        x_mean = (w[..., None] * x).sum(1, keepdim=True) / w.sum(1, keepdim=True)[..., None]
+        tc = (t - t_mean) * w
+        denom = (tc * (t - t_mean)).sum(1).clamp_min(1e-9)                             # (N,)
+        return (tc[..., None] * (x - x_mean)).sum(1) / denom[:, None]
