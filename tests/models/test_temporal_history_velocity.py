@@ -85,6 +85,10 @@ def test_only_the_configured_classes_and_confident_boxes_are_touched():
     out = _stream(hv, [_frame(t) for t in range(5)])[-1]
     assert torch.allclose(out[2, 7:9], torch.zeros(2))
     assert torch.all(out[[0, 1, 3], 7:9] == HEAD_VEL)
+    # the mover (6.7 m/s) is faster than a 5 m/s car: no hypothesis explains it, the head's stays
+    hv = MODELS.build(dict(type='HistoryVelocity', class_max_speed={'car': 5.0}))
+    out = _stream(hv, [_frame(t) for t in range(5)])[-1]
+    assert torch.all(out[1, 7:9] == HEAD_VEL) and torch.allclose(out[0, 7:9], torch.zeros(2))
 
 
 def test_bad_metas_and_options_fail_clearly():
@@ -96,6 +100,8 @@ def test_bad_metas_and_options_fail_clearly():
         hv([res], [{k: v for k, v in meta.items() if k != 'scene_token'}])
     with pytest.raises(ValueError, match="unknown classes \\['lorry'\\]"):
         HistoryVelocity(classes=('car', 'lorry'))
+    with pytest.raises(ValueError, match="class_max_speed classes \\['van'\\]"):
+        HistoryVelocity(class_max_speed={'van': 3.0})
     with pytest.raises(ValueError, match='support_radius'):
         HistoryVelocity(support_radius=0.0)
 

@@ -3,7 +3,8 @@
 A camera BEV at ~1 m cells is too blurred for a feature correlation to see a car move
 (docs/benchmarks_temporal.md), but the detector's sub-cell box centres over the 2 s of history
 are sharp enough.  For each current box of a configured class the hypotheses are *standing still*
-and one constant velocity per same-class box of each past frame within reach (``max_speed``); a
+and one constant velocity per same-class box of each past frame within reach (``max_speed``, per class
+``class_max_speed``); a
 hypothesis' support is the number of past frames holding a same-class box within
 ``support_radius`` of where the hypothesis puts the box then.  A moving hypothesis wins only with
 ``min_extra_support`` more frames than standing still (parked rows of cars are ambiguous); the
@@ -14,7 +15,7 @@ frame's axes (the head's convention).  No parameters: it only changes inference 
 """
 from __future__ import annotations
 
-from typing import List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence
 
 import torch
 import torch.nn as nn
@@ -28,6 +29,9 @@ __all__ = ['HistoryVelocity']
 
 # vehicles move metres per key frame; a pedestrian moves less than a box's localisation error in 0.5 s
 VEHICLE_CLASSES = ('car', 'truck', 'bus', 'trailer', 'construction_vehicle', 'motorcycle', 'bicycle')
+# a physical prior, not fitted: work machines on site and cycles are slower than road traffic (the
+# 15 m/s = 54 km/h default); a lower limit leaves fewer wrong hypotheses among parked neighbours
+SLOW_CLASSES = {'construction_vehicle': 5.0, 'bicycle': 10.0}
 
 
 def _frame2global(meta: dict) -> torch.Tensor:
@@ -45,8 +49,8 @@ class HistoryVelocity(nn.Module):
 
     def __init__(self, classes: Sequence[str] = VEHICLE_CLASSES, num_history: int = 4,
                  history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 3.0,
-                 max_speed: float = 15.0, min_extra_support: int = 2, min_support: int = 2,
-                 static_speed: float = 2.0):
+                 max_speed: float = 15.0, class_max_speed: Optional[Dict[str, float]] = None,
+                 min_extra_support: int = 2, min_support: int = 2, static_speed: float = 2.0):
         super().__init__()
         unknown = [c for c in classes if c not in DETECTION_CLASSES]
         if unknown:
@@ -54,11 +58,18 @@ class HistoryVelocity(nn.Module):
         if support_radius <= 0 or max_speed <= 0 or num_history < 1:
             raise ValueError(f'HistoryVelocity: support_radius ({support_radius}) and max_speed ({max_speed}) '
                              f'must be > 0 and num_history ({num_history}) >= 1')
+        class_max_speed = dict(SLOW_CLASSES if class_max_speed is None else class_max_speed)
+        unknown += [c for c in class_max_speed if c not in DETECTION_CLASSES]
+        if unknown:
+            raise ValueError(f'HistoryVelocity: unknown class_max_speed classes {unknown}; choose from '
+                             f'{list(DETECTION_CLASSES)}')
+        speeds = torch.tensor([float(class_max_speed.get(c, max_speed)) for c in DETECTION_CLASSES])
+        self.register_buffer('class_speed', speeds, persistent=False)  # (num_classes,) m/s
         mask = torch.zeros(len(DETECTION_CLASSES), dtype=torch.bool)
         mask[[DETECTION_CLASSES.index(c) for c in classes]] = True
         self.register_buffer('class_mask', mask, persistent=False)
         self.num_history, self.window_us = int(num_history), history_window_us(history_seconds)
-        self.min_score, self.radius, self.max_speed = float(min_score), float(support_radius), float(max_speed)
+        self.min_score, self.radius = float(min_score), float(support_radius)
         self.min_extra, self.min_support, self.static_speed = int(min_extra_support), int(min_support), float(static_speed)
         self.reset_cache()
 
@@ -114,7 +125,7 @@ class HistoryVelocity(nn.Module):
         # hypotheses (P): standing still for every box, then one constant velocity per reachable
         # same-class past box (sparse: most pairs are out of reach)
         reach = (labels[:, None] == q_lab[None]) & (
-            torch.cdist(xy, q) <= self.max_speed * q_dt[None] + self.radius)  # (N, M)
+            torch.cdist(xy, q) <= self.class_speed.cpu()[q_lab] * q_dt[None])  # (N, M): speed <= the limit
         own, src = reach.nonzero(as_tuple=True)
         owner = torch.cat([torch.arange(n), own])                          # (P,)
         hyp_v = torch.cat([xy.new_zeros(n, 2), (xy[own] - q[src]) / q_dt[src, None]])  # (P, 2)

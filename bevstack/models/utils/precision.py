@@ -43,7 +43,7 @@ def conv_autocast(precision: Optional[str], device: torch.device, option: str, p
         if (device.type, option) not in _warned:
             _warned.add((device.type, option))
             logger.warning(f"{option}='bf16': this {device.type} has no native bfloat16 kernels "
-                           f"(AVX512-BF16/AMX or a bf16 GPU); {part} runs in fp32")
+                           f"(AVX512-BF16/AMX or a bf16 GPU); {part} will run in fp32")
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
 
