@@ -85,12 +85,22 @@ def test_streaming_equals_recompute_and_a_new_scene_clears_the_cache():
                     ego2img=torch.cat([frames[1]['ego2img'], frames[2]['ego2img']]),
                     metas=frames[1]['metas'] + frames[2]['metas'])
         assert torch.allclose(model.extract_bev(pair), torch.cat(recomputed[1:3]), atol=1e-5)
-        preds = [model.predict(_clip(frames, t)) for t in (3,)] + [None]
-        reset_streaming(model)
-        for f in frames:
-            preds[1] = model.predict(dict(f))
+        assert model.history_velocity is not None  # the config's tracker: it acts only when streaming
+        tracker, outputs = model.history_velocity, {}
+        for name, hv in (('off', None), ('on', tracker)):
+            model.history_velocity = hv
+            clip = model.predict(_clip(frames, 3))
+            reset_streaming(model)
+            for f in frames:
+                streamed = model.predict(dict(f))
+            outputs[name] = clip[0], streamed[0]
+    clip, streamed = outputs['off']
     for key in ('boxes', 'scores', 'map_probs', 'trajs'):
-        assert torch.allclose(preds[0][0][key], preds[1][0][key], atol=1e-4), key
+        assert torch.allclose(clip[key], streamed[key], atol=1e-4), key
+    clip, streamed = outputs['on']  # with the tracker only the velocities (and so the forecasts) may differ
+    assert torch.allclose(clip['boxes'][:, :7], streamed['boxes'][:, :7], atol=1e-4)
+    for key in ('scores', 'map_probs'):
+        assert torch.allclose(clip[key], streamed[key], atol=1e-4), key
 
 
 def test_streaming_refuses_skipped_frames():
