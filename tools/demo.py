@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import io
 import json
 import os
 import resource
@@ -73,10 +74,14 @@ def run(cmd, log_path):
     t0 = time.time()
     with open(log_path, 'a') as log:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                text=True, env=dict(os.environ, PYTHONPATH=ROOT))
-        for line in proc.stdout:
-            sys.stdout.write(line)
-            log.write(line)
+                                env=dict(os.environ, PYTHONPATH=ROOT))
+        # newline='': a progress bar's '\r' redraws stay redraws on the terminal; the log keeps only
+        # each bar's last state (the pieces ending in '\r' are its intermediate states)
+        for piece in io.TextIOWrapper(proc.stdout, encoding='utf-8', errors='replace', newline=''):
+            sys.stdout.write(piece)
+            sys.stdout.flush()
+            if not piece.endswith('\r'):
+                log.write(piece)
         proc.wait()
     if proc.returncode != 0:
         sys.exit(f'make demo: step failed (exit {proc.returncode}): {" ".join(cmd)}; see {log_path}')

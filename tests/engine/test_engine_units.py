@@ -178,3 +178,20 @@ def test_demo_names_how_an_existing_world_differs_from_its_own(tmp_path):
     assert demo.world_mismatch(str(tmp_path)) == []
     (tmp_path / 'synthetic_world.json').write_text(json.dumps(dict(world, agents_per_scene=100, image_size=[800, 450])))
     assert demo.world_mismatch(str(tmp_path)) == ['image_size: [800, 450] vs [352, 192]', 'agents_per_scene: 100 vs 50']
+
+
+def test_demo_log_keeps_each_progress_bar_once(tmp_path, capsys):
+    """tools/demo.py tees a step's output: the terminal gets the '\\r' redraws, the log the last state."""
+    import importlib.util
+    import sys
+    from engine_helpers import ROOT
+    spec = importlib.util.spec_from_file_location('demo', os.path.join(ROOT, 'tools', 'demo.py'))
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    log = tmp_path / 'demo_log.txt'
+    script = "import sys; sys.stdout.write('\\rbar 1/3\\rbar 2/3\\rbar 3/3\\ndone\\n')"
+    demo.run([sys.executable, '-c', script], str(log))
+    assert log.read_text() == 'bar 3/3\ndone\n'
+    assert '\rbar 1/3\rbar 2/3\rbar 3/3\ndone\n' in capsys.readouterr().out
+    with pytest.raises(SystemExit, match='step failed'):
+        demo.run([sys.executable, '-c', 'raise SystemExit(3)'], str(log))
