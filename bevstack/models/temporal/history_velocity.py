@@ -59,7 +59,7 @@ class HistoryVelocity(nn.Module):
             raise ValueError(f'HistoryVelocity: support_radius ({support_radius}) and max_speed ({max_speed}) '
                              f'must be > 0 and num_history ({num_history}) >= 1')
         class_max_speed = dict(SLOW_CLASSES if class_max_speed is None else class_max_speed)
-        unknown += [c for c in class_max_speed if c not in DETECTION_CLASSES]
+        unknown = [c for c in class_max_speed if c not in DETECTION_CLASSES]
         if unknown:
             raise ValueError(f'HistoryVelocity: unknown class_max_speed classes {unknown}; choose from '
                              f'{list(DETECTION_CLASSES)}')
@@ -89,13 +89,14 @@ class HistoryVelocity(nn.Module):
             cur2global = _frame2global(meta)
             boxes, labels, scores = res['boxes'], res['labels'].long(), res['scores']
             sel = self.class_mask.to(labels.device)[labels] & (scores >= self.min_score)
-            xy = boxes[sel, :2].double()
+            xy, lab = boxes[sel, :2].detach().double().cpu(), labels[sel].cpu()  # small: the tracker runs on CPU
             if past and len(xy):
-                vel = self._velocities(xy, labels[sel], past, torch.linalg.inv(cur2global), int(meta['timestamp']))
+                vel = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), int(meta['timestamp']))
+                head_vel = boxes[sel, 7:9].detach().double().cpu()
                 boxes = boxes.clone()
-                boxes[sel, 7:9] = torch.where(torch.isnan(vel), boxes[sel, 7:9].double(), vel).to(boxes.dtype)
+                boxes[sel, 7:9] = torch.where(torch.isnan(vel), head_vel, vel).to(boxes)
                 res['boxes'] = boxes
-            self._frames.append((int(meta['timestamp']), cur2global, xy, labels[sel]))
+            self._frames.append((int(meta['timestamp']), cur2global, xy, lab))
         return det_results
 
     def _history_for(self, meta: dict) -> list:
