@@ -23,7 +23,7 @@ import torch.nn as nn
 from ...constants import DETECTION_CLASSES
 from ...registry import MODELS
 from .bev_warp import aug_ego2global
-from .temporal_encoder import history_window_us
+from .temporal_encoder import frame_clock, history_window_us, meta_matrix, window_entries
 
 __all__ = ['HistoryVelocity']
 
@@ -35,12 +35,9 @@ SLOW_CLASSES = {'construction_vehicle': 5.0, 'bicycle': 10.0}
 
 
 def _frame2global(meta: dict) -> torch.Tensor:
-    if 'ego2global' not in meta:
-        raise KeyError(f"HistoryVelocity: meta of sample {meta.get('sample_token')} has no 'ego2global' "
-                       f'(keys: {sorted(meta)}); velocities from history need every frame\'s pose')
-    aug = meta.get('bev_aug')
-    return aug_ego2global(torch.as_tensor(meta['ego2global'], dtype=torch.float64).reshape(4, 4),
-                          None if aug is None else torch.as_tensor(aug, dtype=torch.float64).reshape(4, 4))
+    """The (augmented) ego frame of a streamed frame -> global, float64 (4, 4)."""
+    aug = meta_matrix(meta, 'bev_aug', 'HistoryVelocity') if meta.get('bev_aug') is not None else None
+    return aug_ego2global(meta_matrix(meta, 'ego2global', 'HistoryVelocity'), aug)
 
 
 @MODELS.register_module()
@@ -63,8 +60,8 @@ class HistoryVelocity(nn.Module):
         if unknown:
             raise ValueError(f'HistoryVelocity: unknown class_max_speed classes {unknown}; choose from '
                              f'{list(DETECTION_CLASSES)}')
-        speeds = torch.tensor([float(class_max_speed.get(c, max_speed)) for c in DETECTION_CLASSES])
-        self.register_buffer('class_speed', speeds, persistent=False)  # (num_classes,) m/s
+        # (num_classes,) m/s; a plain CPU tensor (the tracker runs on CPU), not a buffer that follows .cuda()
+        self.class_speed = torch.tensor([float(class_max_speed.get(c, max_speed)) for c in DETECTION_CLASSES])
         mask = torch.zeros(len(DETECTION_CLASSES), dtype=torch.bool)
         mask[[DETECTION_CLASSES.index(c) for c in classes]] = True
         self.register_buffer('class_mask', mask, persistent=False)
@@ -85,30 +82,29 @@ class HistoryVelocity(nn.Module):
     def forward(self, det_results: List[dict], metas: Sequence[dict]) -> List[dict]:
         """Samples in stream order; each result's ``boxes`` (K, 9) gets new (vx, vy) where supported."""
         for res, meta in zip(det_results, metas):
-            past = self._history_for(meta)
+            past, ts = self._history_for(meta)
             cur2global = _frame2global(meta)
             boxes, labels, scores = res['boxes'], res['labels'].long(), res['scores']
             sel = self.class_mask.to(labels.device)[labels] & (scores >= self.min_score)
             xy, lab = boxes[sel, :2].detach().double().cpu(), labels[sel].cpu()  # small: the tracker runs on CPU
             if past and len(xy):
-                vel = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), int(meta['timestamp']))
+                vel = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), ts)
                 head_vel = boxes[sel, 7:9].detach().double().cpu()
                 boxes = boxes.clone()
                 boxes[sel, 7:9] = torch.where(torch.isnan(vel), head_vel, vel).to(boxes)
                 res['boxes'] = boxes
-            self._frames.append((int(meta['timestamp']), cur2global, xy, lab))
+            self._frames.append((ts, cur2global, xy, lab))
         return det_results
 
-    def _history_for(self, meta: dict) -> list:
-        scene, ts = meta.get('scene_token'), meta.get('timestamp')
-        if scene is None or ts is None:
-            raise KeyError(f"HistoryVelocity needs meta['scene_token'] and meta['timestamp'] "
-                           f"(sample {meta.get('sample_token')}, keys {sorted(meta)})")
-        if scene != self._scene or (self._frames and int(ts) <= self._frames[-1][0]):
-            self.reset_cache()
+    def _history_for(self, meta: dict) -> tuple:
+        """(past frames of this frame's scene within the window, newest first; its timestamp), by the
+        encoder's rule."""
+        scene, ts = frame_clock(meta, 'HistoryVelocity')
+        if scene != self._scene or (self._frames and ts <= self._frames[-1][0]):
+            self.reset_cache()  # a new scene, or time ran backwards: a new pass
         self._scene = scene
-        self._frames = [f for f in self._frames if int(ts) - f[0] <= self.window_us][-self.num_history:]
-        return self._frames[::-1]  # newest first
+        self._frames = window_entries(self._frames, ts, self.window_us, self.num_history)
+        return self._frames[::-1], ts
 
     def _velocities(self, xy: torch.Tensor, labels: torch.Tensor, past: list, global2cur: torch.Tensor,
                     ts: int) -> torch.Tensor:
@@ -126,7 +122,7 @@ class HistoryVelocity(nn.Module):
         # hypotheses (P): standing still for every box, then one constant velocity per reachable
         # same-class past box (sparse: most pairs are out of reach)
         reach = (labels[:, None] == q_lab[None]) & (
-            torch.cdist(xy, q) <= self.class_speed.cpu()[q_lab] * q_dt[None])  # (N, M): speed <= the limit
+            torch.cdist(xy, q) <= self.class_speed[q_lab] * q_dt[None])  # (N, M): speed <= the limit
         own, src = reach.nonzero(as_tuple=True)
         owner = torch.cat([torch.arange(n), own])                          # (P,)
         hyp_v = torch.cat([xy.new_zeros(n, 2), (xy[own] - q[src]) / q_dt[src, None]])  # (P, 2)

@@ -27,11 +27,26 @@ def history_window_us(history_seconds: float) -> int:
     return int(round((float(history_seconds) + 0.25) * 1e6))
 
 
-def _meta_matrix(meta: dict, key: str) -> torch.Tensor:
+def meta_matrix(meta: dict, key: str, owner: str = 'TemporalBEVEncoder') -> torch.Tensor:
+    """``meta[key]`` as a (4, 4) float64 pose; a missing key names the sample and the keys."""
     if key not in meta:
-        raise KeyError(f"TemporalBEVEncoder: meta of sample {meta.get('sample_token')} has no '{key}' "
+        raise KeyError(f"{owner}: meta of sample {meta.get('sample_token')} has no '{key}' "
                        f'(keys: {sorted(meta)}); the temporal model needs the pose of every frame')
     return torch.as_tensor(meta[key], dtype=torch.float64).reshape(4, 4)
+
+
+def frame_clock(meta: dict, owner: str) -> tuple:
+    """(scene_token, timestamp µs) of a streamed frame; both are needed to keep a history."""
+    scene, ts = meta.get('scene_token'), meta.get('timestamp')
+    if scene is None or ts is None:
+        raise KeyError(f"{owner} needs meta['scene_token'] and meta['timestamp'] "
+                       f"(sample {meta.get('sample_token')}, keys {sorted(meta)})")
+    return scene, int(ts)
+
+
+def window_entries(entries: list, ts: int, window_us: int, num_history: int) -> list:
+    """The newest ``num_history`` entries (timestamp first, oldest first) no older than the window."""
+    return [e for e in entries if ts - e[0] <= window_us][-num_history:]
 
 
 def _stack_slots(slots: list, like: torch.Tensor) -> torch.Tensor:
@@ -172,19 +187,15 @@ class TemporalBEVEncoder(nn.Module):
         return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values
 
     def _entries_for(self, meta: dict):
-        scene, ts = meta.get('scene_token'), meta.get('timestamp')
-        if scene is None or ts is None:
-            raise KeyError(f"TemporalBEVEncoder streaming needs meta['scene_token'] and meta['timestamp'] "
-                           f"(sample {meta.get('sample_token')}, keys {sorted(meta)})")
+        scene, ts = frame_clock(meta, 'TemporalBEVEncoder streaming')
         if scene != self._last_scene:
             self.reset_cache()  # a new scene starts a fresh history
         entries = self._cache.get(scene, [])
-        if entries and int(ts) <= entries[-1][0]:
+        if entries and ts <= entries[-1][0]:
             self.reset_cache()  # time ran backwards: a new pass over the scene
             entries = []
         self._check_consecutive(meta, scene)
-        window = history_window_us(self.history_seconds)
-        entries = [e for e in entries if int(ts) - e[0] <= window][-self.num_history:]
+        entries = window_entries(entries, ts, history_window_us(self.history_seconds), self.num_history)
         self._cache[scene] = entries
         self._last_scene = scene
         return entries
@@ -200,7 +211,7 @@ class TemporalBEVEncoder(nn.Module):
     def _push(self, meta: dict, bev: torch.Tensor, values: Optional[torch.Tensor] = None) -> None:
         if meta.get('frame_idx') is not None:
             self._last_frame_idx[meta['scene_token']] = int(meta['frame_idx'])
-        entry = (int(meta['timestamp']), bev, _meta_matrix(meta, 'ego2global'),
-                 _meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64), values)
+        entry = (int(meta['timestamp']), bev, meta_matrix(meta, 'ego2global'),
+                 meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64), values)
         self._cache.setdefault(meta['scene_token'], []).append(entry)
         del self._cache[meta['scene_token']][:-self.num_history]
