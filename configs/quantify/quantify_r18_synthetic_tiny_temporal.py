@@ -28,14 +28,15 @@ model = dict(
         # a cost volume of the newest frame pair (+-6 cells every 3): states the motion the
         # velocity regression needs instead of leaving it to learned offsets
         motion=dict(type='BEVMotionCorrelation', max_disp=6, stride=3)),
-    # the motion head sees each observed step's offset and extrapolates the box velocity; trained on
-    # the same backtracked past as at inference
+    # the motion head observes each past step's position (trained on the GT past, jittered and thinned
+    # like tracked detections; at test the tracker's matched past centres, else the velocity backtrack)
+    # and extrapolates the box velocity
     heads=dict(
         # box velocity = the cost volume's flow (cells per 0.5 s -> m/s, supervised with the GT
         # velocity: loss_flow) + the regressed residual
         det=dict(velocity_from_flow=True, flow_seconds=0.5),
         motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
-                    train_past='velocity', velocity_prior=True,
+                    train_past='gt', past_noise=0.3, past_drop=0.1, velocity_prior=True,
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),
 )

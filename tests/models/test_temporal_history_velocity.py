@@ -149,6 +149,7 @@ def test_streaming_predict_with_the_history_velocity_runs_and_the_config_enables
         outs = [model.predict(tm._frame(t))[0] for t in range(3)]
     assert all(o['boxes'].shape[-1] == 9 and torch.isfinite(o['boxes']).all() for o in outs)
     assert len(model.history_velocity._frames) == 3
+    assert not any('track_past' in o or 'track_past_mask' in o for o in outs)  # context only, not outputs
 
 
 def _motion_head(prob):
@@ -172,3 +173,67 @@ def test_gt_velocity_prob_swaps_in_the_matched_gt_velocity_in_training():
     assert 0.4 < many[:, 7].mean().item() < 0.6
     with pytest.raises(ValueError, match='gt_velocity_prob'):
         _motion_head(1.5)
+
+
+def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
+    aug = geometry.make_transform([0.0, 0.0, 0.0], geometry.yaw_to_quat(0.3))
+    hv = MODELS.build(dict(type='HistoryVelocity')).eval()
+    outs = [hv(*map(lambda x: [x], _frame(t, aug))) for t in range(5)]
+    assert not outs[1][0]['track_past_mask'].any()  # one past frame < min_support
+    past, ok = outs[4][0]['track_past'], outs[4][0]['track_past_mask']  # (4 objects, 4 slots, 2)
+    assert past.shape == (4, 4, 2) and ok[:3].all() and not ok[3].any()  # the pedestrian is not tracked
+    to_cur = aug @ np.linalg.inv(_pose(4))
+    for slot, t in enumerate(range(4)):  # oldest first: slot 0 is frame 0 (2 s ago)
+        g = np.array([*(np.array(OBJECTS[1][1]) + 0.5 * t * MOVER_V), 0.0, 1.0])
+        assert torch.allclose(past[1, slot].double(), torch.tensor((to_cur @ g)[:2]), atol=1e-3)
+    # a missed frame leaves its slot empty
+    hv = MODELS.build(dict(type='HistoryVelocity')).eval()
+    for t in range(5):
+        res, meta = _frame(t)
+        if t == 2:
+            res = dict(boxes=res['boxes'][:0], scores=res['scores'][:0], labels=res['labels'][:0])
+        out = hv([res], [meta])[0]
+    assert out['track_past_mask'][1].tolist() == [True, True, False, True]
+
+
+def _past_head(**kw):
+    return TemporalGRUMotionHead(pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=8, bev_channels=8,
+                                 hidden_dims=8, num_modes=2, fut_steps=3, past_steps=2, step_seconds=0.5, **kw)
+
+
+def test_the_motion_head_observes_the_tracked_past_and_backtracks_the_untracked():
+    boxes = torch.zeros(2, 9)
+    boxes[:, 7:9] = torch.tensor([2.0, 0.0])
+    track = torch.tensor([[[-3.0, 1.0], [-1.0, 0.5]], [[9.0, 9.0], [9.0, 9.0]]])
+    mask = torch.tensor([[True, False], [False, False]])
+    past, pmask = _past_head()._predict_past([boxes], {'det.track_past': [track], 'det.track_past_mask': [mask]})
+    assert torch.equal(past[0][0], track[0]) and pmask[0][0].tolist() == [True, False]
+    assert torch.allclose(past[0][1], torch.tensor([[-2.0, 0.0], [-1.0, 0.0]])) and pmask[0][1].all()
+    past, pmask = _past_head()._predict_past([boxes], {})  # no tracker: the backtrack
+    assert torch.allclose(past[0][0], past[0][1]) and pmask[0].all()
+    # a tracker with more slots gives its newest ones, with fewer the oldest steps are masked
+    long_track = torch.cat([torch.full((2, 1, 2), 5.0), track], 1)
+    past, pmask = _past_head()._predict_past([boxes], {'det.track_past': [long_track],
+                                                        'det.track_past_mask': [torch.cat([mask[:, :1], mask], 1)]})
+    assert torch.equal(past[0][0], track[0]) and pmask[0][0].tolist() == [True, False]
+    past, pmask = _past_head()._predict_past([boxes], {'det.track_past': [track[:, 1:]],
+                                                        'det.track_past_mask': [~mask[:, 1:]]})
+    assert torch.equal(past[0][0, 1], track[0, 1]) and pmask[0][0].tolist() == [False, True]
+    with pytest.raises(ValueError, match='det.track_past'):
+        _past_head()._predict_past([boxes], {'det.track_past': [track[0]], 'det.track_past_mask': [mask]})
+
+
+def test_gt_past_noise_and_drop_imitate_tracked_detections():
+    centers = [torch.zeros(3000, 2)]
+    gt_past = torch.tensor([[-2.0, 0.0], [-1.0, 0.0]]).expand(3000, -1, -1)
+    batch = dict(gt_past=[gt_past], gt_past_mask=[torch.ones(3000, 2, dtype=torch.bool)])
+    assign = [(None, torch.arange(3000))]
+    past, mask = _past_head()._gt_past(centers, batch, assign)
+    assert torch.equal(past[0], gt_past) and mask[0].all()
+    torch.manual_seed(0)
+    past, mask = _past_head(past_noise=0.3, past_drop=0.25)._gt_past(centers, batch, assign)
+    assert abs((past[0] - gt_past).std().item() - 0.3) < 0.02 and abs(mask[0].float().mean().item() - 0.75) < 0.03
+    with pytest.raises(ValueError, match='past_drop'):
+        _past_head(past_drop=2.0)
+    with pytest.raises(ValueError, match='past_noise'):
+        _past_head(past_noise=-1.0)

@@ -9,7 +9,10 @@ step).  p_s is moved into frame s's own ego frame with ``prev2cur`` and the *unw
 GRU cells and decoders of :class:`GRUMotionHead` (reused by composition, same losses).
 Past positions: in training the matched GT's ``gt_past`` offsets (teacher forcing, masked with
 ``gt_past_mask``) or, with ``train_past='velocity'`` (as at inference), the constant-velocity
-backtrack of the predicted box.  Each step's input also carries its offset from the current
+backtrack of the predicted box; ``past_noise`` (m, per axis) and ``past_drop`` (per step) make the
+GT past look like tracked detections.  At inference the past is the tracked past centres
+(``context['det.track_past']`` from ``HistoryVelocity``, streaming) where a box has any, else the
+backtrack.  Each step's input also carries its offset from the current
 centre, so the GRU sees the observed motion itself.  ``velocity_prior``: the decoded trajectory is
 a residual on the box velocity's constant-velocity extrapolation (future steps ``step_seconds`` apart).
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
@@ -48,11 +51,14 @@ class TemporalGRUMotionHead(nn.Module):
     def __init__(self, pc_range: Sequence[float], query_dims: int = 256, bev_channels: int = 256,
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
-                 velocity_prior: bool = False, gt_velocity_prob: float = 0.0, loss_reg_weight: float = 1.0,
-                 loss_cls_weight: float = 0.5):
+                 velocity_prior: bool = False, gt_velocity_prob: float = 0.0, past_noise: float = 0.0,
+                 past_drop: float = 0.0, loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
         super().__init__()
-        if not 0.0 <= gt_velocity_prob <= 1.0:
-            raise ValueError(f'TemporalGRUMotionHead: gt_velocity_prob must be in [0, 1], got {gt_velocity_prob}')
+        for key, val in (('gt_velocity_prob', gt_velocity_prob), ('past_drop', past_drop)):
+            if not 0.0 <= val <= 1.0:
+                raise ValueError(f'TemporalGRUMotionHead: {key} must be in [0, 1], got {val}')
+        if past_noise < 0:
+            raise ValueError(f'TemporalGRUMotionHead: past_noise must be >= 0 (metres), got {past_noise}')
         if train_past not in ('gt', 'velocity'):
             raise ValueError(f"TemporalGRUMotionHead: train_past must be 'gt' or 'velocity', got {train_past!r}")
         self.base = GRUMotionHead(pc_range, query_dims, bev_channels, hidden_dims, num_modes, fut_steps,
@@ -63,6 +69,7 @@ class TemporalGRUMotionHead(nn.Module):
         self.offset_proj = nn.Linear(2, hidden_dims)  # a step's position relative to now (metres / 10)
         self.velocity_prior = bool(velocity_prior)
         self.gt_velocity_prob = float(gt_velocity_prob)
+        self.past_noise, self.past_drop = float(past_noise), float(past_drop)
 
     # ------------------------------------------------------------------ forward
     def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
@@ -142,6 +149,49 @@ class TemporalGRUMotionHead(nn.Module):
         out[:, 7:9] = torch.where(use[:, None] & torch.isfinite(gt_vel), gt_vel, boxes[:, 7:9])
         return out
 
+    def _gt_past(self, centers: List[torch.Tensor], batch: dict, assign) -> Tuple[list, list]:
+        """The matched GTs' past positions (A_b, k, 2) and masks (A_b, k), jittered and thinned by
+        ``past_noise`` / ``past_drop`` as tracked detections are."""
+        past, pmask = [], []
+        for i, (c, (_, g)) in enumerate(zip(centers, assign)):
+            p = c.detach()[:, None] + batch['gt_past'][i][g][:, -self.past_steps:].to(c)
+            m = batch['gt_past_mask'][i][g][:, -self.past_steps:].to(c.device).bool()
+            if self.past_noise > 0:
+                p = p + torch.randn_like(p) * self.past_noise
+            if self.past_drop > 0:
+                m = m & (torch.rand(m.shape, device=m.device) >= self.past_drop)
+            past.append(p)
+            pmask.append(m)
+        return past, pmask
+
+    def _predict_past(self, boxes: List[torch.Tensor], context: dict) -> Tuple[list, list]:
+        """Tracked past centres where a box has any (``context['det.track_past']``), else the
+        constant-velocity backtrack (all steps valid)."""
+        tracks, masks = context.get('det.track_past'), context.get('det.track_past_mask')
+        past, pmask = [], []
+        for i, b in enumerate(boxes):
+            p, m = self._backtrack(b), torch.ones(len(b), self.past_steps, dtype=torch.bool, device=b.device)
+            if tracks is not None:
+                t, tm = self._newest_steps(tracks[i].to(p), masks[i].to(b.device).bool())  # (A, k, 2), (A, k)
+                tracked = tm.any(1)
+                p = torch.where(tracked[:, None, None], t, p)
+                m = torch.where(tracked[:, None], tm, m)
+            past.append(p)
+            pmask.append(m)
+        return past, pmask
+
+    def _newest_steps(self, track: torch.Tensor, mask: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The newest ``past_steps`` slots of an oldest-first track (A, F, 2) / (A, F); a shorter
+        track is padded with masked steps in front."""
+        if track.dim() != 3 or mask.shape != track.shape[:2]:
+            raise ValueError(f'TemporalGRUMotionHead: det.track_past (A, F, 2) and its mask (A, F) expected, '
+                             f'got {tuple(track.shape)} and {tuple(mask.shape)}')
+        pad = self.past_steps - track.shape[1]
+        if pad <= 0:
+            return track[:, -self.past_steps:], mask[:, -self.past_steps:]
+        return (torch.cat([track.new_zeros(len(track), pad, 2), track], 1),
+                torch.cat([mask.new_zeros(len(mask), pad), mask], 1))
+
     # --------------------------------------------------------------------- loss
     def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
         """GRUMotionHead's winner-takes-all losses on the matched agents."""
@@ -156,9 +206,7 @@ class TemporalGRUMotionHead(nn.Module):
         queries = [ctx['det.queries'][i, p] for i, (p, _) in enumerate(assign)]
         centers = [b[:, :2] for b in boxes]
         if self.train_past == 'gt':
-            past = [c.detach()[:, None] + batch['gt_past'][i][g][:, -self.past_steps:].to(c)
-                    for i, (c, (_, g)) in enumerate(zip(centers, assign))]
-            pmask = [batch['gt_past_mask'][i][g][:, -self.past_steps:] for i, (_, g) in enumerate(assign)]
+            past, pmask = self._gt_past(centers, batch, assign)
         else:
             past = [self._backtrack(b.detach()) for b in boxes]
             pmask = [torch.ones(p.shape[:2], dtype=torch.bool, device=p.device) for p in past]
@@ -181,8 +229,7 @@ class TemporalGRUMotionHead(nn.Module):
         keep = ctx['det.keep']
         boxes = [ctx['det.boxes'][i, q] for i, q in enumerate(keep)]
         queries = [ctx['det.queries'][i, q] for i, q in enumerate(keep)]
-        past = [self._backtrack(b) for b in boxes]
-        pmask = [torch.ones(p.shape[:2], dtype=torch.bool, device=p.device) for p in past]
+        past, pmask = self._predict_past(boxes, context)
         centers = [b[:, :2] for b in boxes]
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9])

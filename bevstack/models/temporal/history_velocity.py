@@ -11,7 +11,11 @@ hypothesis' support is the number of past frames holding a same-class box within
 winner is refit by least squares over its supporting centres and snapped to zero below
 ``static_speed``.  Boxes with too little support keep the head's velocity.  Past centres are moved
 into the current frame with the relative ego pose, so the velocity is over the ground, in the current
-frame's axes (the head's convention).  No parameters: it only changes inference outputs.
+frame's axes (the head's convention).  Each result also gets ``track_past`` (K, num_history, 2):
+the supporting past centres in the current frame at the 2 Hz slots ``step_seconds`` apart (oldest
+first), with ``track_past_mask`` (K, num_history) (False: no supported box then, or a box the
+tracker does not follow), which the motion head observes as the agent's past.  No parameters: it
+only changes inference outputs.
 """
 from __future__ import annotations
 
@@ -47,14 +51,15 @@ class HistoryVelocity(nn.Module):
     def __init__(self, classes: Sequence[str] = VEHICLE_CLASSES, num_history: int = 4,
                  history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 3.0,
                  max_speed: float = 15.0, class_max_speed: Optional[Dict[str, float]] = None,
-                 min_extra_support: int = 2, min_support: int = 2, static_speed: float = 2.0):
+                 min_extra_support: int = 2, min_support: int = 2, static_speed: float = 2.0,
+                 step_seconds: float = 0.5):
         super().__init__()
         unknown = [c for c in classes if c not in DETECTION_CLASSES]
         if unknown:
             raise ValueError(f'HistoryVelocity: unknown classes {unknown}; choose from {list(DETECTION_CLASSES)}')
-        if support_radius <= 0 or max_speed <= 0 or num_history < 1:
-            raise ValueError(f'HistoryVelocity: support_radius ({support_radius}) and max_speed ({max_speed}) '
-                             f'must be > 0 and num_history ({num_history}) >= 1')
+        if support_radius <= 0 or max_speed <= 0 or num_history < 1 or step_seconds <= 0:
+            raise ValueError(f'HistoryVelocity: support_radius ({support_radius}), max_speed ({max_speed}) and '
+                             f'step_seconds ({step_seconds}) must be > 0 and num_history ({num_history}) >= 1')
         class_max_speed = dict(SLOW_CLASSES if class_max_speed is None else class_max_speed)
         unknown = [c for c in class_max_speed if c not in DETECTION_CLASSES]
         if unknown:
@@ -68,6 +73,7 @@ class HistoryVelocity(nn.Module):
         self.num_history, self.window_us = int(num_history), history_window_us(history_seconds)
         self.min_score, self.radius = float(min_score), float(support_radius)
         self.min_extra, self.min_support, self.static_speed = int(min_extra_support), int(min_support), float(static_speed)
+        self.step_seconds = float(step_seconds)
         self.reset_cache()
 
     def reset_cache(self) -> None:
@@ -80,21 +86,38 @@ class HistoryVelocity(nn.Module):
 
     @torch.no_grad()
     def forward(self, det_results: List[dict], metas: Sequence[dict]) -> List[dict]:
-        """Samples in stream order; each result's ``boxes`` (K, 9) gets new (vx, vy) where supported."""
+        """Samples in stream order; each result's ``boxes`` (K, 9) gets new (vx, vy) where supported,
+        and ``track_past`` / ``track_past_mask`` (see the module doc)."""
         for res, meta in zip(det_results, metas):
             past, ts = self._history_for(meta)
             cur2global = _frame2global(meta)
             boxes, labels, scores = res['boxes'], res['labels'].long(), res['scores']
             sel = self.class_mask.to(labels.device)[labels] & (scores >= self.min_score)
             xy, lab = boxes[sel, :2].detach().double().cpu(), labels[sel].cpu()  # small: the tracker runs on CPU
+            track = boxes.new_zeros(len(boxes), self.num_history, 2)          # (K, k, 2), oldest first
+            track_ok = torch.zeros(len(boxes), self.num_history, dtype=torch.bool, device=boxes.device)
             if past and len(xy):
-                vel = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), ts)
+                vel, past_xy, past_ok = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), ts)
                 head_vel = boxes[sel, 7:9].detach().double().cpu()
                 boxes = boxes.clone()
                 boxes[sel, 7:9] = torch.where(torch.isnan(vel), head_vel, vel).to(boxes)
                 res['boxes'] = boxes
+                slot = self._slots([ts - p[0] for p in past])                  # (F,) index into k, -1: none
+                keep = slot >= 0
+                track_sel = torch.zeros(len(xy), self.num_history, 2)
+                ok_sel = torch.zeros(len(xy), self.num_history, dtype=torch.bool)
+                track_sel[:, slot[keep]] = past_xy[:, keep].float()
+                ok_sel[:, slot[keep]] = past_ok[:, keep]
+                track[sel], track_ok[sel] = track_sel.to(track), ok_sel.to(track.device)
+            res['track_past'], res['track_past_mask'] = track, track_ok
             self._frames.append((ts, cur2global, xy, lab))
         return det_results
+
+    def _slots(self, ages_us: List[int]) -> torch.Tensor:
+        """Past frames' ages (us) -> (F,) slot in the oldest-first ``track_past`` (-1: off the grid)."""
+        steps = torch.tensor([round(a * 1e-6 / self.step_seconds) for a in ages_us], dtype=torch.long)
+        return torch.where((steps >= 1) & (steps <= self.num_history), self.num_history - steps,
+                           torch.full_like(steps, -1))
 
     def _history_for(self, meta: dict) -> tuple:
         """(past frames of this frame's scene within the window, newest first; its timestamp), by the
@@ -108,7 +131,8 @@ class HistoryVelocity(nn.Module):
 
     def _velocities(self, xy: torch.Tensor, labels: torch.Tensor, past: list, global2cur: torch.Tensor,
                     ts: int) -> torch.Tensor:
-        """Current centres (N, 2) -> (N, 2) velocities (NaN: not enough support, keep the head's)."""
+        """Current centres (N, 2) -> (N, 2) velocities (NaN: not enough support, keep the head's), the
+        winner's supporting past centres (N, F, 2) per past frame (newest first) and their mask (N, F)."""
         pts, labs, dts = [], [], []
         for t, f2g, f_xy, f_lab in past:  # the <= num_history past frames, moved into the current frame
             m = global2cur @ f2g
@@ -138,7 +162,8 @@ class HistoryVelocity(nn.Module):
         vel = self._refit(xy, match_xy[best], match_ok[best], dt)
         vel = torch.where(vel.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(vel), vel)
         enough = support[best] >= self.min_support
-        return torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
+        vel = torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
+        return vel, match_xy[best], match_ok[best] & enough[:, None]
 
     def _support(self, xy, labels, hyp_v, pts, labs, dt):
         """Per hypothesis (P): supporting frames, residual, matched centres (P, F, 2) and their mask."""

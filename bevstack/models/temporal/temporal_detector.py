@@ -92,10 +92,16 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
 
     def refine_predictions(self, name: str, parts: List[dict], batch: dict, context: dict) -> List[dict]:
         """Streaming only (a clip batch has no past detections): the det boxes' velocities from
-        ``history_velocity``, written back to the context so the motion head extrapolates them."""
+        ``history_velocity``, written back to the context so the motion head extrapolates them, and
+        the tracked past centres (``context['det.track_past']``, ``['det.track_past_mask']``: per
+        sample (K, k, 2) and (K, k) over the kept boxes) that it observes as the agents' past."""
         if name != 'det' or self.history_velocity is None or 'hist_img' in batch:
             return parts
         parts = self.history_velocity(parts, batch['metas'])
+        tracks = [(part.pop('track_past', None), part.pop('track_past_mask', None)) for part in parts]
+        if all(t is not None and m is not None for t, m in tracks):
+            context['det.track_past'] = [t for t, _ in tracks]
+            context['det.track_past_mask'] = [m for _, m in tracks]
         if 'det.boxes' in context and 'det.keep' in context:
             boxes = context['det.boxes'].clone()  # (B, H*W, 9)
             for i, (part, cells) in enumerate(zip(parts, context['det.keep'])):
