@@ -237,3 +237,27 @@ def test_gt_past_noise_and_drop_imitate_tracked_detections():
         _past_head(past_drop=2.0)
     with pytest.raises(ValueError, match='past_noise'):
         _past_head(past_noise=-1.0)
+
+
+def test_standing_still_counts_past_boxes_of_any_tracked_class():
+    """A parked truck seen as a bus in the past frames, and a truck driving through its spot: with
+    static_any_class the bus boxes support standing still; without, the decoy's line wins."""
+    bus = DETECTION_CLASSES.index('bus')
+    v = np.array([8.0, 0.0])
+
+    def frame(t):  # t = 0..4, 0.5 s apart; the current frame is t = 4
+        xy, lab = [(0.0, 0.0)], [TRUCK if t == 4 else bus]
+        if t < 4:
+            xy.append(tuple(-v * 0.5 * (4 - t)))  # the decoy truck on a line ending at the spot now
+            lab.append(TRUCK)
+        boxes = torch.zeros(len(xy), 9)
+        boxes[:, :2] = torch.tensor(xy)
+        boxes[:, 7:9] = HEAD_VEL
+        meta = dict(sample_token=f's-{t}', scene_token='s', timestamp=10 ** 9 + 500_000 * t,
+                    ego2global=np.eye(4).tolist())
+        return dict(boxes=boxes, scores=torch.full((len(xy),), 0.8), labels=torch.tensor(lab)), meta
+
+    for any_class, expected in ((True, (0.0, 0.0)), (False, tuple(v))):
+        hv = HistoryVelocity(static_any_class=any_class)
+        out = [hv(*map(lambda x: [x], frame(t)))[0]['boxes'] for t in range(5)][-1]
+        assert torch.allclose(out[0, 7:9], torch.tensor(expected, dtype=torch.float32), atol=1e-4), (any_class, out[0, 7:9])

@@ -3,11 +3,12 @@
 A camera BEV at ~1 m cells is too blurred for a feature correlation to see a car move
 (docs/benchmarks_temporal.md), but the detector's sub-cell box centres over the 2 s of history
 are sharp enough.  For each current box of a configured class the hypotheses are *standing still*
-and one constant velocity per same-class box of each past frame within reach (``max_speed``, per class
-``class_max_speed``); a
-hypothesis' support is the number of past frames holding a same-class box within
-``support_radius`` of where the hypothesis puts the box then.  A moving hypothesis wins only with
-``min_extra_support`` more frames than standing still (parked rows of cars are ambiguous); the
+and one constant velocity per same-class box of each past frame within reach (``max_speed``, per
+class ``class_max_speed``); a hypothesis' support is the number of past frames holding a same-class
+box within ``support_radius`` of where the hypothesis puts the box then (for standing still a box of
+any tracked class, ``static_any_class``: trucks, buses and trailers swap classes between frames).
+A moving hypothesis wins only with ``min_extra_support`` more frames than standing still (parked
+rows of cars are ambiguous); the
 winner is refit by least squares over its supporting centres and snapped to zero below
 ``static_speed``.  Boxes with too little support keep the head's velocity.  Past centres are moved
 into the current frame with the relative ego pose, so the velocity is over the ground, in the current
@@ -49,10 +50,10 @@ class HistoryVelocity(nn.Module):
     """Per-scene cache of past detections; ``forward(det_results, metas)`` rewrites ``boxes[:, 7:9]``."""
 
     def __init__(self, classes: Sequence[str] = VEHICLE_CLASSES, num_history: int = 4,
-                 history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 3.0,
+                 history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 2.5,
                  max_speed: float = 15.0, class_max_speed: Optional[Dict[str, float]] = None,
                  min_extra_support: int = 2, min_support: int = 2, static_speed: float = 2.0,
-                 step_seconds: float = 0.5):
+                 step_seconds: float = 0.5, static_any_class: bool = True):
         super().__init__()
         unknown = [c for c in classes if c not in DETECTION_CLASSES]
         if unknown:
@@ -74,6 +75,10 @@ class HistoryVelocity(nn.Module):
         self.min_score, self.radius = float(min_score), float(support_radius)
         self.min_extra, self.min_support, self.static_speed = int(min_extra_support), int(min_support), float(static_speed)
         self.step_seconds = float(step_seconds)
+        # standing still is supported by a past box of any tracked class (big vehicles swap classes
+        # between frames): on mini_train detections 3.5% of the static vehicles got a speed >= 2 m/s
+        # with it, 8.7% without (docs/benchmarks_temporal.md)
+        self.static_any_class = bool(static_any_class)
         self.reset_cache()
 
     def reset_cache(self) -> None:
@@ -150,7 +155,8 @@ class HistoryVelocity(nn.Module):
         own, src = reach.nonzero(as_tuple=True)
         owner = torch.cat([torch.arange(n), own])                          # (P,)
         hyp_v = torch.cat([xy.new_zeros(n, 2), (xy[own] - q[src]) / q_dt[src, None]])  # (P, 2)
-        support, resid, match_xy, match_ok = self._support(xy[owner], labels[owner], hyp_v, pts, labs, dt)
+        any_class = (torch.arange(len(owner)) < n) & self.static_any_class  # (P,): the static hypotheses
+        support, resid, match_xy, match_ok = self._support(xy[owner], labels[owner], hyp_v, pts, labs, dt, any_class)
         # per box: the best moving hypothesis (most frames, then tightest) against standing still
         key = torch.where(torch.arange(len(owner)) < n, torch.full_like(resid, -1e9), support * 1e3 - resid)
         best_key = torch.full((n,), -1e9).scatter_reduce(0, owner, key, 'amax')
@@ -165,7 +171,7 @@ class HistoryVelocity(nn.Module):
         vel = torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
         return vel, match_xy[best], match_ok[best] & enough[:, None]
 
-    def _support(self, xy, labels, hyp_v, pts, labs, dt):
+    def _support(self, xy, labels, hyp_v, pts, labs, dt, any_class):
         """Per hypothesis (P): supporting frames, residual, matched centres (P, F, 2) and their mask."""
         p_n = len(hyp_v)
         support, resid = torch.zeros(p_n), torch.zeros(p_n)
@@ -174,7 +180,7 @@ class HistoryVelocity(nn.Module):
             if not len(p):
                 continue
             d = torch.cdist(xy - hyp_v * dt[f], p)                          # (P, M_f)
-            d = torch.where(labels[:, None] == lab[None], d, torch.full_like(d, float('inf')))
+            d = torch.where((labels[:, None] == lab[None]) | any_class[:, None], d, torch.full_like(d, float('inf')))
             dmin, j = d.min(-1)                                             # (P,)
             ok = dmin <= self.radius
             support += ok
