@@ -76,8 +76,8 @@ class HistoryVelocity(nn.Module):
         self.min_extra, self.min_support, self.static_speed = int(min_extra_support), int(min_support), float(static_speed)
         self.step_seconds = float(step_seconds)
         # standing still is supported by a past box of any tracked class (big vehicles swap classes
-        # between frames): on mini_train detections 3.5% of the static vehicles got a speed >= 2 m/s
-        # with it, 8.7% without (docs/benchmarks_temporal.md)
+        # between frames): on mini_train detections 3.6% of the static vehicles got a speed >= 2 m/s
+        # with it and 2.5 m, 8.7% without it at 3 m (docs/benchmarks_temporal.md)
         self.static_any_class = bool(static_any_class)
         self.reset_cache()
 
