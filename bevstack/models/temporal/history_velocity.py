@@ -8,9 +8,8 @@ class ``class_max_speed``); a hypothesis' support is the number of past frames h
 box within ``support_radius`` of where the hypothesis puts the box then (for standing still a box of
 any tracked class, ``static_any_class``: trucks, buses and trailers swap classes between frames).
 A moving hypothesis wins only with ``min_extra_support`` more frames than standing still (parked
-rows of cars are ambiguous); the
-winner is refit by least squares over its supporting centres and snapped to zero below
-``static_speed``.  Boxes with too little support keep the head's velocity.  Past centres are moved
+rows of cars are ambiguous); the winner is refit by least squares over its supporting centres and
+snapped to zero below ``static_speed``.  Boxes with too little support keep the head's velocity.  Past centres are moved
 into the current frame with the relative ego pose, so the velocity is over the ground, in the current
 frame's axes (the head's convention).  Each result also gets ``track_past`` (K, num_history, 2):
 the supporting past centres in the current frame at the 2 Hz slots ``step_seconds`` apart (oldest
@@ -20,7 +19,7 @@ only changes inference outputs.
 """
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
@@ -135,7 +134,7 @@ class HistoryVelocity(nn.Module):
         return self._frames[::-1], ts
 
     def _velocities(self, xy: torch.Tensor, labels: torch.Tensor, past: list, global2cur: torch.Tensor,
-                    ts: int) -> torch.Tensor:
+                    ts: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Current centres (N, 2) -> (N, 2) velocities (NaN: not enough support, keep the head's), the
         winner's supporting past centres (N, F, 2) per past frame (newest first) and their mask (N, F)."""
         pts, labs, dts = [], [], []
