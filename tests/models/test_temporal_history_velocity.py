@@ -152,9 +152,10 @@ def test_streaming_predict_with_the_history_velocity_runs_and_the_config_enables
     assert not any('track_past' in o or 'track_past_mask' in o for o in outs)  # context only, not outputs
 
 
-def _motion_head(prob):
+def _motion_head(**kw):
+    """A small TemporalGRUMotionHead: 2 past steps 0.5 s apart."""
     return TemporalGRUMotionHead(pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=8, bev_channels=8,
-                                 hidden_dims=8, num_modes=2, fut_steps=3, past_steps=2, gt_velocity_prob=prob)
+                                 hidden_dims=8, num_modes=2, fut_steps=3, past_steps=2, step_seconds=0.5, **kw)
 
 
 def test_gt_velocity_prob_swaps_in_the_matched_gt_velocity_in_training():
@@ -163,16 +164,16 @@ def test_gt_velocity_prob_swaps_in_the_matched_gt_velocity_in_training():
     gt = torch.zeros(4, 9)
     gt[:, 7:9] = torch.tensor([[2.0, 2.0], [3.0, 3.0], [float('nan'), float('nan')], [5.0, 5.0]])
     batch = dict(gt_boxes=[gt])
-    assert _motion_head(0.0)._train_velocity(boxes, batch, 0, torch.tensor([3, 0, 2])) is boxes
-    out = _motion_head(1.0)._train_velocity(boxes, batch, 0, torch.tensor([3, 0, 2]))
+    assert _motion_head(gt_velocity_prob=0.0)._train_velocity(boxes, batch, 0, torch.tensor([3, 0, 2])) is boxes
+    out = _motion_head(gt_velocity_prob=1.0)._train_velocity(boxes, batch, 0, torch.tensor([3, 0, 2]))
     assert torch.equal(out[:, 7:9], torch.tensor([[5.0, 5.0], [2.0, 2.0], [1.0, 1.0]]))  # NaN GT: predicted
     assert torch.all(boxes[:, 7:9] == 1.0)  # not in place
     torch.manual_seed(0)
-    many = _motion_head(0.5)._train_velocity(torch.zeros(2000, 9), dict(gt_boxes=[torch.ones(1, 9)]), 0,
+    many = _motion_head(gt_velocity_prob=0.5)._train_velocity(torch.zeros(2000, 9), dict(gt_boxes=[torch.ones(1, 9)]), 0,
                                               torch.zeros(2000, dtype=torch.long))
     assert 0.4 < many[:, 7].mean().item() < 0.6
     with pytest.raises(ValueError, match='gt_velocity_prob'):
-        _motion_head(1.5)
+        _motion_head(gt_velocity_prob=1.5)
 
 
 def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
@@ -196,31 +197,26 @@ def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
     assert out['track_past_mask'][1].tolist() == [True, True, False, True]
 
 
-def _past_head(**kw):
-    return TemporalGRUMotionHead(pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=8, bev_channels=8,
-                                 hidden_dims=8, num_modes=2, fut_steps=3, past_steps=2, step_seconds=0.5, **kw)
-
-
 def test_the_motion_head_observes_the_tracked_past_and_backtracks_the_untracked():
     boxes = torch.zeros(2, 9)
     boxes[:, 7:9] = torch.tensor([2.0, 0.0])
     track = torch.tensor([[[-3.0, 1.0], [-1.0, 0.5]], [[9.0, 9.0], [9.0, 9.0]]])
     mask = torch.tensor([[True, False], [False, False]])
-    past, pmask = _past_head()._predict_past([boxes], {'det.track_past': [track], 'det.track_past_mask': [mask]})
+    past, pmask = _motion_head()._predict_past([boxes], {'det.track_past': [track], 'det.track_past_mask': [mask]})
     assert torch.equal(past[0][0], track[0]) and pmask[0][0].tolist() == [True, False]
     assert torch.allclose(past[0][1], torch.tensor([[-2.0, 0.0], [-1.0, 0.0]])) and pmask[0][1].all()
-    past, pmask = _past_head()._predict_past([boxes], {})  # no tracker: the backtrack
+    past, pmask = _motion_head()._predict_past([boxes], {})  # no tracker: the backtrack
     assert torch.allclose(past[0][0], past[0][1]) and pmask[0].all()
     # a tracker with more slots gives its newest ones, with fewer the oldest steps are masked
     long_track = torch.cat([torch.full((2, 1, 2), 5.0), track], 1)
-    past, pmask = _past_head()._predict_past([boxes], {'det.track_past': [long_track],
+    past, pmask = _motion_head()._predict_past([boxes], {'det.track_past': [long_track],
                                                         'det.track_past_mask': [torch.cat([mask[:, :1], mask], 1)]})
     assert torch.equal(past[0][0], track[0]) and pmask[0][0].tolist() == [True, False]
-    past, pmask = _past_head()._predict_past([boxes], {'det.track_past': [track[:, 1:]],
+    past, pmask = _motion_head()._predict_past([boxes], {'det.track_past': [track[:, 1:]],
                                                         'det.track_past_mask': [~mask[:, 1:]]})
     assert torch.equal(past[0][0, 1], track[0, 1]) and pmask[0][0].tolist() == [False, True]
     with pytest.raises(ValueError, match='det.track_past'):
-        _past_head()._predict_past([boxes], {'det.track_past': [track[0]], 'det.track_past_mask': [mask]})
+        _motion_head()._predict_past([boxes], {'det.track_past': [track[0]], 'det.track_past_mask': [mask]})
 
 
 def test_gt_past_noise_and_drop_imitate_tracked_detections():
@@ -228,15 +224,15 @@ def test_gt_past_noise_and_drop_imitate_tracked_detections():
     gt_past = torch.tensor([[-2.0, 0.0], [-1.0, 0.0]]).expand(3000, -1, -1)
     batch = dict(gt_past=[gt_past], gt_past_mask=[torch.ones(3000, 2, dtype=torch.bool)])
     assign = [(None, torch.arange(3000))]
-    past, mask = _past_head()._gt_past(centers, batch, assign)
+    past, mask = _motion_head()._gt_past(centers, batch, assign)
     assert torch.equal(past[0], gt_past) and mask[0].all()
     torch.manual_seed(0)
-    past, mask = _past_head(past_noise=0.3, past_drop=0.25)._gt_past(centers, batch, assign)
+    past, mask = _motion_head(past_noise=0.3, past_drop=0.25)._gt_past(centers, batch, assign)
     assert abs((past[0] - gt_past).std().item() - 0.3) < 0.02 and abs(mask[0].float().mean().item() - 0.75) < 0.03
     with pytest.raises(ValueError, match='past_drop'):
-        _past_head(past_drop=2.0)
+        _motion_head(past_drop=2.0)
     with pytest.raises(ValueError, match='past_noise'):
-        _past_head(past_noise=-1.0)
+        _motion_head(past_noise=-1.0)
 
 
 def test_standing_still_counts_past_boxes_of_any_tracked_class():
