@@ -27,6 +27,14 @@ def pillar_reference_points(pc_range: Sequence[float], bev_h: int, bev_w: int,
     return torch.tensor(pts, dtype=torch.float32)[None]
 
 
+def _channel_first(query: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(B, N, C) queries -> contiguous (B, C, h, w): the heads, the fusion and the streaming cache
+    read it channel-first, and one batched transpose copy is ~5x slower on CPU than 2-D ones."""
+    planes = [q.t().contiguous() for q in query]  # B x (C, N)
+    out = planes[0][None] if len(planes) == 1 else torch.stack(planes)
+    return out.view(len(planes), -1, h, w)
+
+
 def _img_hw(img_shape) -> Tuple[int, int]:
     """(H, W), a tensor, or a per-sample list of equal (H, W) -> one (H, W)."""
     if torch.is_tensor(img_shape):
@@ -133,4 +141,4 @@ class QuantifyBEVEncoder(nn.Module):
         ref = self.ref_points_3d.to(query.dtype)  # (1, N_bev, D, 3)
         for layer in self.layers:
             query = layer(query, bev_pos, mlvl_feats, ref, ego2img, hw, depth)
-        return query.transpose(1, 2).reshape(batch, self.embed_dims, self.bev_h, self.bev_w)
+        return _channel_first(query, self.bev_h, self.bev_w)

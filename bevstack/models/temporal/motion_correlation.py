@@ -59,7 +59,8 @@ class BEVMotionCorrelation(nn.Module):
     def _keys(self, bev: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> unit-length keys (B, C_k, H, W)."""
         keys = pointwise_linear(self.key_proj, bev.flatten(2)).view(bev.shape[0], -1, *bev.shape[2:])
-        return F.normalize(keys, dim=1)
+        # = F.normalize(keys, dim=1) (eps 1e-12); its norm over a non-inner dim is ~12x slower on CPU
+        return keys / keys.square().sum(1, keepdim=True).sqrt().clamp_min(1e-12)
 
     def flow(self, corr: torch.Tensor) -> torch.Tensor:
         """Correlation (B, D, N) -> soft-argmax displacement (B, 2, N) in cells (rows, cols)."""
@@ -73,7 +74,11 @@ class BEVMotionCorrelation(nn.Module):
         corr = local_correlation(self._keys(cur), self._keys(prev_aligned), self.max_disp, self.stride)
         corr = corr.flatten(2)  # (B, D, N)
         flow = self.flow(corr)  # (B, 2, N) cells
-        x = torch.cat([corr, flow / self.max_disp], 1)  # (B, D + 2, N)
-        motion = pointwise_linear(self.out, torch.relu(pointwise_linear(self.hidden, x))).view_as(cur)  # (B, C, H, W)
+        # hidden(cat([corr, flow / max_disp])) without materialising the concat (B, D + 2, N)
+        n_disp, b = corr.shape[1], cur.shape[0]
+        weight = self.hidden.weight  # (hidden, D + 2)
+        hidden = torch.baddbmm(self.hidden.bias[None, :, None], weight[None, :, :n_disp].expand(b, -1, -1), corr)
+        hidden = torch.baddbmm(hidden, weight[None, :, n_disp:].expand(b, -1, -1), flow, alpha=1.0 / self.max_disp)
+        motion = pointwise_linear(self.out, torch.relu(hidden)).view_as(cur)  # (B, C, H, W)
         keep = valid.to(motion.dtype)[:, None, None, None]
         return motion * keep, flow.view(cur.shape[0], 2, *cur.shape[2:]) * keep

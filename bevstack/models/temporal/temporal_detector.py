@@ -63,7 +63,9 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
 
     def extract_bev(self, batch: dict) -> torch.Tensor:
         """Fused BEV (B, C, H, W); also writes ``batch['temporal']`` (see module doc)."""
-        cur = self.spatial_bev(batch)
+        # channel-first contiguous (a no-op for QuantifyBEVEncoder): the cache, the fusion and the cost
+        # volume read it, and stacking k strided cached frames costs ~4x a contiguous stack
+        cur = self.spatial_bev(batch).contiguous()  # (B, C, H, W)
         metas = batch.get('metas')
         if not metas:
             raise KeyError('TemporalMultiTaskBEVDetector needs batch["metas"] (ego2global, scene_token, timestamp)')
