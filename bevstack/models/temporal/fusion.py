@@ -153,7 +153,7 @@ class TemporalSelfAttention(nn.Module):
         bias = torch.cat([self.sampling_offsets.bias, self.attention_weights.bias])
         # one pass over concat(query, newest aligned history) without materialising the concat
         both = torch.baddbmm(bias[None, :, None], weight[None, :, :c].expand(b, -1, -1), cur.flatten(2))
-        both = torch.baddbmm(both, weight[None, :, c:].expand(b, -1, -1), newest.flatten(2))  # (B, S, N)
+        both = both.baddbmm_(weight[None, :, c:].expand(b, -1, -1), newest.flatten(2))  # (B, S, N), no copy
         offsets = both[:, :n_off].reshape(b, m, lv, p, 2, n)  # (x=col, y=row) in cells
         logits = both[:, n_off:].reshape(b, m, lv, p, n)
         level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
