@@ -14,10 +14,10 @@ GT past look like tracked detections.  At inference the past is the tracked past
 (``context['det.track_past']`` from ``HistoryVelocity``, streaming) where a box has any, else the
 backtrack.  Each step's input also carries its offset from the current
 centre, so the GRU sees the observed motion itself.  ``velocity_prior``: the decoded trajectory is
-a residual on the box velocity's constant-velocity extrapolation (future steps ``step_seconds`` apart);
-``prior_modes``: only the first that many modes are, the others are free (the lane prior a single-frame
-head learns) and are trained as their own winner-takes-all group (``loss_reg_free``), so a wrong tracked
-velocity does not move every mode.
+a residual on the box velocity's constant-velocity extrapolation (future steps ``step_seconds`` apart).
+``free_modes``: the last that many modes read the current frame only, as :class:`GRUMotionHead` does
+(no past, no velocity prior: where a car in its lane goes), and train as their own winner-takes-all
+group (``loss_reg_free``), so a wrong tracked past or velocity does not move every mode.
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
@@ -54,13 +54,13 @@ class TemporalGRUMotionHead(nn.Module):
     def __init__(self, pc_range: Sequence[float], query_dims: int = 256, bev_channels: int = 256,
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
-                 velocity_prior: bool = False, prior_modes: Optional[int] = None, gt_velocity_prob: float = 0.0,
+                 velocity_prior: bool = False, free_modes: int = 0, gt_velocity_prob: float = 0.0,
                  past_noise: float = 0.0, past_drop: float = 0.0, loss_reg_weight: float = 1.0,
                  loss_cls_weight: float = 0.5):
         super().__init__()
-        if prior_modes is not None and (not velocity_prior or not 0 < prior_modes <= num_modes):
-            raise ValueError(f'TemporalGRUMotionHead: prior_modes={prior_modes} needs velocity_prior=True and '
-                             f'1 <= prior_modes <= num_modes ({num_modes}); None puts the prior on every mode')
+        if not 0 <= free_modes < num_modes:
+            raise ValueError(f'TemporalGRUMotionHead: free_modes={free_modes} must be in [0, num_modes) = '
+                             f'[0, {num_modes}): at least one mode observes the past')
         for key, val in (('gt_velocity_prob', gt_velocity_prob), ('past_drop', past_drop)):
             if not 0.0 <= val <= 1.0:
                 raise ValueError(f'TemporalGRUMotionHead: {key} must be in [0, 1], got {val}')
@@ -75,7 +75,7 @@ class TemporalGRUMotionHead(nn.Module):
         self.obs_gru = nn.GRUCell(hidden_dims, hidden_dims)  # Eq. (5) over the observed steps
         self.offset_proj = nn.Linear(2, hidden_dims)  # a step's position relative to now (metres / 10)
         self.velocity_prior = bool(velocity_prior)
-        self.prior_modes = num_modes if prior_modes is None else int(prior_modes)
+        self.observed_modes = num_modes - int(free_modes)  # modes 0..observed_modes-1 read the past
         self.gt_velocity_prob = float(gt_velocity_prob)
         self.past_noise, self.past_drop = float(past_noise), float(past_drop)
 
@@ -95,18 +95,22 @@ class TemporalGRUMotionHead(nn.Module):
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        trajs, logits = self._rollout(h)
+        n_obs = self.observed_modes
+        trajs, logits = self._rollout(h, slice(0, n_obs))  # (A, n_obs, T, 2), (A, n_obs)
         if self.velocity_prior and velocity is not None:
             t_fut = torch.arange(1, self.base.fut_steps + 1, device=trajs.device, dtype=trajs.dtype) * self.step_seconds
-            on = (torch.arange(self.base.num_modes, device=trajs.device) < self.prior_modes).to(trajs.dtype)  # (K,)
-            cv = velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]  # (A, 1, T, 2)
-            trajs = trajs + cv * on[None, :, None, None]
+            trajs = trajs + velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]
+        if n_obs < self.base.num_modes:  # the free modes: GRUMotionHead's input, the current frame only
+            free, free_logits = self._rollout(self.base.input_proj(y_steps[:, -1]), slice(n_obs, None))
+            trajs, logits = torch.cat([trajs, free], 1), torch.cat([logits, free_logits], 1)
         return trajs, logits
 
-    def _rollout(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D)."""
-        base, a, k = self.base, x.shape[0], self.base.num_modes
-        h = (torch.tanh(base.init_hidden(x))[:, None] + base.mode_embed.weight[None]).reshape(a * k, -1)
+    def _rollout(self, x: torch.Tensor, modes: slice) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the summary x (A, D), for ``modes``."""
+        base, a = self.base, x.shape[0]
+        embed = base.mode_embed.weight[modes]  # (k, D)
+        k = embed.shape[0]
+        h = (torch.tanh(base.init_hidden(x))[:, None] + embed[None]).reshape(a * k, -1)
         x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
         pos = x.new_zeros(a * k, 2)
         steps = []
@@ -230,10 +234,10 @@ class TemporalGRUMotionHead(nn.Module):
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
-        """GRUMotionHead's losses; with free modes (``prior_modes`` < K) the prior modes and the free
-        ones are two winner-takes-all groups (each always learns), the mode logits learn the best of all."""
+        """GRUMotionHead's losses; with ``free_modes`` the observing modes and the free ones are two
+        winner-takes-all groups (each always learns), the mode logits learn the best of all."""
         losses = self.base._wta_losses(trajs, logits, gt, mask)
-        p = self.prior_modes
+        p = self.observed_modes
         if p < self.base.num_modes:
             losses['loss_reg'] = self.base._wta_losses(trajs[:, :p], logits[:, :p], gt, mask)['loss_reg']
             losses['loss_reg_free'] = self.base._wta_losses(trajs[:, p:], logits[:, p:], gt, mask)['loss_reg']
