@@ -95,23 +95,24 @@ class TemporalGRUMotionHead(nn.Module):
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        n_obs = self.observed_modes
-        trajs, logits = self._rollout(h, slice(0, n_obs))  # (A, n_obs, T, 2), (A, n_obs)
+        summary = h[:, None].expand(-1, self.base.num_modes, -1)  # (A, K, D): each mode's start
+        if self.observed_modes < self.base.num_modes:  # the free modes: GRUMotionHead's input, the current frame only
+            free = (torch.arange(self.base.num_modes, device=h.device) >= self.observed_modes)[None, :, None]
+            summary = torch.where(free, self.base.input_proj(y_steps[:, -1])[:, None], summary)
+        trajs, logits = self._rollout(summary)
         if self.velocity_prior and velocity is not None:
             t_fut = torch.arange(1, self.base.fut_steps + 1, device=trajs.device, dtype=trajs.dtype) * self.step_seconds
-            trajs = trajs + velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]
-        if n_obs < self.base.num_modes:  # the free modes: GRUMotionHead's input, the current frame only
-            free, free_logits = self._rollout(self.base.input_proj(y_steps[:, -1]), slice(n_obs, None))
-            trajs, logits = torch.cat([trajs, free], 1), torch.cat([logits, free_logits], 1)
+            cv = velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]  # (A, 1, T, 2)
+            observing = (torch.arange(self.base.num_modes, device=trajs.device) < self.observed_modes).to(trajs.dtype)
+            trajs = trajs + cv * observing[None, :, None, None]
         return trajs, logits
 
-    def _rollout(self, x: torch.Tensor, modes: slice) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the summary x (A, D), for ``modes``."""
-        base, a = self.base, x.shape[0]
-        embed = base.mode_embed.weight[modes]  # (k, D)
-        k = embed.shape[0]
-        h = (torch.tanh(base.init_hidden(x))[:, None] + embed[None]).reshape(a * k, -1)
-        x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
+    def _rollout(self, summary: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The cascade of GRUMotionHead.forward (Eq. 5-6) from each mode's summary (A, K, D), all
+        modes in one pass."""
+        base, (a, k, _) = self.base, summary.shape
+        h = (torch.tanh(base.init_hidden(summary)) + base.mode_embed.weight[None]).reshape(a * k, -1)
+        x = summary.reshape(a * k, -1)
         pos = x.new_zeros(a * k, 2)
         steps = []
         for t in range(base.fut_steps):
