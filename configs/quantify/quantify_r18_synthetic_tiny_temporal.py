@@ -37,8 +37,8 @@ model = dict(
         det=dict(velocity_from_flow=True, flow_seconds=0.5),
         motion=dict(type='TemporalGRUMotionHead', past_steps=4, step_seconds=0.5,
                     train_past='gt', past_noise=0.3, past_drop=0.1, velocity_prior=True,
-                    # 3 of the 6 modes observe the past and extrapolate the velocity, 3 read the current
-                    # frame only (the lane prior): a wrong tracked past does not move every mode
+                    # 3 of the 6 modes extrapolate the box velocity, 3 are free of it: a wrong tracked
+                    # velocity does not shift every mode
                     free_modes=3,
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),

@@ -187,33 +187,31 @@ def test_velocity_prior_extrapolates_the_box_velocity_and_offsets_reach_the_gru(
     assert torch.allclose(logits0[0], logits1[0]) and not torch.allclose(logits0[1], logits1[1])
 
 
-def test_free_modes_read_the_current_frame_only_and_train_as_their_own_group():
+def test_free_modes_get_no_velocity_prior_and_train_as_their_own_group():
     torch.manual_seed(0)
     head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8, hidden_dims=16,
                                  num_modes=4, fut_steps=4, past_steps=2, velocity_prior=True, free_modes=3)
     y, mask = torch.randn(2, 3, 16), torch.ones(2, 3, dtype=torch.bool)
     velocity = torch.tensor([[4.0, -2.0], [0.0, 1.0]])
-    trajs, logits = head(y, mask, velocity=velocity)
-    assert trajs.shape == (2, 4, 4, 2) and logits.shape == (2, 4)
-    y_past = y.clone()
-    y_past[:, :2] += 1.0  # other past features, offsets and velocity: only the observing mode moves
-    moved, _ = head(y_past, mask, torch.randn(2, 3, 2), velocity * 2)
-    assert torch.equal(moved[:, 1:], trajs[:, 1:]) and not torch.allclose(moved[:, 0], trajs[:, 0])
-    # the free modes are GRUMotionHead's cascade on the current step's features
-    single, single_logits = head.base(y[:, -1])
-    assert torch.allclose(trajs[:, 1:], single[:, 1:], atol=1e-6) and torch.allclose(logits[:, 1:], single_logits[:, 1:], atol=1e-6)
-    # losses: the observing group's and the free group's winner-takes-all terms, each from its own best mode
+    free, _ = head(y, mask)
+    trajs, _ = head(y, mask, velocity=velocity)
+    t = torch.arange(1, 5, dtype=torch.float32) * 0.5
+    assert torch.allclose(trajs[:, 0], free[:, 0] + velocity[:, None] * t[None, :, None], atol=1e-6)
+    assert torch.equal(trajs[:, 1:], free[:, 1:])  # the free modes ignore the velocity
+    moved, _ = head(y, mask, torch.randn(2, 3, 2), velocity)
+    assert not torch.allclose(moved[:, 1:], trajs[:, 1:])  # ... but observe the past steps
+    # losses: the prior group's and the free group's winner-takes-all terms, each from its own best mode
     gt, gmask = trajs[:, 0].detach() + 0.1, torch.ones(2, 4)
     losses = head._grouped_wta(trajs, torch.zeros(2, 4), gt, gmask)
     assert torch.isclose(losses['loss_reg'], torch.tensor(0.2), atol=1e-5)  # mode 0 is 0.1 m off per axis
     best_free = (trajs[:, 1:] - gt[:, None]).norm(dim=-1).mean(-1).argmin(1)
     l1 = (trajs[torch.arange(2), 1 + best_free] - gt).abs().sum(-1).mean()
     assert torch.isclose(losses['loss_reg_free'], l1, atol=1e-5)
-    every = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4)
+    every = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, velocity_prior=True)
     assert 'loss_reg_free' not in every._grouped_wta(trajs, torch.zeros(2, 4), gt, gmask)
-    for bad in (-1, 4):
+    for bad in (dict(velocity_prior=True, free_modes=-1), dict(velocity_prior=True, free_modes=4), dict(free_modes=2)):
         with pytest.raises(ValueError, match='free_modes'):
-            TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, free_modes=bad)
+            TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, **bad)
 
 
 def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):

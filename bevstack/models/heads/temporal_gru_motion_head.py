@@ -15,9 +15,9 @@ GT past look like tracked detections.  At inference the past is the tracked past
 backtrack.  Each step's input also carries its offset from the current
 centre, so the GRU sees the observed motion itself.  ``velocity_prior``: the decoded trajectory is
 a residual on the box velocity's constant-velocity extrapolation (future steps ``step_seconds`` apart).
-``free_modes``: the last that many modes read the current frame only, as :class:`GRUMotionHead` does
-(no past, no velocity prior: where a car in its lane goes), and train as their own winner-takes-all
-group (``loss_reg_free``), so a wrong tracked past or velocity does not move every mode.
+``free_modes``: the last that many modes get no velocity prior (they learn the motion from the
+observed steps and the features alone) and train as their own winner-takes-all group
+(``loss_reg_free``), so a wrong tracked velocity does not shift every mode.
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
@@ -58,9 +58,9 @@ class TemporalGRUMotionHead(nn.Module):
                  past_noise: float = 0.0, past_drop: float = 0.0, loss_reg_weight: float = 1.0,
                  loss_cls_weight: float = 0.5):
         super().__init__()
-        if not 0 <= free_modes < num_modes:
+        if not 0 <= free_modes < num_modes or (free_modes and not velocity_prior):
             raise ValueError(f'TemporalGRUMotionHead: free_modes={free_modes} must be in [0, num_modes) = '
-                             f'[0, {num_modes}): at least one mode observes the past')
+                             f'[0, {num_modes}) and needs velocity_prior=True (free of that prior)')
         for key, val in (('gt_velocity_prob', gt_velocity_prob), ('past_drop', past_drop)):
             if not 0.0 <= val <= 1.0:
                 raise ValueError(f'TemporalGRUMotionHead: {key} must be in [0, 1], got {val}')
@@ -75,7 +75,7 @@ class TemporalGRUMotionHead(nn.Module):
         self.obs_gru = nn.GRUCell(hidden_dims, hidden_dims)  # Eq. (5) over the observed steps
         self.offset_proj = nn.Linear(2, hidden_dims)  # a step's position relative to now (metres / 10)
         self.velocity_prior = bool(velocity_prior)
-        self.observed_modes = num_modes - int(free_modes)  # modes 0..observed_modes-1 read the past
+        self.prior_modes = num_modes - int(free_modes)  # modes 0..prior_modes-1 extrapolate the velocity
         self.gt_velocity_prob = float(gt_velocity_prob)
         self.past_noise, self.past_drop = float(past_noise), float(past_drop)
 
@@ -95,24 +95,19 @@ class TemporalGRUMotionHead(nn.Module):
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        summary = h[:, None].expand(-1, self.base.num_modes, -1)  # (A, K, D): each mode's start
-        if self.observed_modes < self.base.num_modes:  # the free modes: GRUMotionHead's input, the current frame only
-            free = (torch.arange(self.base.num_modes, device=h.device) >= self.observed_modes)[None, :, None]
-            summary = torch.where(free, self.base.input_proj(y_steps[:, -1])[:, None], summary)
-        trajs, logits = self._rollout(summary)
+        trajs, logits = self._rollout(h)
         if self.velocity_prior and velocity is not None:
             t_fut = torch.arange(1, self.base.fut_steps + 1, device=trajs.device, dtype=trajs.dtype) * self.step_seconds
             cv = velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]  # (A, 1, T, 2)
-            observing = (torch.arange(self.base.num_modes, device=trajs.device) < self.observed_modes).to(trajs.dtype)
-            trajs = trajs + cv * observing[None, :, None, None]
+            with_prior = (torch.arange(self.base.num_modes, device=trajs.device) < self.prior_modes).to(trajs.dtype)
+            trajs = trajs + cv * with_prior[None, :, None, None]  # (K,): the free modes get none
         return trajs, logits
 
-    def _rollout(self, summary: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The cascade of GRUMotionHead.forward (Eq. 5-6) from each mode's summary (A, K, D), all
-        modes in one pass."""
-        base, (a, k, _) = self.base, summary.shape
-        h = (torch.tanh(base.init_hidden(summary)) + base.mode_embed.weight[None]).reshape(a * k, -1)
-        x = summary.reshape(a * k, -1)
+    def _rollout(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D)."""
+        base, a, k = self.base, x.shape[0], self.base.num_modes
+        h = (torch.tanh(base.init_hidden(x))[:, None] + base.mode_embed.weight[None]).reshape(a * k, -1)
+        x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
         pos = x.new_zeros(a * k, 2)
         steps = []
         for t in range(base.fut_steps):
@@ -235,10 +230,10 @@ class TemporalGRUMotionHead(nn.Module):
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
-        """GRUMotionHead's losses; with ``free_modes`` the observing modes and the free ones are two
+        """GRUMotionHead's losses; with ``free_modes`` the prior modes and the free ones are two
         winner-takes-all groups (each always learns), the mode logits learn the best of all."""
         losses = self.base._wta_losses(trajs, logits, gt, mask)
-        p = self.observed_modes
+        p = self.prior_modes
         if p < self.base.num_modes:
             losses['loss_reg'] = self.base._wta_losses(trajs[:, :p], logits[:, :p], gt, mask)['loss_reg']
             losses['loss_reg_free'] = self.base._wta_losses(trajs[:, p:], logits[:, p:], gt, mask)['loss_reg']
