@@ -34,6 +34,13 @@ def _sample(values: torch.Tensor, grid: torch.Tensor, shape) -> torch.Tensor:
                          align_corners=False).view(shape)
 
 
+def _weighted(sampled: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """One level's samples (B, M, D, N, P) times its weights (B, M, P, N), summed over P -> (B, M, D, N)."""
+    if sampled.shape[-1] == 1:
+        return sampled[..., 0] * weights[:, :, None, 0]
+    return torch.einsum('bmdnp,bmpn->bmdn', sampled, weights)
+
+
 def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor, k: int) -> None:
     if cur.ndim != 4 or hist.ndim != 5 or hist.shape[0] != cur.shape[0] or hist.shape[2:] != cur.shape[1:]:
         raise ValueError(f'{name}: expected cur (B, C, H, W) and hist (B, k, C, H, W), got '
@@ -58,15 +65,6 @@ def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.
     wts = weights.permute(3, 0, 2, 1, 4).to(sampled.dtype)  # (L, B, M, Q, P)
     out = torch.einsum('lbmdqp,lbmqp->bqmd', sampled, wts)
     return out.reshape(b, q, m * d)
-
-
-def _apply_affine(affine: torch.Tensor, locations: torch.Tensor) -> torch.Tensor:
-    """affine (B, k, 2, 3) on grid locations (k, B, M, N, P, 2) -> moved locations, same shape
-    (written out per coordinate: a broadcast ``@`` over the (M, N, P) axes is ~5x slower on CPU)."""
-    a = affine.transpose(0, 1).to(locations.dtype)[:, :, None, None, None]  # (k, B, 1, 1, 1, 2, 3)
-    x, y = locations.unbind(-1)
-    return torch.stack([a[..., 0, 0] * x + a[..., 0, 1] * y + a[..., 0, 2],
-                        a[..., 1, 0] * x + a[..., 1, 1] * y + a[..., 1, 2]], -1)
 
 
 @ENCODERS.register_module()
@@ -149,28 +147,43 @@ class TemporalSelfAttention(nn.Module):
         b, c, h, w = cur.shape
         m, k, p = self.num_heads, self.num_history, self.num_points
         lv, n, n_off = k + 1, h * w, self.num_heads * self.num_levels * self.num_points * 2
-        weight = torch.cat([self.sampling_offsets.weight, self.attention_weights.weight])  # (S, 2C)
-        bias = torch.cat([self.sampling_offsets.bias, self.attention_weights.bias])
+        # each level's location A (ref + S off) + t = (A ref + t) + (A S) off: A S (per sample and level,
+        # S = cells -> grid units) is folded into the offset rows, so the projection emits grid steps
+        affine = self._level_affines(theta, b, cur)  # (B, L, 2, 3), the current level last (identity)
+        lin = affine[..., :2] * cur.new_tensor([2.0 / w, 2.0 / h])  # (B, L, 2, 2) = A S
+        w_off = self.sampling_offsets.weight.view(m, lv, p, 2, 2 * c)
+        w_off = torch.einsum('blij,mlpjc->bmlpic', lin, w_off).reshape(b, n_off, 2 * c)
+        b_off = torch.einsum('blij,mlpj->bmlpi', lin, self.sampling_offsets.bias.view(m, lv, p, 2)).reshape(b, n_off)
+        weight = torch.cat([w_off, self.attention_weights.weight[None].expand(b, -1, -1)], 1)  # (B, S, 2C)
+        bias = torch.cat([b_off, self.attention_weights.bias[None].expand(b, -1)], 1)  # (B, S)
         # one pass over concat(query, newest aligned history) without materialising the concat
-        both = torch.baddbmm(bias[None, :, None], weight[None, :, :c].expand(b, -1, -1), cur.flatten(2))
-        both = both.baddbmm_(weight[None, :, c:].expand(b, -1, -1), newest.flatten(2))  # (B, S, N), no copy
-        offsets = both[:, :n_off].reshape(b, m, lv, p, 2, n)  # (x=col, y=row) in cells
+        both = torch.baddbmm(bias[:, :, None], weight[:, :, :c], cur.flatten(2))
+        both = both.baddbmm_(weight[:, :, c:], newest.flatten(2))  # (B, S, N), no copy
+        steps = both[:, :n_off].reshape(b, m, lv, p, 2, n)  # grid-unit steps (x=col, y=row) in each level's frame
         logits = both[:, n_off:].reshape(b, m, lv, p, n)
         level_ok = torch.cat([valid.bool(), valid.new_ones(b, 1, dtype=torch.bool)], 1)  # (B, L)
         logits = logits.masked_fill(~level_ok[:, None, :, None, None], float('-inf'))
-        weights = logits.view(b, m, lv * p, n).softmax(2).view(b, m, lv, p, n).permute(2, 0, 1, 4, 3)  # (L, B, M, N, P)
+        weights = logits.view(b, m, lv * p, n).softmax(2).view(b, m, lv, p, n)
         ref = 2 * self._reference(h, w, cur) - 1  # (N, 2) grid_sample (x=col, y=row) in [-1, 1]
-        scale = cur.new_tensor([2.0 / w, 2.0 / h])
-        grid = ref[:, None] + offsets.permute(2, 0, 1, 5, 3, 4) * scale  # (L, B, M, N, P, 2)
-        hist_grid = grid[:-1] if theta is None else _apply_affine(theta, grid[:-1])
+        base = torch.einsum('blij,nj->blni', affine[..., :2], ref) + affine[:, :, None, :, 2]  # (B, L, N, 2)
+        grid = base.transpose(0, 1)[:, :, None, :, None].expand(lv, b, m, n, p, 2).contiguous()  # grid_sample's layout
+        grid += steps.permute(2, 0, 1, 5, 3, 4)  # (L, B, M, N, P, 2)
         d = self.value_dims // m
         cur_values = pointwise_linear(self.value_proj, cur.flatten(2))  # (B, Cv, N)
-        s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), hist_grid, (k, b, m, d, n, p))
-        s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (1, b, m, d, n, p))
-        out = ((s_hist * weights[:-1, :, :, None]).sum((0, 5)) +
-               (s_cur * weights[-1:, :, :, None]).sum((0, 5)))  # (B, M, D, N)
-        out = pointwise_linear(self.output_proj, out.view(b, m * d, n))  # (B, C, N)
+        s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), grid[:-1], (k, b, m, d, n, p))
+        s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (b, m, d, n, p))
+        out = _weighted(s_cur, weights[:, :, -1])  # (B, M, D, N)
+        for level in range(k):  # level by level: ~3x faster than one broadcast product + sum on CPU
+            out = out.add_(_weighted(s_hist[level], weights[:, :, level]))
+        out = pointwise_linear(self.output_proj, out.reshape(b, m * d, n))  # (B, C, N)
         return cur + self.drop(out.view(b, c, h, w))
+
+    def _level_affines(self, theta, b: int, like: torch.Tensor) -> torch.Tensor:
+        """(B, k, 2, 3) history affines (None: aligned) + the current level's identity -> (B, L, 2, 3)."""
+        eye = torch.eye(2, 3, device=like.device, dtype=like.dtype)
+        if theta is None:
+            return eye.expand(b, self.num_levels, 2, 3)
+        return torch.cat([theta.to(like.dtype), eye.expand(b, 1, 2, 3)], 1)
 
     @staticmethod
     def _reference(h: int, w: int, like: torch.Tensor) -> torch.Tensor:
