@@ -173,7 +173,7 @@ class TemporalSelfAttention(nn.Module):
         s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), grid[:-1], (k, b, m, d, n, p))
         s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (b, m, d, n, p))
         out = _weighted(s_cur, weights[:, :, -1])  # (B, M, D, N)
-        for level in range(k):  # level by level: ~3x faster than one broadcast product + sum on CPU
+        for level in range(k):  # level by level: ~2x faster than one broadcast product + sum on CPU
             out = out.add_(_weighted(s_hist[level], weights[:, :, level]))
         out = pointwise_linear(self.output_proj, out.reshape(b, m * d, n))  # (B, C, N)
         return cur + self.drop(out.view(b, c, h, w))
