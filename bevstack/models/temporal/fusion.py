@@ -9,6 +9,7 @@ single-frame model's output unchanged until it learns to use the history.
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import torch
 import torch.nn as nn
@@ -120,7 +121,8 @@ class TemporalSelfAttention(nn.Module):
         return self.attend(cur, hist[:, -1], values, valid, None)
 
     def forward_folded(self, cur: torch.Tensor, hist_values: torch.Tensor, newest_aligned: torch.Tensor,
-                       valid: torch.Tensor, prev2cur: torch.Tensor, bev_range) -> torch.Tensor:
+                       valid: torch.Tensor, prev2cur: torch.Tensor, bev_range,
+                       cur_values: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Ego motion folded into the sampling locations (BEVFormer): each location is moved by the
         relative pose into its frame and the *unwarped* values are read there.
 
@@ -128,22 +130,24 @@ class TemporalSelfAttention(nn.Module):
         frame when streaming); newest_aligned (B, C, H, W) the newest history frame warped into the
         current frame (the offsets' input); prev2cur (B, k, 4, 4).  Equals ``forward`` on the warped
         history up to the bilinear re-interpolation of the warp (exactly on cell centres).
+        ``cur_values``: ``project_frames(cur)`` when the caller already has it (the streaming cache).
         """
         k = self.num_history
         if hist_values.shape[:3] != (cur.shape[0], k, self.value_dims) or prev2cur.shape[:2] != (cur.shape[0], k):
             raise ValueError(f'{type(self).__name__}.forward_folded: expected hist_values (B, {k}, '
                              f'{self.value_dims}, H, W) and prev2cur (B, {k}, 4, 4), got '
                              f'{tuple(hist_values.shape)} and {tuple(prev2cur.shape)}')
-        return self.attend(cur, newest_aligned, hist_values, valid, grid_cur2prev(prev2cur, bev_range))
+        return self.attend(cur, newest_aligned, hist_values, valid, grid_cur2prev(prev2cur, bev_range), cur_values)
 
     def project_frames(self, frames: torch.Tensor) -> torch.Tensor:
         """value_proj as a 1x1 conv on channel-first frames: (N, C, H, W) -> (N, Cv, H, W)."""
         return pointwise_linear(self.value_proj, frames.flatten(2)).view(frames.shape[0], -1, *frames.shape[2:])
 
     def attend(self, cur: torch.Tensor, newest: torch.Tensor, hist_values: torch.Tensor, valid: torch.Tensor,
-               theta) -> torch.Tensor:
+               theta, cur_values: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Channel-first deformable sampling of k history frames + the current BEV -> fused (B, C, H, W).
-        ``theta`` (B, k, 2, 3) moves each history level's grid_sample locations (None: aligned)."""
+        ``theta`` (B, k, 2, 3) moves each history level's grid_sample locations (None: aligned);
+        ``cur_values`` (B, Cv, H, W) the current BEV's value projection (computed when None)."""
         b, c, h, w = cur.shape
         m, k, p = self.num_heads, self.num_history, self.num_points
         lv, n, n_off = k + 1, h * w, self.num_heads * self.num_levels * self.num_points * 2
@@ -169,7 +173,7 @@ class TemporalSelfAttention(nn.Module):
         grid = base.transpose(0, 1)[:, :, None, :, None].expand(lv, b, m, n, p, 2).contiguous()  # grid_sample's layout
         grid += steps.permute(2, 0, 1, 5, 3, 4)  # (L, B, M, N, P, 2)
         d = self.value_dims // m
-        cur_values = pointwise_linear(self.value_proj, cur.flatten(2))  # (B, Cv, N)
+        cur_values = self.project_frames(cur) if cur_values is None else cur_values  # (B, Cv, H, W)
         s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), grid[:-1], (k, b, m, d, n, p))
         s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (b, m, d, n, p))
         out = _weighted(s_cur, weights[:, :, -1])  # (B, M, D, N)

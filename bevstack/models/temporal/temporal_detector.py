@@ -59,7 +59,7 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                        metas=[metas[0]] * int(valid.sum()) if metas else None)
             with torch.set_grad_enabled(self.history_grad and torch.is_grad_enabled()):
                 hist[valid] = self.spatial_bev(sub).to(hist.dtype)
-        return (hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid, None)
+        return (hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid, None, None)
 
     def extract_bev(self, batch: dict) -> torch.Tensor:
         """Fused BEV (B, C, H, W); also writes ``batch['temporal']`` (see module doc)."""
@@ -70,16 +70,17 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         if not metas:
             raise KeyError('TemporalMultiTaskBEVDetector needs batch["metas"] (ego2global, scene_token, timestamp)')
         if 'hist_img' in batch:
-            hist, poses, augs, valid, values = self._clip_history(batch, cur)
+            hist, poses, augs, valid, values, cur_values = self._clip_history(batch, cur)
         elif not self.training:
-            hist, poses, augs, valid, values = self.bev_encoder.stream_history(cur, metas)
+            hist, poses, augs, valid, values, cur_values = self.bev_encoder.stream_history(cur, metas)
         else:
             raise KeyError('TemporalMultiTaskBEVDetector in training needs clip batches (hist_img, hist_valid, '
                            'hist_ego2global, ...): wrap the dataset in dict(type="ClipDataset", dataset=...)')
         prev2cur = self.bev_encoder.relative_poses(poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
                                                    _metas_matrix(metas, 'bev_aug', cur.device))
         fused, aligned, flow = self.bev_encoder.fuse_history(cur, hist, prev2cur, valid, values,
-                                                             need_aligned=self.reads_aligned_history)
+                                                             need_aligned=self.reads_aligned_history,
+                                                             cur_values=cur_values)
         batch['temporal'] = dict(hist_valid=valid, prev2cur=prev2cur, hist_raw=hist)
         if flow is not None:
             batch['temporal']['flow'] = flow

@@ -128,13 +128,15 @@ class TemporalBEVEncoder(nn.Module):
 
     def fuse_history(self, cur_bev: torch.Tensor, hist_bev: torch.Tensor, prev2cur: torch.Tensor,
                      valid: torch.Tensor, hist_values: Optional[torch.Tensor] = None,
-                     need_aligned: bool = True) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+                     need_aligned: bool = True, cur_values: Optional[torch.Tensor] = None
+                     ) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
         """Fused BEV, (when ``need_aligned`` or the fusion needs it) the densely aligned history and
         (with a ``motion`` module) its flow (B, 2, H, W) in cells, else None.
 
         A folding fusion (TemporalSelfAttention) samples the unwarped history itself, so only the
         newest frame is warped (its offsets' input) unless a head reads the aligned history;
-        ``hist_values`` are its cached per-frame value projections (computed here when None).
+        ``hist_values`` are its cached per-frame value projections and ``cur_values`` the current
+        frame's (both computed here when None).
         """
         if not self.folds_alignment:
             aligned = self.warp(hist_bev, prev2cur)
@@ -145,7 +147,7 @@ class TemporalBEVEncoder(nn.Module):
             if hist_values is None:
                 b, k = hist_bev.shape[:2]
                 hist_values = self.fusion.project_frames(hist_bev.flatten(0, 1)).view(b, k, -1, *hist_bev.shape[3:])
-            fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range)
+            fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range, cur_values)
         flow = None
         if self.motion is not None:
             motion, flow = self.motion(cur_bev, newest, valid[:, -1])
@@ -166,12 +168,13 @@ class TemporalBEVEncoder(nn.Module):
         """History of each sample from the cache, then push the current BEVs (in batch order).
 
         Returns hist (B, k, C, H, W), hist_ego2global (B, k, 4, 4), hist_bev_aug (B, k, 4, 4),
-        valid (B, k) and, for a folding fusion, the cached value projections (B, k, Cv, H, W)
-        (else None: each frame's values are projected once, when it enters the cache);
+        valid (B, k) and, for a folding fusion, the cached value projections (B, k, Cv, H, W) and the
+        current frame's (B, Cv, H, W) (else None, None: each frame's values are projected once, when
+        it enters the cache);
         samples of one scene may share a batch (they are taken in order).
         """
         b, k = cur_bev.shape[0], self.num_history
-        cur_values = self.fusion.project_frames(cur_bev.detach()) if self.folds_alignment else None
+        cur_values = self.fusion.project_frames(cur_bev) if self.folds_alignment else None  # cached detached
         poses = torch.eye(4, dtype=torch.float64).repeat(b, k, 1, 1)
         augs = poses.clone()
         valid = torch.zeros(b, k, dtype=torch.bool, device=cur_bev.device)
@@ -181,10 +184,10 @@ class TemporalBEVEncoder(nn.Module):
             for slot, (_, bev, pose, aug, val) in zip(range(k - len(entries), k), entries):
                 bevs[i * k + slot], vals[i * k + slot] = bev, val
                 poses[i, slot], augs[i, slot], valid[i, slot] = pose, aug, True
-            self._push(meta, cur_bev[i].detach(), None if cur_values is None else cur_values[i])
+            self._push(meta, cur_bev[i].detach(), None if cur_values is None else cur_values[i].detach())
         hist = _stack_slots(bevs, cur_bev[0]).view(b, k, *cur_bev.shape[1:])
         values = None if cur_values is None else _stack_slots(vals, cur_values[0]).view(b, k, *cur_values.shape[1:])
-        return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values
+        return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values, cur_values
 
     def _entries_for(self, meta: dict):
         scene, ts = frame_clock(meta, 'TemporalBEVEncoder streaming')
