@@ -18,6 +18,7 @@ import torch
 
 from ...registry import DETECTORS, MODELS
 from ..detectors.multitask_bev import MultiTaskBEVDetector
+from .temporal_encoder import History
 
 __all__ = ['TemporalMultiTaskBEVDetector']
 
@@ -49,8 +50,8 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         """The single-frame BEV of ``batch['img']`` (B, C, H, W)."""
         return super().extract_bev(batch)
 
-    def _clip_history(self, batch: dict, cur: torch.Tensor):
-        """Spatial BEVs of the valid history frames of a clip batch -> (B, k, C, H, W)."""
+    def _clip_history(self, batch: dict, cur: torch.Tensor) -> History:
+        """Spatial BEVs of the valid history frames of a clip batch (values projected by the fusion)."""
         img, valid = batch['hist_img'], batch['hist_valid'].to(cur.device).bool()  # (B, k, N, 3, H, W), (B, k)
         hist = cur.new_zeros(*valid.shape, *cur.shape[1:])
         if valid.any():
@@ -59,7 +60,8 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                        metas=[metas[0]] * int(valid.sum()) if metas else None)
             with torch.set_grad_enabled(self.history_grad and torch.is_grad_enabled()):
                 hist[valid] = self.spatial_bev(sub).to(hist.dtype)
-        return (hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid, None, None)
+        return History(hist, batch['hist_ego2global'].to(cur.device), batch['hist_bev_aug'].to(cur.device), valid,
+                       None, None)
 
     def extract_bev(self, batch: dict) -> torch.Tensor:
         """Fused BEV (B, C, H, W); also writes ``batch['temporal']`` (see module doc)."""
@@ -70,18 +72,19 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         if not metas:
             raise KeyError('TemporalMultiTaskBEVDetector needs batch["metas"] (ego2global, scene_token, timestamp)')
         if 'hist_img' in batch:
-            hist, poses, augs, valid, values, cur_values = self._clip_history(batch, cur)
+            past = self._clip_history(batch, cur)
         elif not self.training:
-            hist, poses, augs, valid, values, cur_values = self.bev_encoder.stream_history(cur, metas)
+            past = self.bev_encoder.stream_history(cur, metas)
         else:
             raise KeyError('TemporalMultiTaskBEVDetector in training needs clip batches (hist_img, hist_valid, '
                            'hist_ego2global, ...): wrap the dataset in dict(type="ClipDataset", dataset=...)')
-        prev2cur = self.bev_encoder.relative_poses(poses, augs, _metas_matrix(metas, 'ego2global', cur.device),
+        prev2cur = self.bev_encoder.relative_poses(past.ego2global, past.bev_aug,
+                                                   _metas_matrix(metas, 'ego2global', cur.device),
                                                    _metas_matrix(metas, 'bev_aug', cur.device))
-        fused, aligned, flow = self.bev_encoder.fuse_history(cur, hist, prev2cur, valid, values,
+        fused, aligned, flow = self.bev_encoder.fuse_history(cur, past.bev, prev2cur, past.valid, past.values,
                                                              need_aligned=self.reads_aligned_history,
-                                                             cur_values=cur_values)
-        batch['temporal'] = dict(hist_valid=valid, prev2cur=prev2cur, hist_raw=hist)
+                                                             cur_values=past.cur_values)
+        batch['temporal'] = dict(hist_valid=past.valid, prev2cur=prev2cur, hist_raw=past.bev)
         if flow is not None:
             batch['temporal']['flow'] = flow
         if aligned is not None:

@@ -10,7 +10,7 @@ window from scratch.  The cache is cleared when the scene changes, when time run
 """
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
@@ -18,7 +18,17 @@ import torch.nn as nn
 from ...registry import ENCODERS
 from .bev_warp import relative_pose, warp_bev
 
-__all__ = ['TemporalBEVEncoder', 'history_window_us']
+__all__ = ['TemporalBEVEncoder', 'History', 'history_window_us']
+
+
+class History(NamedTuple):
+    """The k previous frames of each sample, oldest first (from a clip or the streaming cache)."""
+    bev: torch.Tensor                    # (B, k, C, H, W) unwarped spatial BEVs, zeros where missing
+    ego2global: torch.Tensor             # (B, k, 4, 4)
+    bev_aug: torch.Tensor                # (B, k, 4, 4)
+    valid: torch.Tensor                  # (B, k) bool
+    values: Optional[torch.Tensor]       # (B, k, Cv, H, W) cached value projections (folding fusion)
+    cur_values: Optional[torch.Tensor]   # (B, Cv, H, W) the current frame's, as cached
 
 
 def history_window_us(history_seconds: float) -> int:
@@ -164,13 +174,11 @@ class TemporalBEVEncoder(nn.Module):
         self.reset_cache()  # a cache never outlives a switch between training and inference
         return super().train(mode)
 
-    def stream_history(self, cur_bev: torch.Tensor, metas: Sequence[dict]):
+    def stream_history(self, cur_bev: torch.Tensor, metas: Sequence[dict]) -> History:
         """History of each sample from the cache, then push the current BEVs (in batch order).
 
-        Returns hist (B, k, C, H, W), hist_ego2global (B, k, 4, 4), hist_bev_aug (B, k, 4, 4),
-        valid (B, k) and, for a folding fusion, the cached value projections (B, k, Cv, H, W) and the
-        current frame's (B, Cv, H, W) (else None, None: each frame's values are projected once, when
-        it enters the cache);
+        The value projections are set for a folding fusion only (else None: each frame's values are
+        projected once, when it enters the cache);
         samples of one scene may share a batch (they are taken in order).
         """
         b, k = cur_bev.shape[0], self.num_history
@@ -187,7 +195,7 @@ class TemporalBEVEncoder(nn.Module):
             self._push(meta, cur_bev[i].detach(), None if cur_values is None else cur_values[i].detach())
         hist = _stack_slots(bevs, cur_bev[0]).view(b, k, *cur_bev.shape[1:])
         values = None if cur_values is None else _stack_slots(vals, cur_values[0]).view(b, k, *cur_values.shape[1:])
-        return hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values, cur_values
+        return History(hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values, cur_values)
 
     def _entries_for(self, meta: dict):
         scene, ts = frame_clock(meta, 'TemporalBEVEncoder streaming')
