@@ -32,6 +32,11 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument('--samples-per-scene', type=int, default=40, help='2 Hz key frames per scene')
     syn.add_argument('--image-size', type=_image_size, default=(800, 450), help='WIDTHxHEIGHT')
     syn.add_argument('--seed', type=int, default=0)
+    syn.add_argument('--split', choices=('all', 'train', 'val'), default='all',
+                     help="only that split's scene names (e.g. a larger held-out val world)")
+    syn.add_argument('--scene-offset', type=int, default=0,
+                     help='simulate scene i as scene number OFFSET + i: with the same --seed (same towns) '
+                          'a held-out world shares no scene with one made with fewer than OFFSET scenes')
     syn.add_argument('--with-depth', action='store_true', help='also write depth and semantic PNGs')
     syn.add_argument('--agents-per-scene', type=int, default=None, help='agents placed per scene (50)')
     syn.add_argument('--no-render', action='store_true', help='tables and map only, no sensor files')
@@ -52,7 +57,8 @@ def main(argv=None) -> int:
         generate_world(args.out, version=args.version, scenes=args.scenes,
                        samples_per_scene=args.samples_per_scene, image_size=args.image_size,
                        seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
-                       agents_per_scene=args.agents_per_scene, workers=args.workers)
+                       agents_per_scene=args.agents_per_scene, workers=args.workers, split=args.split,
+                       scene_offset=args.scene_offset)
         if args.preview and not args.no_render:
             from bevstack.datasets.synthetic.preview import save_preview
             print('preview:', save_preview(args.out, args.version, Path(args.out) / 'preview.png'))

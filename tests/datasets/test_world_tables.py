@@ -3,6 +3,7 @@ import hashlib
 import json
 
 import numpy as np
+import pytest
 
 from bevstack.datasets.synthetic import generate_world, split_scene_names
 from bevstack.datasets.synthetic.tables import TABLES
@@ -82,6 +83,24 @@ def test_scene_names_fill_splits_in_proportion():
     assert names == splits.mini_train + splits.mini_val
     names = split_scene_names('v1.0-trainval', 20)
     assert sum(n in splits.val for n in names) == 4 and len(set(names)) == 20  # 20 * 150 / 850
+
+
+def test_held_out_val_world_shares_no_scene_with_the_first(tmp_path):
+    from nuscenes.utils import splits
+    assert split_scene_names('v1.0-trainval', 3, split='val') == splits.val[:3]
+    kwargs = dict(samples_per_scene=2, render=False, agents_per_scene=12, progress=False)
+    first = _load(generate_world(tmp_path / 'a', scenes=3, **kwargs), 'v1.0-mini')
+    held = _load(generate_world(tmp_path / 'b', version='v1.0-trainval', scenes=2, split='val',
+                                scene_offset=3, **kwargs), 'v1.0-trainval')
+    assert [r['name'] for r in held['scene']] == splits.val[:2]
+    # scene i of the held-out world is simulated as scene 3 + i: its own clock and log, new agents
+    logs = {r['logfile'] for r in first['log']}
+    assert not logs & {r['logfile'] for r in held['log']}
+    assert not {r['timestamp'] for r in first['sample']} & {r['timestamp'] for r in held['sample']}
+    assert not {tuple(a['translation']) for a in first['sample_annotation']} & \
+        {tuple(a['translation']) for a in held['sample_annotation']}
+    with pytest.raises(ValueError, match='val list has only'):
+        split_scene_names('v1.0-mini', 3, split='val')
 
 
 def test_parallel_simulation_matches_serial(tmp_path):

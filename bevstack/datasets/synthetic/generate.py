@@ -26,8 +26,9 @@ LIDAR_AZ_RES, LIDAR_EL_RES = np.deg2rad(0.33), np.deg2rad(41.3 / 31)  # HDL-32E-
 LIDAR_RANGE = 70.0
 
 
-def split_scene_names(version: str, scenes: int) -> list:
-    """Scene names from the devkit's own split lists, filling train and val in proportion."""
+def split_scene_names(version: str, scenes: int, split: str = 'all') -> list:
+    """Scene names from the devkit's own split lists, filling train and val in proportion
+    (``split='train'`` / ``'val'``: that list's first ``scenes`` names only)."""
     from nuscenes.utils import splits
     if version.endswith('mini'):
         train, val = splits.mini_train, splits.mini_val
@@ -38,6 +39,13 @@ def split_scene_names(version: str, scenes: int) -> list:
     else:
         raise ValueError(f'version {version!r}: expected a name ending in mini, trainval or test '
                          '(the devkit picks the split lists by that suffix)')
+    if split in ('train', 'val'):
+        names = train if split == 'train' else val
+        if scenes > len(names):
+            raise ValueError(f'--scenes {scenes}: the {version} {split} list has only {len(names)} scene names')
+        return list(names[:scenes])
+    if split != 'all':
+        raise ValueError(f"split {split!r}: expected 'all', 'train' or 'val'")
     if scenes > len(train) + len(val):
         raise ValueError(f'--scenes {scenes}: {version} has only {len(train) + len(val)} scene names')
     n_val = 0 if scenes < 2 else max(1, int(round(scenes * len(val) / (len(train) + len(val)))))
@@ -126,22 +134,28 @@ def _simulate_scene(job):
 def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, samples_per_scene: int = 40,
                    image_size=(800, 450), seed: int = 0, with_depth: bool = False, render: bool = True,
                    agents_per_scene: int | None = None, scene_names=None, progress: bool = True,
-                   workers: int | None = None) -> Path:
+                   workers: int | None = None, split: str = 'all', scene_offset: int = 0) -> Path:
     """Write DIR/<version>/*.json, DIR/maps/ and (with render) DIR/samples/; returns DIR.
 
     `workers`: processes for simulation and rendering (default: BEVSTACK_RENDER_WORKERS or all
-    cores); the output does not depend on it."""
+    cores); the output does not depend on it.  `split`: only that split's scene names.
+    `scene_offset`: scene i is simulated as scene number `scene_offset + i` (its agents, ego path,
+    clock and map location; image noise and sun follow the position in this world), so a held-out
+    world of the same towns (same `seed`) shares no scene with one made with fewer scenes."""
     root = Path(out_dir)
-    names = list(scene_names) if scene_names is not None else split_scene_names(version, scenes)
+    if scene_offset < 0:
+        raise ValueError(f'scene_offset={scene_offset}: must be >= 0')
+    names = list(scene_names) if scene_names is not None else split_scene_names(version, scenes, split)
     if samples_per_scene < 2:
         raise ValueError(f'samples_per_scene={samples_per_scene}: need at least 2 key frames per scene')
     width, height = (int(v) for v in image_size)
     n_agents = int(agents_per_scene) if agents_per_scene is not None else 50
     start = time.time()
-    locations = [MAP_LOCATIONS[idx % len(MAP_LOCATIONS)] for idx in range(len(names))]
+    indices = [scene_offset + i for i in range(len(names))]
+    locations = [MAP_LOCATIONS[idx % len(MAP_LOCATIONS)] for idx in indices]
     towns = {loc: build_town(loc, seed) for loc in dict.fromkeys(locations)}
-    jobs = [(idx, name, towns[locations[idx]], seed, samples_per_scene, n_agents, (width, height))
-            for idx, name in enumerate(names)]
+    jobs = [(idx, name, towns[loc], seed, samples_per_scene, n_agents, (width, height))
+            for idx, name, loc in zip(indices, names, locations)]
     n_proc = worker_count(len(jobs) // 4, workers)
     bar = dict(total=len(jobs), desc='simulate scenes', disable=not progress)
     if n_proc > 1:
@@ -165,7 +179,8 @@ def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, sample
     (root / 'synthetic_world.json').write_text(json.dumps({
         'generator': 'bevstack.datasets.synthetic', 'seed': seed, 'scenes': names,
         'samples_per_scene': samples_per_scene, 'image_size': [width, height], 'rendered': bool(render),
-        'with_depth': bool(with_depth), 'agents_per_scene': n_agents, 'version': version}, indent=1))
+        'with_depth': bool(with_depth), 'agents_per_scene': n_agents, 'version': version,
+        'scene_offset': int(scene_offset)}, indent=1))
     if progress:
         print(f'synthetic world: {len(names)} scenes x {samples_per_scene} samples -> {root} '
               f'in {time.time() - start:.1f} s')
