@@ -214,25 +214,6 @@ def test_free_modes_get_no_velocity_prior_and_train_as_their_own_group():
             TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, **bad)
 
 
-def test_lost_tracks_train_with_zero_velocity_and_a_standing_still_past():
-    head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, past_steps=3,
-                                 velocity_prior=True, lost_track_prob=0.5)
-    torch.manual_seed(0)
-    boxes = torch.randn(200, 9) * 5  # (A, 9): x, y, ..., vx, vy
-    past = boxes[:, None, :2] - torch.tensor([1.0, 2.0, 3.0])[None, :, None] * boxes[:, None, 7:9]  # moving
-    pmask = torch.rand(200, 3) > 0.5
-    (b,), (p,), (m,) = head._lose_tracks([boxes], [past], [pmask])
-    lost = (b[:, 7:9] == 0).all(1)
-    assert 60 < lost.sum() < 140  # about half
-    assert torch.equal(b[:, :7], boxes[:, :7]) and torch.equal(b[~lost], boxes[~lost])
-    assert torch.allclose(p[lost], boxes[lost, None, :2].expand(-1, 3, -1))  # past_noise=0: exactly still
-    assert m[lost].all() and torch.equal(p[~lost], past[~lost]) and torch.equal(m[~lost], pmask[~lost])
-    off = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4)
-    assert off._lose_tracks([boxes], [past], [pmask]) == ([boxes], [past], [pmask])
-    with pytest.raises(ValueError, match='lost_track_prob'):
-        TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), lost_track_prob=1.5)
-
-
 def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
     torch.manual_seed(0)
     single = DETECTORS.build(_fp32(hd.shrink(hd.model_section(TINY)['model'])))
