@@ -40,9 +40,6 @@ model = dict(
                     # 3 of the 6 modes extrapolate the box velocity, 3 are free of it: a wrong tracked
                     # velocity does not shift every mode
                     free_modes=3,
-                    # 40% of the agents train as a lost track (velocity 0, a standing-still past), as
-                    # the tracker shows ~40% of the val movers: their forecast must come from the lanes
-                    lost_track_prob=0.4,
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),
 )

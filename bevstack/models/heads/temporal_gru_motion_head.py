@@ -21,9 +21,6 @@ observed steps and the features alone) and train as their own winner-takes-all g
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
-``lost_track_prob``: in training, that share of the agents is shown as the tracker shows a car it
-lost (no or too few past detections, or a neighbour's spot: ~40% of the val movers): velocity 0 and
-a standing-still past, so the forecast of such a box has to come from its features (the lanes).
 """
 from __future__ import annotations
 
@@ -58,14 +55,13 @@ class TemporalGRUMotionHead(nn.Module):
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
                  velocity_prior: bool = False, free_modes: int = 0, gt_velocity_prob: float = 0.0,
-                 past_noise: float = 0.0, past_drop: float = 0.0, lost_track_prob: float = 0.0,
-                 loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
+                 past_noise: float = 0.0, past_drop: float = 0.0, loss_reg_weight: float = 1.0,
+                 loss_cls_weight: float = 0.5):
         super().__init__()
         if not 0 <= free_modes < num_modes or (free_modes and not velocity_prior):
             raise ValueError(f'TemporalGRUMotionHead: free_modes={free_modes} must be in [0, num_modes) = '
                              f'[0, {num_modes}) and needs velocity_prior=True (free of that prior)')
-        for key, val in (('gt_velocity_prob', gt_velocity_prob), ('past_drop', past_drop),
-                         ('lost_track_prob', lost_track_prob)):
+        for key, val in (('gt_velocity_prob', gt_velocity_prob), ('past_drop', past_drop)):
             if not 0.0 <= val <= 1.0:
                 raise ValueError(f'TemporalGRUMotionHead: {key} must be in [0, 1], got {val}')
         if past_noise < 0:
@@ -82,7 +78,6 @@ class TemporalGRUMotionHead(nn.Module):
         self.prior_modes = num_modes - int(free_modes)  # modes 0..prior_modes-1 extrapolate the velocity
         self.gt_velocity_prob = float(gt_velocity_prob)
         self.past_noise, self.past_drop = float(past_noise), float(past_drop)
-        self.lost_track_prob = float(lost_track_prob)
 
     # ------------------------------------------------------------------ forward
     def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
@@ -179,23 +174,6 @@ class TemporalGRUMotionHead(nn.Module):
             pmask.append(m)
         return past, pmask
 
-    def _lose_tracks(self, boxes: List[torch.Tensor], past: List[torch.Tensor],
-                     pmask: List[torch.Tensor]) -> Tuple[list, list, list]:
-        """``lost_track_prob`` of the agents get velocity 0 and every past step at the current centre
-        (jittered by ``past_noise``), as a box the tracker lost or took for a parked one."""
-        if self.lost_track_prob <= 0:
-            return boxes, past, pmask
-        out_b, out_p, out_m = [], [], []
-        for b, p, m in zip(boxes, past, pmask):
-            lost = torch.rand(len(b), device=b.device) < self.lost_track_prob  # (A,)
-            still = b[:, None, :2].detach() + torch.randn_like(p) * self.past_noise  # (A, k, 2)
-            b = b.clone()
-            b[:, 7:9] = torch.where(lost[:, None], torch.zeros_like(b[:, 7:9]), b[:, 7:9])
-            out_b.append(b)
-            out_p.append(torch.where(lost[:, None, None], still, p))
-            out_m.append(m | lost[:, None])
-        return out_b, out_p, out_m
-
     def _predict_past(self, boxes: List[torch.Tensor], context: dict) -> Tuple[list, list]:
         """Tracked past centres where a box has any (``context['det.track_past']``), else the
         constant-velocity backtrack (all steps valid)."""
@@ -242,7 +220,6 @@ class TemporalGRUMotionHead(nn.Module):
         else:
             past = [self._backtrack(b.detach()) for b in boxes]
             pmask = [torch.ones(p.shape[:2], dtype=torch.bool, device=p.device) for p in past]
-        boxes, past, pmask = self._lose_tracks(boxes, past, pmask)
         gt = torch.cat([batch['gt_traj'][i][g] for i, (_, g) in enumerate(assign)])  # (A, T, 2)
         mask = torch.cat([batch['gt_traj_mask'][i][g] for i, (_, g) in enumerate(assign)]).to(gt.dtype)
         if gt.shape[1] != self.base.fut_steps:
