@@ -21,10 +21,13 @@ observed steps and the features alone) and train as their own winner-takes-all g
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
+``path_features``: each future step's GRU input also gets the fused BEV sampled where that mode's
+trajectory is at the time (prior included), so the cascade sees the road ahead of the agent, not only
+the cell it stands on.
 """
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
@@ -55,7 +58,7 @@ class TemporalGRUMotionHead(nn.Module):
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
                  velocity_prior: bool = False, free_modes: int = 0, gt_velocity_prob: float = 0.0,
-                 past_noise: float = 0.0, past_drop: float = 0.0, loss_reg_weight: float = 1.0,
+                 past_noise: float = 0.0, past_drop: float = 0.0, path_features: bool = False, loss_reg_weight: float = 1.0,
                  loss_cls_weight: float = 0.5):
         super().__init__()
         if not 0 <= free_modes < num_modes or (free_modes and not velocity_prior):
@@ -78,13 +81,18 @@ class TemporalGRUMotionHead(nn.Module):
         self.prior_modes = num_modes - int(free_modes)  # modes 0..prior_modes-1 extrapolate the velocity
         self.gt_velocity_prob = float(gt_velocity_prob)
         self.past_noise, self.past_drop = float(past_noise), float(past_drop)
+        # the BEV where a mode's trajectory is at each future step (path_features)
+        self.path_proj = nn.Linear(bev_channels, hidden_dims) if path_features else None
 
     # ------------------------------------------------------------------ forward
     def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
-                velocity: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+                velocity: Optional[torch.Tensor] = None,
+                path_lookup: Optional[Callable[[torch.Tensor], torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """y_steps (A, S, Cq + C_bev), step_mask (A, S) bool (S = past_steps + 1, current last),
         offsets (A, S, 2) each step's position minus the current one (m), velocity (A, 2) m/s
-        (used with ``velocity_prior``) -> trajectories (A, K, T, 2) and mode logits (A, K)."""
+        (used with ``velocity_prior``), path_lookup (A, K, 2) offsets from the agents' centres ->
+        (A, K, C_bev) BEV features (used with ``path_features``) -> trajectories (A, K, T, 2) and
+        mode logits (A, K)."""
         a, s = y_steps.shape[:2]
         if s != self.past_steps + 1 or tuple(step_mask.shape) != (a, s):
             raise ValueError(f'TemporalGRUMotionHead: expected y_steps (A, {self.past_steps + 1}, C) and a '
@@ -95,26 +103,50 @@ class TemporalGRUMotionHead(nn.Module):
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        trajs, logits = self._rollout(h)
-        if self.velocity_prior and velocity is not None:
-            t_fut = torch.arange(1, self.base.fut_steps + 1, device=trajs.device, dtype=trajs.dtype) * self.step_seconds
-            cv = velocity.detach().to(trajs.dtype)[:, None, None] * t_fut[None, None, :, None]  # (A, 1, T, 2)
-            with_prior = (torch.arange(self.base.num_modes, device=trajs.device) < self.prior_modes).to(trajs.dtype)
-            trajs = trajs + cv * with_prior[None, :, None, None]  # (K,): the free modes get none
-        return trajs, logits
+        prior = self._prior(velocity, a, h) if self.velocity_prior and velocity is not None else None
+        trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
+        return (trajs if prior is None else trajs + prior), logits
 
-    def _rollout(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D)."""
+    def _prior(self, velocity: torch.Tensor, a: int, like: torch.Tensor) -> torch.Tensor:
+        """(A, 2) m/s -> (A, K, T, 2) constant-velocity offsets; zero for the free modes."""
+        base = self.base
+        t_fut = torch.arange(1, base.fut_steps + 1, device=like.device, dtype=like.dtype) * self.step_seconds
+        cv = velocity.detach().to(like.dtype)[:, None, None] * t_fut[None, None, :, None]  # (A, 1, T, 2)
+        with_prior = (torch.arange(base.num_modes, device=like.device) < self.prior_modes).to(like.dtype)
+        return cv * with_prior[None, :, None, None]  # (K,): the free modes get none
+
+    def _rollout(self, x: torch.Tensor, prior: Optional[torch.Tensor] = None,
+                 path_lookup: Optional[Callable[[torch.Tensor], torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D); with
+        ``path_lookup`` each step also reads the BEV where the mode is then (prior (A, K, T, 2) added)."""
         base, a, k = self.base, x.shape[0], self.base.num_modes
         h = (torch.tanh(base.init_hidden(x))[:, None] + base.mode_embed.weight[None]).reshape(a * k, -1)
         x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
         pos = x.new_zeros(a * k, 2)
         steps = []
         for t in range(base.fut_steps):
-            h = base.grus[min(t, len(base.grus) - 1)](x + base.pos_proj(pos), h)
+            inp = x + base.pos_proj(pos)
+            if path_lookup is not None:
+                where = pos.detach().view(a, k, 2)
+                if prior is not None and t > 0:
+                    where = where + prior[:, :, t - 1]
+                inp = inp + self.path_proj(path_lookup(where).to(inp.dtype)).reshape(a * k, -1)
+            h = base.grus[min(t, len(base.grus) - 1)](inp, h)
             pos = pos + base.decoders[t](h)
             steps.append(pos)
         return torch.stack(steps, 1).view(a, k, base.fut_steps, 2), base.mode_cls(h).view(a, k)
+
+    def path_lookup(self, bev: torch.Tensor, centers: List[torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
+        """Per sample centres (A_b, 2) -> a function (sum A_b, K, 2) offsets -> (sum A_b, K, C) of
+        the fused BEV (B, C, H, W) sampled there."""
+        rng, sizes = self.base._bev_range(), [len(c) for c in centers]
+        anchors = [c.detach() for c in centers]
+
+        def lookup(offsets: torch.Tensor) -> torch.Tensor:
+            out = [sample_bev(bev[i:i + 1], (c[:, None] + o)[None], rng)[0]  # (A_b, K, C)
+                   for i, (c, o) in enumerate(zip(anchors, offsets.split(sizes)))]  # over the B samples
+            return torch.cat(out)
+        return lookup
 
     # ----------------------------------------------------------------- features
     def step_features(self, bev: torch.Tensor, temporal: dict, queries: List[torch.Tensor],
@@ -226,7 +258,8 @@ class TemporalGRUMotionHead(nn.Module):
             raise ValueError(f'TemporalGRUMotionHead: gt_traj has {gt.shape[1]} future steps, the head '
                              f'predicts {self.base.fut_steps}; set heads.motion.fut_steps to match')
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
-        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9])
+        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
+                             self.path_lookup(bev, centers))
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
@@ -252,7 +285,8 @@ class TemporalGRUMotionHead(nn.Module):
         past, pmask = self._predict_past(boxes, context)
         centers = [b[:, :2] for b in boxes]
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
-        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9])
+        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
+                             self.path_lookup(bev, centers))
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]
