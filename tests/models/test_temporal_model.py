@@ -10,6 +10,7 @@ import bevstack.models  # noqa: F401
 import bevstack.models.temporal  # noqa: F401
 import test_heads_detector as hd  # the heads area's config/shrink/batch helpers
 from bevstack import geometry
+from bevstack.models.heads.bev_sampling import sample_bev
 from bevstack.models.heads.temporal_gru_motion_head import TemporalGRUMotionHead
 from bevstack.models.temporal.checkpoint import load_single_frame_weights
 from bevstack.models.temporal.streaming import SceneShardSampler, is_streaming_model, reset_streaming
@@ -212,6 +213,39 @@ def test_free_modes_get_no_velocity_prior_and_train_as_their_own_group():
     for bad in (dict(velocity_prior=True, free_modes=-1), dict(velocity_prior=True, free_modes=4), dict(free_modes=2)):
         with pytest.raises(ValueError, match='free_modes'):
             TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, **bad)
+
+
+def test_path_features_read_the_bev_where_each_mode_is_at_each_future_step():
+    torch.manual_seed(0)
+    head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8, hidden_dims=16,
+                                 num_modes=2, fut_steps=4, past_steps=2, velocity_prior=True, free_modes=1,
+                                 path_features=True)
+    for dec in head.base.decoders:  # no learned displacement: each mode sits on its prior
+        torch.nn.init.zeros_(dec.weight)
+        torch.nn.init.zeros_(dec.bias)
+    y, mask = torch.randn(2, 3, 16), torch.ones(2, 3, dtype=torch.bool)
+    velocity = torch.tensor([[4.0, 0.0], [0.0, -2.0]])
+    asked = []
+    head(y, mask, velocity=velocity, path_lookup=lambda where: asked.append(where.clone()) or torch.zeros(2, 2, 8))
+    t = torch.arange(4, dtype=torch.float32) * 0.5  # step t reads where the mode is after t steps
+    expect = torch.stack([velocity[:, None] * t[None, :, None], torch.zeros(2, 4, 2)], 1)  # (A, K, T, 2): mode 1 is free
+    assert torch.allclose(torch.stack(asked, 2), expect)
+    bev = torch.randn(2, 8, 20, 20)
+    centers = [torch.tensor([[1.0, 2.0]]), torch.tensor([[-3.0, 5.0]])]
+    offsets = torch.randn(2, 2, 2) * 5
+    got = head.path_lookup(bev, centers)(offsets)
+    want = torch.cat([sample_bev(bev[i:i + 1], (centers[i][:, None] + offsets[i:i + 1])[None], (-40, -40, 40, 40))[0]
+                      for i in range(2)])
+    assert got.shape == (2, 2, 8) and torch.allclose(got, want)
+    # the BEV on the path changes the forecast (mode scores), the BEV elsewhere does not
+    _, base = head(y, mask, velocity=velocity, path_lookup=head.path_lookup(bev, centers))
+    far = bev.clone()
+    far[:, :, :2, :2] += 10.0  # a corner no mode reaches
+    _, same = head(y, mask, velocity=velocity, path_lookup=head.path_lookup(far, centers))
+    near = bev.clone()
+    near[:, :, 8:13, 8:13] += 10.0  # around the centres
+    _, moved = head(y, mask, velocity=velocity, path_lookup=head.path_lookup(near, centers))
+    assert torch.allclose(same, base) and not torch.allclose(moved, base)
 
 
 def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
