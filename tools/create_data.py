@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="only that split's scene names (e.g. a larger held-out val world)")
     syn.add_argument('--scene-offset', type=int, default=0,
                      help='simulate scene i as scene number OFFSET + i: with the same --seed (same towns) '
-                          'a held-out world shares no scene with one made with fewer than OFFSET scenes')
+                          'a held-out world shares no scene with one made with at most OFFSET scenes')
     syn.add_argument('--with-depth', action='store_true', help='also write depth and semantic PNGs')
     syn.add_argument('--agents-per-scene', type=int, default=None, help='agents placed per scene (50)')
     syn.add_argument('--no-render', action='store_true', help='tables and map only, no sensor files')

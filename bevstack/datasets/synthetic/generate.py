@@ -141,7 +141,7 @@ def generate_world(out_dir, version: str = 'v1.0-mini', scenes: int = 10, sample
     cores); the output does not depend on it.  `split`: only that split's scene names.
     `scene_offset`: scene i is simulated as scene number `scene_offset + i` (its agents, ego path,
     clock and map location; image noise and sun follow the position in this world), so a held-out
-    world of the same towns (same `seed`) shares no scene with one made with fewer scenes."""
+    world of the same towns (same `seed`) shares no scene with one of at most `scene_offset` scenes."""
     root = Path(out_dir)
     if scene_offset < 0:
         raise ValueError(f'scene_offset={scene_offset}: must be >= 0')

@@ -58,8 +58,8 @@ class TemporalGRUMotionHead(nn.Module):
                  hidden_dims: int = 256, num_modes: int = 6, fut_steps: int = 12, past_steps: int = 4,
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
                  velocity_prior: bool = False, free_modes: int = 0, gt_velocity_prob: float = 0.0,
-                 past_noise: float = 0.0, past_drop: float = 0.0, path_features: bool = False, loss_reg_weight: float = 1.0,
-                 loss_cls_weight: float = 0.5):
+                 past_noise: float = 0.0, past_drop: float = 0.0, path_features: bool = False,
+                 loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
         super().__init__()
         if not 0 <= free_modes < num_modes or (free_modes and not velocity_prior):
             raise ValueError(f'TemporalGRUMotionHead: free_modes={free_modes} must be in [0, num_modes) = '
@@ -103,11 +103,11 @@ class TemporalGRUMotionHead(nn.Module):
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        prior = self._prior(velocity, a, h) if self.velocity_prior and velocity is not None else None
+        prior = self._prior(velocity, h) if self.velocity_prior and velocity is not None else None
         trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
         return (trajs if prior is None else trajs + prior), logits
 
-    def _prior(self, velocity: torch.Tensor, a: int, like: torch.Tensor) -> torch.Tensor:
+    def _prior(self, velocity: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         """(A, 2) m/s -> (A, K, T, 2) constant-velocity offsets; zero for the free modes."""
         base = self.base
         t_fut = torch.arange(1, base.fut_steps + 1, device=like.device, dtype=like.dtype) * self.step_seconds
