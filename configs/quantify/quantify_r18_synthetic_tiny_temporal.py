@@ -40,8 +40,6 @@ model = dict(
                     # 3 of the 6 modes extrapolate the box velocity, 3 are free of it: a wrong tracked
                     # velocity does not shift every mode
                     free_modes=3,
-                    # each future step reads the BEV where the mode's trajectory is then: the road ahead
-                    path_features=True,
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),
 )

@@ -256,8 +256,7 @@ def test_single_frame_checkpoint_loads_with_new_parameters_listed(caplog):
     new = report['newly_initialised']
     assert report['unexpected'] == [] and report['mismatched'] == []
     assert new and all(k.startswith(('bev_encoder.fusion.', 'bev_encoder.motion.', 'heads.motion.obs_gru.',
-                                     'heads.motion.step_embed.', 'heads.motion.offset_proj.',
-                                     'heads.motion.path_proj.')) for k in new)
+                                     'heads.motion.step_embed.', 'heads.motion.offset_proj.')) for k in new)
     assert any(k.startswith('bev_encoder.fusion.') for k in new) and 'heads.motion.obs_gru.weight_ih' in new
     sd, ref = model.state_dict(), single.state_dict()
     assert torch.equal(sd['bev_encoder.spatial.bev_queries.weight'], ref['bev_encoder.bev_queries.weight'])
