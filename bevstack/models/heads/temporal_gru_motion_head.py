@@ -259,7 +259,7 @@ class TemporalGRUMotionHead(nn.Module):
                              f'predicts {self.base.fut_steps}; set heads.motion.fut_steps to match')
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
-                             self.path_lookup(bev, centers))
+                             self.path_lookup(bev, centers) if self.path_proj is not None else None)
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
@@ -286,7 +286,7 @@ class TemporalGRUMotionHead(nn.Module):
         centers = [b[:, :2] for b in boxes]
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
-                             self.path_lookup(bev, centers))
+                             self.path_lookup(bev, centers) if self.path_proj is not None else None)
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]
