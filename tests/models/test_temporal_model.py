@@ -233,18 +233,18 @@ def test_path_features_read_the_bev_where_each_mode_is_at_each_future_step():
     bev = torch.randn(2, 8, 20, 20)
     centers = [torch.tensor([[1.0, 2.0]]), torch.tensor([[-3.0, 5.0]])]
     offsets = torch.randn(2, 2, 2) * 5
-    got = head.path_lookup(bev, centers)(offsets)
+    got = head.bev_on_path(bev, centers)(offsets)
     want = torch.cat([sample_bev(bev[i:i + 1], (centers[i][:, None] + offsets[i:i + 1])[None], (-40, -40, 40, 40))[0]
                       for i in range(2)])
     assert got.shape == (2, 2, 8) and torch.allclose(got, want)
     # the BEV on the path changes the forecast (mode scores), the BEV elsewhere does not
-    _, base = head(y, mask, velocity=velocity, path_lookup=head.path_lookup(bev, centers))
+    _, base = head(y, mask, velocity=velocity, path_lookup=head.bev_on_path(bev, centers))
     far = bev.clone()
     far[:, :, :2, :2] += 10.0  # a corner no mode reaches
-    _, same = head(y, mask, velocity=velocity, path_lookup=head.path_lookup(far, centers))
+    _, same = head(y, mask, velocity=velocity, path_lookup=head.bev_on_path(far, centers))
     near = bev.clone()
     near[:, :, 8:13, 8:13] += 10.0  # around the centres
-    _, moved = head(y, mask, velocity=velocity, path_lookup=head.path_lookup(near, centers))
+    _, moved = head(y, mask, velocity=velocity, path_lookup=head.bev_on_path(near, centers))
     assert torch.allclose(same, base) and not torch.allclose(moved, base)
 
 

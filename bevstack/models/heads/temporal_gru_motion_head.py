@@ -136,7 +136,7 @@ class TemporalGRUMotionHead(nn.Module):
             steps.append(pos)
         return torch.stack(steps, 1).view(a, k, base.fut_steps, 2), base.mode_cls(h).view(a, k)
 
-    def path_lookup(self, bev: torch.Tensor, centers: List[torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
+    def bev_on_path(self, bev: torch.Tensor, centers: List[torch.Tensor]) -> Callable[[torch.Tensor], torch.Tensor]:
         """Per sample centres (A_b, 2) -> a function (sum A_b, K, 2) offsets -> (sum A_b, K, C) of
         the fused BEV (B, C, H, W) sampled there."""
         rng, sizes = self.base._bev_range(), [len(c) for c in centers]
@@ -259,7 +259,7 @@ class TemporalGRUMotionHead(nn.Module):
                              f'predicts {self.base.fut_steps}; set heads.motion.fut_steps to match')
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
-                             self.path_lookup(bev, centers) if self.path_proj is not None else None)
+                             self.bev_on_path(bev, centers) if self.path_proj is not None else None)
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
@@ -286,7 +286,7 @@ class TemporalGRUMotionHead(nn.Module):
         centers = [b[:, :2] for b in boxes]
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
-                             self.path_lookup(bev, centers) if self.path_proj is not None else None)
+                             self.bev_on_path(bev, centers) if self.path_proj is not None else None)
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]
