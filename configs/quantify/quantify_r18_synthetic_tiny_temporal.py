@@ -40,6 +40,9 @@ model = dict(
                     # 3 of the 6 modes extrapolate the box velocity, 3 are free of it: a wrong tracked
                     # velocity does not shift every mode
                     free_modes=3,
+                    # ... and observe the history where the agent is now, not the track: a lost track
+                    # (a far mover held as standing still) steers none of them
+                    free_past='here',
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),
 )

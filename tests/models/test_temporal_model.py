@@ -215,6 +215,39 @@ def test_free_modes_get_no_velocity_prior_and_train_as_their_own_group():
             TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), num_modes=4, **bad)
 
 
+def test_free_past_here_the_free_modes_observe_the_history_where_the_agent_is_now():
+    torch.manual_seed(0)
+    head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8, hidden_dims=16,
+                                 num_modes=3, fut_steps=4, past_steps=2, velocity_prior=True, free_modes=2,
+                                 free_past='here')
+    y, mask = torch.randn(2, 3, 16), torch.ones(2, 3, dtype=torch.bool)
+    here = (torch.randn(2, 3, 16), torch.tensor([[True, True, True], [False, True, True]]))
+    velocity = torch.tensor([[4.0, -2.0], [0.0, 1.0]])
+    trajs, _ = head(y, mask, torch.zeros(2, 3, 2), velocity, free_steps=here)
+    # another track (steps, offsets, velocity) moves the prior mode only
+    other, _ = head(torch.randn(2, 3, 16), mask, torch.randn(2, 3, 2), velocity * 3, free_steps=here)
+    assert torch.allclose(other[:, 1:], trajs[:, 1:]) and not torch.allclose(other[:, 0], trajs[:, 0])
+    # the history at the agent's spot moves the free modes only (agent 1's masked step changes nothing)
+    y_here = here[0].clone()
+    y_here[1, 0] += 5.0
+    same, _ = head(y, mask, torch.zeros(2, 3, 2), velocity, free_steps=(y_here, here[1]))
+    assert torch.equal(same, trajs)
+    y_here[0, 0] += 5.0
+    moved, _ = head(y, mask, torch.zeros(2, 3, 2), velocity, free_steps=(y_here, here[1]))
+    assert torch.equal(moved[:, 0], trajs[:, 0]) and not torch.allclose(moved[0, 1:], trajs[0, 1:])
+    with pytest.raises(ValueError, match='free_steps'):
+        head(y, mask, velocity=velocity)
+    with pytest.raises(ValueError, match='free_past'):
+        TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), velocity_prior=True, free_past='here')
+    # step_features of the free modes read each past frame at the agent's current centre
+    temporal = dict(hist_raw=torch.randn(1, 2, 8, 20, 20), hist_valid=torch.tensor([[True, False]]),
+                    prev2cur=torch.eye(4, dtype=torch.float64).expand(1, 2, 4, 4))
+    centers = [torch.tensor([[3.0, -7.0]])]
+    y_f, m_f = head._free_steps(torch.randn(1, 8, 20, 20), temporal, [torch.randn(1, 8)], centers)
+    want = sample_bev(temporal['hist_raw'][0], centers[0][None].expand(2, 1, 2), (-40, -40, 40, 40))  # (k, A, C)
+    assert torch.allclose(y_f[0, :2, 8:], want[:, 0]) and m_f.tolist() == [[True, False, True]]
+
+
 def test_path_features_read_the_bev_where_each_mode_is_at_each_future_step():
     torch.manual_seed(0)
     head = TemporalGRUMotionHead(pc_range=(-40, -40, -1, 40, 40, 3), query_dims=8, bev_channels=8, hidden_dims=16,

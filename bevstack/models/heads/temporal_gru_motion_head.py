@@ -18,6 +18,9 @@ a residual on the box velocity's constant-velocity extrapolation (future steps `
 ``free_modes``: the last that many modes get no velocity prior (they learn the motion from the
 observed steps and the features alone) and train as their own winner-takes-all group
 (``loss_reg_free``), so a wrong tracked velocity does not shift every mode.
+``free_past='here'``: the free modes observe each past frame's BEV where the agent is *now* (no
+track, no offsets) instead of the tracked past, so a lost track does not steer them either; they
+learn from the history whether the spot was empty (a car that drove in) or held the car all along.
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
@@ -59,6 +62,7 @@ class TemporalGRUMotionHead(nn.Module):
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
                  velocity_prior: bool = False, free_modes: int = 0, gt_velocity_prob: float = 0.0,
                  past_noise: float = 0.0, past_drop: float = 0.0, path_features: bool = False,
+                 free_past: str = 'track',
                  loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
         super().__init__()
         if not 0 <= free_modes < num_modes or (free_modes and not velocity_prior):
@@ -69,6 +73,9 @@ class TemporalGRUMotionHead(nn.Module):
                 raise ValueError(f'TemporalGRUMotionHead: {key} must be in [0, 1], got {val}')
         if past_noise < 0:
             raise ValueError(f'TemporalGRUMotionHead: past_noise must be >= 0 (metres), got {past_noise}')
+        if free_past not in ('track', 'here') or (free_past == 'here' and not free_modes):
+            raise ValueError(f"TemporalGRUMotionHead: free_past must be 'track' or 'here' (which needs "
+                             f"free_modes > 0), got {free_past!r} with free_modes={free_modes}")
         if train_past not in ('gt', 'velocity'):
             raise ValueError(f"TemporalGRUMotionHead: train_past must be 'gt' or 'velocity', got {train_past!r}")
         self.base = GRUMotionHead(pc_range, query_dims, bev_channels, hidden_dims, num_modes, fut_steps,
@@ -83,16 +90,36 @@ class TemporalGRUMotionHead(nn.Module):
         self.past_noise, self.past_drop = float(past_noise), float(past_drop)
         # the BEV where a mode's trajectory is at each future step (path_features)
         self.path_proj = nn.Linear(bev_channels, hidden_dims) if path_features else None
+        self.free_past = free_past
 
     # ------------------------------------------------------------------ forward
     def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
                 velocity: Optional[torch.Tensor] = None,
-                path_lookup: Optional[Callable[[torch.Tensor], torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+                path_lookup: Optional[Callable[[torch.Tensor], torch.Tensor]] = None,
+                free_steps: Optional[Tuple[torch.Tensor, torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """y_steps (A, S, Cq + C_bev), step_mask (A, S) bool (S = past_steps + 1, current last),
         offsets (A, S, 2) each step's position minus the current one (m), velocity (A, 2) m/s
         (used with ``velocity_prior``), path_lookup (A, K, 2) offsets from the agents' centres ->
-        (A, K, C_bev) BEV features (used with ``path_features``) -> trajectories (A, K, T, 2) and
-        mode logits (A, K)."""
+        (A, K, C_bev) BEV features (used with ``path_features``), free_steps (y, mask) like y_steps /
+        step_mask but read where the agent is now (what the free modes observe with
+        ``free_past='here'``) -> trajectories (A, K, T, 2) and mode logits (A, K)."""
+        a, s = y_steps.shape[:2]
+        h = self._observe(y_steps, step_mask, offsets)  # (A, D)
+        if self.free_past == 'here':
+            if free_steps is None:
+                raise ValueError("TemporalGRUMotionHead(free_past='here'): forward needs free_steps (the "
+                                 "history read where each agent is now)")
+            y_here, mask_here = free_steps
+            h_free = self._observe(y_here, mask_here, y_here.new_zeros(a, s, 2))  # (A, D)
+            is_free = torch.arange(self.base.num_modes, device=h.device) >= self.prior_modes  # (K,)
+            h = torch.where(is_free[None, :, None], h_free[:, None], h[:, None])  # (A, K, D)
+        prior = self._prior(velocity, h) if self.velocity_prior and velocity is not None else None
+        trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
+        return (trajs if prior is None else trajs + prior), logits
+
+    def _observe(self, y_steps: torch.Tensor, step_mask: torch.Tensor,
+                 offsets: Optional[torch.Tensor]) -> torch.Tensor:
+        """Eq. (5) over the valid observed steps: (A, S, C), (A, S), (A, S, 2) -> hidden (A, D)."""
         a, s = y_steps.shape[:2]
         if s != self.past_steps + 1 or tuple(step_mask.shape) != (a, s):
             raise ValueError(f'TemporalGRUMotionHead: expected y_steps (A, {self.past_steps + 1}, C) and a '
@@ -103,9 +130,7 @@ class TemporalGRUMotionHead(nn.Module):
         h = x.new_zeros(a, self.base.hidden_dims)
         for t in range(s):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
-        prior = self._prior(velocity, h) if self.velocity_prior and velocity is not None else None
-        trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
-        return (trajs if prior is None else trajs + prior), logits
+        return h
 
     def _prior(self, velocity: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         """(A, 2) m/s -> (A, K, T, 2) constant-velocity offsets; zero for the free modes."""
@@ -117,11 +142,13 @@ class TemporalGRUMotionHead(nn.Module):
 
     def _rollout(self, x: torch.Tensor, prior: Optional[torch.Tensor] = None,
                  path_lookup: Optional[Callable[[torch.Tensor], torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D); with
-        ``path_lookup`` each step also reads the BEV where the mode is then (prior (A, K, T, 2) added)."""
+        """The cascade of GRUMotionHead.forward (Eq. 5-6) from the observed summary x (A, D), or one
+        per mode (A, K, D); with ``path_lookup`` each step also reads the BEV where the mode is then
+        (prior (A, K, T, 2) added)."""
         base, a, k = self.base, x.shape[0], self.base.num_modes
-        h = (torch.tanh(base.init_hidden(x))[:, None] + base.mode_embed.weight[None]).reshape(a * k, -1)
-        x = x[:, None].expand(-1, k, -1).reshape(a * k, -1)
+        x = x[:, None].expand(-1, k, -1) if x.dim() == 2 else x  # (A, K, D)
+        h = (torch.tanh(base.init_hidden(x)) + base.mode_embed.weight[None]).reshape(a * k, -1)
+        x = x.reshape(a * k, -1)
         pos = x.new_zeros(a * k, 2)
         steps = []
         for t in range(base.fut_steps):
@@ -165,6 +192,15 @@ class TemporalGRUMotionHead(nn.Module):
             ok = m.bool() & valid[i][None].bool()
             masks.append(torch.cat([ok, ok.new_ones(ok.shape[0], 1)], 1))
         return torch.cat(ys), torch.cat(masks)
+
+    def _free_steps(self, bev: torch.Tensor, temporal: dict, queries: List[torch.Tensor],
+                    centers: List[torch.Tensor]) -> Optional[Tuple[torch.Tensor, torch.Tensor]]:
+        """With ``free_past='here'``: ``step_features`` of the history read where each agent is now."""
+        if self.free_past != 'here':
+            return None
+        here = [c.detach()[:, None].expand(-1, self.past_steps, -1) for c in centers]  # (A_b, k, 2)
+        every = [torch.ones(len(c), self.past_steps, dtype=torch.bool, device=c.device) for c in centers]
+        return self.step_features(bev, temporal, queries, centers, here, every)
 
     def _temporal(self, batch: dict) -> dict:
         temporal = (batch or {}).get('temporal')
@@ -259,7 +295,8 @@ class TemporalGRUMotionHead(nn.Module):
                              f'predicts {self.base.fut_steps}; set heads.motion.fut_steps to match')
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
-                             self.bev_on_path(bev, centers) if self.path_proj is not None else None)
+                             self.bev_on_path(bev, centers) if self.path_proj is not None else None,
+                             self._free_steps(bev, temporal, queries, centers))
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
@@ -286,7 +323,8 @@ class TemporalGRUMotionHead(nn.Module):
         centers = [b[:, :2] for b in boxes]
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
-                             self.bev_on_path(bev, centers) if self.path_proj is not None else None)
+                             self.bev_on_path(bev, centers) if self.path_proj is not None else None,
+                             self._free_steps(bev, temporal, queries, centers))
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]
