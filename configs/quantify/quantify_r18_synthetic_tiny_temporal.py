@@ -41,7 +41,7 @@ model = dict(
                     # velocity does not shift every mode
                     free_modes=3,
                     # ... and observe the history where the agent is now, not the track: a lost track
-                    # (a far mover held as standing still) steers none of them
+                    # (a far mover held as standing still) steers none of these 3
                     free_past='here',
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),

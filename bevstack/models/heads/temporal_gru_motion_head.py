@@ -19,8 +19,8 @@ a residual on the box velocity's constant-velocity extrapolation (future steps `
 observed steps and the features alone) and train as their own winner-takes-all group
 (``loss_reg_free``), so a wrong tracked velocity does not shift every mode.
 ``free_past='here'``: the free modes observe each past frame's BEV where the agent is *now* (no
-track, no offsets) instead of the tracked past, so a lost track does not steer them either; they
-learn from the history whether the spot was empty (a car that drove in) or held the car all along.
+track, no offsets) instead of the tracked past, so a lost track does not steer them either; the
+history can tell them whether the spot was empty before (a car that drove in) or held the car all along.
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
