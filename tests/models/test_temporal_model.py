@@ -243,7 +243,10 @@ def test_free_past_here_the_free_modes_observe_the_history_where_the_agent_is_no
     temporal = dict(hist_raw=torch.randn(1, 2, 8, 20, 20), hist_valid=torch.tensor([[True, False]]),
                     prev2cur=torch.eye(4, dtype=torch.float64).expand(1, 2, 4, 4))
     centers = [torch.tensor([[3.0, -7.0]])]
-    y_f, m_f = head._free_steps(torch.randn(1, 8, 20, 20), temporal, [torch.randn(1, 8)], centers)
+    queries = [torch.randn(1, 8)]
+    y_t, m_t = head.step_features(torch.randn(1, 8, 20, 20), temporal, queries, centers,
+                                  [torch.randn(1, 2, 2) * 9], [torch.ones(1, 2, dtype=torch.bool)])
+    y_f, m_f = head._free_steps(y_t, m_t, temporal, queries, centers)
     want = sample_bev(temporal['hist_raw'][0], centers[0][None].expand(2, 1, 2), (-40, -40, 40, 40))  # (k, A, C)
     assert torch.allclose(y_f[0, :2, 8:], want[:, 0]) and m_f.tolist() == [[True, False, True]]
 

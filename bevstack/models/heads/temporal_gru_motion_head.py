@@ -103,16 +103,14 @@ class TemporalGRUMotionHead(nn.Module):
         (A, K, C_bev) BEV features (used with ``path_features``), free_steps (y, mask) like y_steps /
         step_mask but read where the agent is now (what the free modes observe with
         ``free_past='here'``) -> trajectories (A, K, T, 2) and mode logits (A, K)."""
-        a, s = y_steps.shape[:2]
         h = self._observe(y_steps, step_mask, offsets)  # (A, D)
         if self.free_past == 'here':
             if free_steps is None:
                 raise ValueError("TemporalGRUMotionHead(free_past='here'): forward needs free_steps (the "
                                  "history read where each agent is now)")
             y_here, mask_here = free_steps
-            h_free = self._observe(y_here, mask_here, y_here.new_zeros(a, s, 2))  # (A, D)
-            is_free = torch.arange(self.base.num_modes, device=h.device) >= self.prior_modes  # (K,)
-            h = torch.where(is_free[None, :, None], h_free[:, None], h[:, None])  # (A, K, D)
+            h_free = self._observe(y_here, mask_here, torch.zeros_like(y_here[..., :2]))  # (A, D): offsets 0
+            h = torch.where(self._is_free(h.device)[None, :, None], h_free[:, None], h[:, None])  # (A, K, D)
         prior = self._prior(velocity, h) if self.velocity_prior and velocity is not None else None
         trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
         return (trajs if prior is None else trajs + prior), logits
@@ -132,13 +130,16 @@ class TemporalGRUMotionHead(nn.Module):
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
         return h
 
+    def _is_free(self, device) -> torch.Tensor:
+        """(K,) bool: the modes without the velocity prior (the last ``free_modes``)."""
+        return torch.arange(self.base.num_modes, device=device) >= self.prior_modes
+
     def _prior(self, velocity: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
         """(A, 2) m/s -> (A, K, T, 2) constant-velocity offsets; zero for the free modes."""
         base = self.base
         t_fut = torch.arange(1, base.fut_steps + 1, device=like.device, dtype=like.dtype) * self.step_seconds
         cv = velocity.detach().to(like.dtype)[:, None, None] * t_fut[None, None, :, None]  # (A, 1, T, 2)
-        with_prior = (torch.arange(base.num_modes, device=like.device) < self.prior_modes).to(like.dtype)
-        return cv * with_prior[None, :, None, None]  # (K,): the free modes get none
+        return cv * (~self._is_free(like.device)).to(like.dtype)[None, :, None, None]  # the free modes get none
 
     def _rollout(self, x: torch.Tensor, prior: Optional[torch.Tensor] = None,
                  path_lookup: Optional[Callable[[torch.Tensor], torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -181,26 +182,36 @@ class TemporalGRUMotionHead(nn.Module):
                       past_mask: List[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
         """Per sample queries (A_b, Cq), centres (A_b, 2), past positions (A_b, k, 2) and masks
         (A_b, k) -> y_steps (sum A_b, k + 1, Cq + C) and step_mask (sum A_b, k + 1)."""
+        rng, now = self.base._bev_range(), []
+        for i, (q, c) in enumerate(zip(queries, centers)):  # over the B samples
+            f_now = sample_bev(bev[i:i + 1], c[None].detach(), rng)[0]  # (A, C)
+            now.append(torch.cat([q, f_now], -1))
+        y_past, m_past = self._past_features(temporal, queries, past_xy, past_mask)
+        y_now = torch.cat(now)[:, None]  # (sum A_b, 1, Cq + C)
+        return torch.cat([y_past, y_now], 1), torch.cat([m_past, m_past.new_ones(len(m_past), 1)], 1)
+
+    def _past_features(self, temporal: dict, queries: List[torch.Tensor], past_xy: List[torch.Tensor],
+                       past_mask: List[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The k past steps of ``step_features``: (sum A_b, k, Cq + C) and their mask (sum A_b, k)."""
         hist, valid = temporal['hist_raw'], temporal['hist_valid']  # (B, k, C, H, W), (B, k)
         rng, ys, masks = self.base._bev_range(), [], []
-        for i, (q, c, p, m) in enumerate(zip(queries, centers, past_xy, past_mask)):  # over the B samples
+        for i, (q, p, m) in enumerate(zip(queries, past_xy, past_mask)):  # over the B samples
             p_prev = points_cur2prev(p.detach(), temporal['prev2cur'][i])  # (A, k, 2) in each frame s
             f_past = sample_bev(hist[i], p_prev.transpose(0, 1), rng).transpose(0, 1)  # (A, k, C)
-            f_now = sample_bev(bev[i:i + 1], c[None].detach(), rng)[0]  # (A, C)
-            f_bev = torch.cat([f_past, f_now[:, None]], 1)  # (A, k + 1, C)
-            ys.append(torch.cat([q[:, None].expand(-1, f_bev.shape[1], -1), f_bev], -1))
-            ok = m.bool() & valid[i][None].bool()
-            masks.append(torch.cat([ok, ok.new_ones(ok.shape[0], 1)], 1))
+            ys.append(torch.cat([q[:, None].expand(-1, f_past.shape[1], -1), f_past], -1))
+            masks.append(m.bool() & valid[i][None].bool())
         return torch.cat(ys), torch.cat(masks)
 
-    def _free_steps(self, bev: torch.Tensor, temporal: dict, queries: List[torch.Tensor],
-                    centers: List[torch.Tensor]) -> Optional[Tuple[torch.Tensor, torch.Tensor]]:
-        """With ``free_past='here'``: ``step_features`` of the history read where each agent is now."""
+    def _free_steps(self, y_steps: torch.Tensor, step_mask: torch.Tensor, temporal: dict,
+                    queries: List[torch.Tensor], centers: List[torch.Tensor]) -> Optional[Tuple[torch.Tensor, torch.Tensor]]:
+        """With ``free_past='here'``: ``step_features`` (y_steps, step_mask) with the past steps read
+        where each agent is now (the current step is reused)."""
         if self.free_past != 'here':
             return None
         here = [c.detach()[:, None].expand(-1, self.past_steps, -1) for c in centers]  # (A_b, k, 2)
         every = [torch.ones(len(c), self.past_steps, dtype=torch.bool, device=c.device) for c in centers]
-        return self.step_features(bev, temporal, queries, centers, here, every)
+        y_past, m_past = self._past_features(temporal, queries, here, every)
+        return torch.cat([y_past, y_steps[:, -1:]], 1), torch.cat([m_past, step_mask[:, -1:]], 1)
 
     def _temporal(self, batch: dict) -> dict:
         temporal = (batch or {}).get('temporal')
@@ -296,7 +307,7 @@ class TemporalGRUMotionHead(nn.Module):
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
                              self.bev_on_path(bev, centers) if self.path_proj is not None else None,
-                             self._free_steps(bev, temporal, queries, centers))
+                             self._free_steps(y, step_mask, temporal, queries, centers))
         return self._grouped_wta(trajs, logits, gt, mask)
 
     def _grouped_wta(self, trajs, logits, gt, mask) -> Dict[str, torch.Tensor]:
@@ -324,7 +335,7 @@ class TemporalGRUMotionHead(nn.Module):
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
         trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
                              self.bev_on_path(bev, centers) if self.path_proj is not None else None,
-                             self._free_steps(bev, temporal, queries, centers))
+                             self._free_steps(y, step_mask, temporal, queries, centers))
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]
