@@ -14,8 +14,8 @@ model = dict(
     history_grad=False,  # history BEVs are recomputed without gradients (as BEVFormer's prev_bev)
     # when streaming, vehicle velocities from the previous frames' detections (sub-cell centres over
     # 2 s), before the motion head extrapolates them: the BEV features alone do not show a car move
-    # (docs/benchmarks_temporal.md)
-    history_velocity=dict(type='HistoryVelocity'),
+    # (docs/benchmarks_temporal.md); also its best runner-up hypothesis per box (alternative_priors)
+    history_velocity=dict(type='HistoryVelocity', alternatives=1),
     bev_encoder=dict(
         _delete_=True, type='TemporalBEVEncoder', num_history=4, history_seconds=2.0,
         spatial=dict(
@@ -43,6 +43,9 @@ model = dict(
                     # ... and observe the history where the agent is now, not the track: a lost track
                     # (a far mover held as standing still) steers none of these 3
                     free_past='here',
+                    # at test, a box the tracker holds still gets its best moving runner-up on the 3
+                    # prior modes (the free ones cover standing still): a far mover's lost track
+                    alternative_priors=True,
                     # some agents train with their GT velocity: the tracked boxes' velocities at test
                     gt_velocity_prob=0.7)),
 )

@@ -21,6 +21,11 @@ observed steps and the features alone) and train as their own winner-takes-all g
 ``free_past='here'``: the free modes observe each past frame's BEV where the agent is *now* (no
 track, no offsets) instead of the tracked past, so a lost track does not steer them either; the
 history can tell them whether the spot was empty before (a car that drove in) or held the car all along.
+``alternative_priors``: at inference, an agent the tracker holds still (zero velocity) gets the
+tracker's best moving runner-up (``context['det.velocity_alternatives']`` from
+``HistoryVelocity(alternatives=...)``) as the prior of all its prior modes, where it has one: the
+free modes already cover standing still, and a far mover's lost track is often that runner-up.
+Training is unchanged.
 ``gt_velocity_prob``: in training, that share of the agents take the matched GT's velocity instead
 of the predicted one (for the backtrack and the prior), as a model whose test-time velocities come
 from the detection history (``HistoryVelocity``) sees for the boxes it tracks.
@@ -62,7 +67,7 @@ class TemporalGRUMotionHead(nn.Module):
                  step_seconds: float = 0.5, train_past: str = 'gt', share_gru: bool = False,
                  velocity_prior: bool = False, free_modes: int = 0, gt_velocity_prob: float = 0.0,
                  past_noise: float = 0.0, past_drop: float = 0.0, path_features: bool = False,
-                 free_past: str = 'track',
+                 free_past: str = 'track', alternative_priors: bool = False,
                  loss_reg_weight: float = 1.0, loss_cls_weight: float = 0.5):
         super().__init__()
         if not 0 <= free_modes < num_modes or (free_modes and not velocity_prior):
@@ -76,6 +81,9 @@ class TemporalGRUMotionHead(nn.Module):
         if free_past not in ('track', 'here') or (free_past == 'here' and not free_modes):
             raise ValueError(f"TemporalGRUMotionHead: free_past must be 'track' or 'here' (which needs "
                              f"free_modes > 0), got {free_past!r} with free_modes={free_modes}")
+        if alternative_priors and not free_modes:
+            raise ValueError('TemporalGRUMotionHead: alternative_priors needs free_modes > 0 (they cover standing '
+                             'still while the prior modes follow the runner-up)')
         if train_past not in ('gt', 'velocity'):
             raise ValueError(f"TemporalGRUMotionHead: train_past must be 'gt' or 'velocity', got {train_past!r}")
         self.base = GRUMotionHead(pc_range, query_dims, bev_channels, hidden_dims, num_modes, fut_steps,
@@ -91,6 +99,7 @@ class TemporalGRUMotionHead(nn.Module):
         # the BEV where a mode's trajectory is at each future step (path_features)
         self.path_proj = nn.Linear(bev_channels, hidden_dims) if path_features else None
         self.free_past = free_past
+        self.alternative_priors = bool(alternative_priors)
 
     # ------------------------------------------------------------------ forward
     def forward(self, y_steps: torch.Tensor, step_mask: torch.Tensor, offsets: Optional[torch.Tensor] = None,
@@ -281,6 +290,20 @@ class TemporalGRUMotionHead(nn.Module):
         return (torch.cat([track.new_zeros(len(track), pad, 2), track], 1),
                 torch.cat([mask.new_zeros(len(mask), pad), mask], 1))
 
+    def _prior_velocity(self, boxes: List[torch.Tensor], context: dict) -> torch.Tensor:
+        """Per sample boxes (A_b, 9) -> (sum A_b, 2): the box velocity, or the tracker's first
+        runner-up (``det.velocity_alternatives``) where the box is held still and has one."""
+        vel = torch.cat(boxes)[:, 7:9]
+        alts, masks = context.get('det.velocity_alternatives'), context.get('det.velocity_alternatives_mask')
+        if alts is None or masks is None:
+            return vel
+        alt, ok = torch.cat(alts).to(vel), torch.cat(masks).to(vel.device).bool()  # (A, n, 2), (A, n)
+        if alt.dim() != 3 or len(alt) != len(vel) or ok.shape != alt.shape[:2] or alt.shape[1] < 1:
+            raise ValueError(f'TemporalGRUMotionHead: det.velocity_alternatives (A={len(vel)}, n >= 1, 2) and its '
+                             f'mask (A, n) expected, got {tuple(alt.shape)} and {tuple(ok.shape)}')
+        still = vel.abs().amax(-1) == 0                                            # (A,) held still
+        return torch.where((still & ok[:, 0])[:, None], alt[:, 0], vel)
+
     # --------------------------------------------------------------------- loss
     def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
         """GRUMotionHead's winner-takes-all losses on the matched agents."""
@@ -333,7 +356,8 @@ class TemporalGRUMotionHead(nn.Module):
         past, pmask = self._predict_past(boxes, context)
         centers = [b[:, :2] for b in boxes]
         y, step_mask = self.step_features(bev, temporal, queries, centers, past, pmask)
-        trajs, logits = self(y, step_mask, _offsets(centers, past), torch.cat(boxes)[:, 7:9],
+        velocity = self._prior_velocity(boxes, context) if self.alternative_priors else torch.cat(boxes)[:, 7:9]
+        trajs, logits = self(y, step_mask, _offsets(centers, past), velocity,
                              self.bev_on_path(bev, centers) if self.path_proj is not None else None,
                              self._free_steps(y, step_mask, temporal, queries, centers))
         sizes = [q.numel() for q in keep]

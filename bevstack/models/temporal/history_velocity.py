@@ -14,7 +14,11 @@ into the current frame with the relative ego pose, so the velocity is over the g
 frame's axes (the head's convention).  Each result also gets ``track_past`` (K, num_history, 2):
 the supporting past centres in the current frame at the 2 Hz slots ``step_seconds`` apart (oldest
 first), with ``track_past_mask`` (K, num_history) (False: no supported box then, or a box the
-tracker does not follow), which the motion head observes as the agent's past.  No parameters: it
+tracker does not follow), which the motion head observes as the agent's past.  With
+``alternatives`` > 0 each result also gets ``velocity_alternatives`` (K, alternatives, 2) and its
+mask: the runner-up hypotheses (standing still included), best supported first, each refit and at
+least ``alternative_gap`` m/s from the chosen velocity and from each other, for a forecaster that
+extrapolates several (a far mover whose track was lost is often a runner-up).  No parameters: it
 only changes inference outputs.
 """
 from __future__ import annotations
@@ -52,11 +56,16 @@ class HistoryVelocity(nn.Module):
                  history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 2.5,
                  max_speed: float = 15.0, class_max_speed: Optional[Dict[str, float]] = None,
                  min_extra_support: int = 2, min_support: int = 2, static_speed: float = 2.0,
-                 step_seconds: float = 0.5, static_any_class: bool = True):
+                 step_seconds: float = 0.5, static_any_class: bool = True, alternatives: int = 0,
+                 alternative_gap: float = 1.0):
         super().__init__()
         unknown = [c for c in classes if c not in DETECTION_CLASSES]
         if unknown:
             raise ValueError(f'HistoryVelocity: unknown classes {unknown}; choose from {list(DETECTION_CLASSES)}')
+        if alternatives < 0 or alternative_gap <= 0:
+            raise ValueError(f'HistoryVelocity: alternatives ({alternatives}) must be >= 0 and alternative_gap '
+                             f'({alternative_gap} m/s) > 0')
+        self.alternatives, self.alternative_gap = int(alternatives), float(alternative_gap)
         if support_radius <= 0 or max_speed <= 0 or num_history < 1 or step_seconds <= 0:
             raise ValueError(f'HistoryVelocity: support_radius ({support_radius}), max_speed ({max_speed}) and '
                              f'step_seconds ({step_seconds}) must be > 0 and num_history ({num_history}) >= 1')
@@ -100,8 +109,14 @@ class HistoryVelocity(nn.Module):
             xy, lab = boxes[sel, :2].detach().double().cpu(), labels[sel].cpu()  # small: the tracker runs on CPU
             track = boxes.new_zeros(len(boxes), self.num_history, 2)          # (K, k, 2), oldest first
             track_ok = torch.zeros(len(boxes), self.num_history, dtype=torch.bool, device=boxes.device)
+            alt = boxes.new_zeros(len(boxes), self.alternatives, 2)                # (K, n_alt, 2)
+            alt_ok = torch.zeros(len(boxes), self.alternatives, dtype=torch.bool, device=boxes.device)
             if past and len(xy):
-                vel, past_xy, past_ok = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), ts)
+                vel, past_xy, past_ok, alt_sel = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), ts)
+                if self.alternatives:
+                    alt_fin = torch.isfinite(alt_sel).all(-1)
+                    alt[sel] = torch.nan_to_num(alt_sel).to(alt)
+                    alt_ok[sel] = alt_fin.to(alt_ok.device)
                 head_vel = boxes[sel, 7:9].detach().double().cpu()
                 boxes = boxes.clone()
                 boxes[sel, 7:9] = torch.where(torch.isnan(vel), head_vel, vel).to(boxes)
@@ -114,6 +129,8 @@ class HistoryVelocity(nn.Module):
                 ok_sel[:, slot[keep]] = past_ok[:, keep]
                 track[sel], track_ok[sel] = track_sel.to(track), ok_sel.to(track.device)
             res['track_past'], res['track_past_mask'] = track, track_ok
+            if self.alternatives:
+                res['velocity_alternatives'], res['velocity_alternatives_mask'] = alt, alt_ok
             self._frames.append((ts, cur2global, xy, lab))
         return det_results
 
@@ -134,9 +151,10 @@ class HistoryVelocity(nn.Module):
         return self._frames[::-1], ts
 
     def _velocities(self, xy: torch.Tensor, labels: torch.Tensor, past: list, global2cur: torch.Tensor,
-                    ts: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                    ts: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
         """Current centres (N, 2) -> (N, 2) velocities (NaN: not enough support, keep the head's), the
-        winner's supporting past centres (N, F, 2) per past frame (newest first) and their mask (N, F)."""
+        winner's supporting past centres (N, F, 2) per past frame (newest first), their mask (N, F) and
+        the runner-up velocities (N, alternatives, 2) (NaN: none; None without ``alternatives``)."""
         pts, labs, dts = [], [], []
         for t, f2g, f_xy, f_lab in past:  # the <= num_history past frames, moved into the current frame
             m = global2cur @ f2g
@@ -168,7 +186,27 @@ class HistoryVelocity(nn.Module):
         vel = torch.where(vel.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(vel), vel)
         enough = support[best] >= self.min_support
         vel = torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
-        return vel, match_xy[best], match_ok[best] & enough[:, None]
+        alt = self._alternatives(owner, support, resid, match_xy, match_ok, xy, dt, vel) if self.alternatives else None
+        return vel, match_xy[best], match_ok[best] & enough[:, None], alt
+
+    def _alternatives(self, owner, support, resid, match_xy, match_ok, xy, dt, chosen) -> torch.Tensor:
+        """Per box the next best supported hypotheses (P owners) after ``chosen`` (N, 2), refit, each
+        ``alternative_gap`` apart from the ones before -> (N, alternatives, 2), NaN where none is left."""
+        n, p_n = len(xy), len(owner)
+        v_all = self._refit(xy[owner], match_xy, match_ok, dt)                       # (P, 2)
+        v_all = torch.where(v_all.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(v_all), v_all)
+        key, idx = support * 1e3 - resid, torch.arange(p_n)
+        cand = support >= self.min_support                                          # (P,)
+        taken, out = chosen.float(), []
+        for _ in range(self.alternatives):  # a few ranks, vectorised over the boxes
+            cand = cand & ~((v_all - taken[owner]).norm(dim=-1) < self.alternative_gap)  # NaN taken: no veto
+            k = torch.where(cand, key, torch.full_like(key, -float('inf')))
+            top = torch.full((n,), -float('inf')).scatter_reduce(0, owner, k, 'amax')
+            hit = cand & (k == top[owner])
+            pick = torch.full((n,), p_n).scatter_reduce(0, owner[hit], idx[hit], 'amin')  # (N,), p_n: none
+            taken = torch.where((pick < p_n)[:, None], v_all[pick.clamp(max=p_n - 1)], torch.full_like(taken, float('nan')))
+            out.append(taken)
+        return torch.stack(out, 1).double()                                          # (N, alternatives, 2)
 
     def _support(self, xy, labels, hyp_v, pts, labs, dt, any_class):
         """Per hypothesis (P): supporting frames, residual, matched centres (P, F, 2) and their mask."""

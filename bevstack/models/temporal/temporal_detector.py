@@ -100,7 +100,9 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         """Streaming only (a clip batch has no past detections): the det boxes' velocities from
         ``history_velocity``, written back to the context so the motion head extrapolates them, and
         the tracked past centres (``context['det.track_past']``, ``['det.track_past_mask']``: per
-        sample (K, k, 2) and (K, k) over the kept boxes) that it observes as the agents' past."""
+        sample (K, k, 2) and (K, k) over the kept boxes) that it observes as the agents' past, and the
+        tracker's runner-up velocities when it gives any (``['det.velocity_alternatives']`` (K, n, 2)
+        and its mask)."""
         if name != 'det' or self.history_velocity is None or 'hist_img' in batch:
             return parts
         parts = self.history_velocity(parts, batch['metas'])
@@ -108,6 +110,10 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         if all(t is not None and m is not None for t, m in tracks):
             context['det.track_past'] = [t for t, _ in tracks]
             context['det.track_past_mask'] = [m for _, m in tracks]
+        alts = [(part.pop('velocity_alternatives', None), part.pop('velocity_alternatives_mask', None)) for part in parts]
+        if all(a is not None and m is not None for a, m in alts):
+            context['det.velocity_alternatives'] = [a for a, _ in alts]
+            context['det.velocity_alternatives_mask'] = [m for _, m in alts]
         if 'det.boxes' in context and 'det.keep' in context:
             boxes = context['det.boxes'].clone()  # (B, H*W, 9)
             for i, (part, cells) in enumerate(zip(parts, context['det.keep'])):
