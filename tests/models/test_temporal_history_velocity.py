@@ -142,14 +142,16 @@ def test_the_detector_hook_rewrites_the_kept_cells_of_det_boxes_when_streaming()
 
 def test_streaming_predict_with_the_history_velocity_runs_and_the_config_enables_it():
     cfg = tm._shrink_temporal(tm.hd.model_section(tm.TINY_T)['model'])
-    assert cfg['history_velocity']['type'] == 'HistoryVelocity'
+    assert cfg['history_velocity']['type'] == 'HistoryVelocity' and cfg['history_velocity']['alternatives'] == 1
     model = tm.build()
-    model.history_velocity = MODELS.build(dict(type='HistoryVelocity', min_score=0.0))
+    assert model.heads['motion'].alternative_priors  # the runner-ups reach the motion head
+    model.history_velocity = MODELS.build(dict(type='HistoryVelocity', min_score=0.0, alternatives=1))
     with torch.no_grad():
         outs = [model.predict(tm._frame(t))[0] for t in range(3)]
     assert all(o['boxes'].shape[-1] == 9 and torch.isfinite(o['boxes']).all() for o in outs)
     assert len(model.history_velocity._frames) == 3
-    assert not any('track_past' in o or 'track_past_mask' in o for o in outs)  # context only, not outputs
+    leaked = ('track_past', 'track_past_mask', 'velocity_alternatives', 'velocity_alternatives_mask')
+    assert not any(k in o for o in outs for k in leaked)  # context only, not outputs
 
 
 def _motion_head(**kw):
