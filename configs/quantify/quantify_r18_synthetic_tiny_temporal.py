@@ -46,8 +46,9 @@ model = dict(
                     # at test, a box the tracker holds still gets its best moving runner-up on the 3
                     # prior modes (the free ones cover standing still): a far mover's lost track
                     alternative_priors=True,
-                    # some agents train with their GT velocity: the tracked boxes' velocities at test
-                    gt_velocity_prob=0.7)),
+                    # the prior modes train on the GT velocity (the tracked boxes' velocities at test):
+                    # they learn the deviation from it, not to make up for the head's ~0 on movers
+                    gt_velocity_prob=1.0)),
 )
 
 data = dict(train=dict(type='ClipDataset', num_history=4, history_seconds=2.0))
