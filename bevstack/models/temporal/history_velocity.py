@@ -17,8 +17,9 @@ first), with ``track_past_mask`` (K, num_history) (False: no supported box then,
 tracker does not follow), which the motion head observes as the agent's past.  With
 ``alternatives`` > 0 each result also gets ``velocity_alternatives`` (K, alternatives, 2) and its
 mask: the runner-up hypotheses (standing still included), best supported first, each refit and at
-least ``alternative_gap`` m/s from the chosen velocity and from each other, for a forecaster that
-extrapolates several (a far mover whose track was lost is often a runner-up).  No parameters: it
+least ``alternative_gap`` m/s from the chosen velocity and from each other, for the forecaster
+(``TemporalGRUMotionHead(alternative_priors=True)`` extrapolates the first for a box held still: a
+far mover whose track was lost is often a runner-up).  No parameters: it
 only changes inference outputs.
 """
 from __future__ import annotations
@@ -113,10 +114,9 @@ class HistoryVelocity(nn.Module):
             alt_ok = torch.zeros(len(boxes), self.alternatives, dtype=torch.bool, device=boxes.device)
             if past and len(xy):
                 vel, past_xy, past_ok, alt_sel = self._velocities(xy, lab, past, torch.linalg.inv(cur2global), ts)
-                if self.alternatives:
-                    alt_fin = torch.isfinite(alt_sel).all(-1)
+                if alt_sel is not None:
                     alt[sel] = torch.nan_to_num(alt_sel).to(alt)
-                    alt_ok[sel] = alt_fin.to(alt_ok.device)
+                    alt_ok[sel] = torch.isfinite(alt_sel).all(-1).to(alt_ok.device)
                 head_vel = boxes[sel, 7:9].detach().double().cpu()
                 boxes = boxes.clone()
                 boxes[sel, 7:9] = torch.where(torch.isnan(vel), head_vel, vel).to(boxes)
@@ -182,8 +182,7 @@ class HistoryVelocity(nn.Module):
                                               include_self=False)          # (N,) index into P (self: none)
         moving = (best >= n) & (support[best] >= support[:n] + self.min_extra)
         best = torch.where(moving, best, torch.arange(n))
-        vel = self._refit(xy, match_xy[best], match_ok[best], dt)
-        vel = torch.where(vel.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(vel), vel)
+        vel = self._fit(xy, match_xy[best], match_ok[best], dt)
         enough = support[best] >= self.min_support
         vel = torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
         alt = self._alternatives(owner, support, resid, match_xy, match_ok, xy, dt, vel) if self.alternatives else None
@@ -193,8 +192,7 @@ class HistoryVelocity(nn.Module):
         """Per box the next best supported hypotheses (P owners) after ``chosen`` (N, 2), refit, each
         ``alternative_gap`` apart from the ones before -> (N, alternatives, 2), NaN where none is left."""
         n, p_n = len(xy), len(owner)
-        v_all = self._refit(xy[owner], match_xy, match_ok, dt)                       # (P, 2)
-        v_all = torch.where(v_all.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(v_all), v_all)
+        v_all = self._fit(xy[owner], match_xy, match_ok, dt)                         # (P, 2)
         key, idx = support * 1e3 - resid, torch.arange(p_n)
         cand = support >= self.min_support                                          # (P,)
         taken, out = chosen.float(), []
@@ -207,6 +205,11 @@ class HistoryVelocity(nn.Module):
             taken = torch.where((pick < p_n)[:, None], v_all[pick.clamp(max=p_n - 1)], torch.full_like(taken, float('nan')))
             out.append(taken)
         return torch.stack(out, 1).double()                                          # (N, alternatives, 2)
+
+    def _fit(self, xy: torch.Tensor, past_xy: torch.Tensor, past_ok: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
+        """``_refit``, snapped to zero below ``static_speed``: (N, 2) m/s."""
+        vel = self._refit(xy, past_xy, past_ok, dt)
+        return torch.where(vel.norm(dim=-1, keepdim=True) < self.static_speed, torch.zeros_like(vel), vel)
 
     def _support(self, xy, labels, hyp_v, pts, labs, dt, any_class):
         """Per hypothesis (P): supporting frames, residual, matched centres (P, F, 2) and their mask."""

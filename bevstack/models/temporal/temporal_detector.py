@@ -106,14 +106,10 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         if name != 'det' or self.history_velocity is None or 'hist_img' in batch:
             return parts
         parts = self.history_velocity(parts, batch['metas'])
-        tracks = [(part.pop('track_past', None), part.pop('track_past_mask', None)) for part in parts]
-        if all(t is not None and m is not None for t, m in tracks):
-            context['det.track_past'] = [t for t, _ in tracks]
-            context['det.track_past_mask'] = [m for _, m in tracks]
-        alts = [(part.pop('velocity_alternatives', None), part.pop('velocity_alternatives_mask', None)) for part in parts]
-        if all(a is not None and m is not None for a, m in alts):
-            context['det.velocity_alternatives'] = [a for a, _ in alts]
-            context['det.velocity_alternatives_mask'] = [m for _, m in alts]
+        for keys in (('track_past', 'track_past_mask'), ('velocity_alternatives', 'velocity_alternatives_mask')):
+            found = {k: [part.pop(k, None) for part in parts] for k in keys}  # out of the outputs
+            if all(v is not None for vals in found.values() for v in vals):
+                context.update({f'det.{k}': vals for k, vals in found.items()})
         if 'det.boxes' in context and 'det.keep' in context:
             boxes = context['det.boxes'].clone()  # (B, H*W, 9)
             for i, (part, cells) in enumerate(zip(parts, context['det.keep'])):
