@@ -113,6 +113,23 @@ def test_streaming_equals_recompute_and_a_new_scene_clears_the_cache():
         assert torch.allclose(clip[key], streamed[key], atol=1e-4), key
 
 
+def test_streaming_after_a_time_gap_holds_zeros_like_a_clip_without_history():
+    """Frames older than history_seconds leave the window: the cached history reads zeros there
+    (not the stale frames) and the output is the one without history."""
+    model = build()
+    frames = [_frame(t) for t in range(3)]
+    gap = copy.deepcopy(frames[2])
+    gap['metas'][0]['timestamp'] += 2_000_000  # 2 s later: frames 0 and 1 are 2.5 and 3 s old
+    with torch.no_grad():
+        for f in frames[:2]:
+            model.extract_bev(dict(f))
+        batch = dict(gap)
+        fused = model.extract_bev(batch)
+        assert not batch['temporal']['hist_valid'].any()
+        assert torch.count_nonzero(batch['temporal']['hist_raw']) == 0
+        assert torch.allclose(fused, model.extract_bev(_clip([gap], 0)), atol=1e-5)
+
+
 def test_streaming_refuses_skipped_frames():
     model = build()
     frames = [_frame(t) for t in range(3)]

@@ -25,7 +25,10 @@ def _naive(cur, prev, d, stride):
 def test_local_correlation_equals_the_shifted_products(stride):
     torch.manual_seed(0)
     cur, prev = torch.randn(2, 5, 9, 11), torch.randn(2, 5, 9, 11)
-    assert torch.allclose(local_correlation(cur, prev, 4, stride), _naive(cur, prev, 4, stride), atol=1e-5)
+    expected = _naive(cur, prev, 4, stride)
+    assert torch.allclose(local_correlation(cur, prev, 4, stride), expected, atol=1e-5)  # buffered (no grad)
+    with_grad = local_correlation(cur.requires_grad_(), prev, 4, stride)  # the autograd path
+    assert with_grad.requires_grad and torch.allclose(with_grad, expected, atol=1e-5)
 
 
 def test_soft_argmax_recovers_a_moved_blob():
@@ -89,3 +92,18 @@ def test_center_head_velocity_from_flow_adds_the_flow_velocity_and_supervises_it
     assert head.loss(bev, batch)['loss_flow'].item() == 0.0
     with pytest.raises(KeyError, match="batch\\['temporal'\\]\\['flow'\\]"):
         head.loss(bev, dict(gt_boxes=[box], gt_labels=[torch.tensor([0])]))
+
+
+def test_residual_argument_adds_the_motion_features_to_it():
+    """forward(..., residual=r) = r + forward(...) (the encoder adds the motion to the fused BEV in one product),
+    a sample without a previous frame keeps r exactly."""
+    torch.manual_seed(0)
+    module = BEVMotionCorrelation(embed_dims=8, max_disp=2, stride=1)
+    for p in module.parameters():
+        torch.nn.init.normal_(p, std=0.5)
+    cur, prev, residual = torch.randn(2, 8, 10, 10), torch.randn(2, 8, 10, 10), torch.randn(2, 8, 10, 10)
+    valid = torch.tensor([1.0, 0.0])
+    motion, flow = module(cur, prev, valid)
+    summed, flow_r = module(cur, prev, valid, residual=residual)
+    assert torch.allclose(summed, residual + motion, atol=1e-5) and torch.equal(flow, flow_r)
+    assert torch.equal(summed[1], residual[1])

@@ -42,6 +42,13 @@ def _weighted(sampled: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     return torch.einsum('bmdnp,bmpn->bmdn', sampled, weights)
 
 
+def _accumulate(out: torch.Tensor, sampled: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``out += _weighted(sampled, weights)`` in place (one fused multiply-add for P = 1: no temporary)."""
+    if sampled.shape[-1] == 1:
+        return out.addcmul_(sampled[..., 0], weights[:, :, None, 0])
+    return out.add_(_weighted(sampled, weights))
+
+
 def _check_inputs(name: str, cur: torch.Tensor, hist: torch.Tensor, valid: torch.Tensor, k: int) -> None:
     if cur.ndim != 4 or hist.ndim != 5 or hist.shape[0] != cur.shape[0] or hist.shape[2:] != cur.shape[1:]:
         raise ValueError(f'{name}: expected cur (B, C, H, W) and hist (B, k, C, H, W), got '
@@ -178,9 +185,14 @@ class TemporalSelfAttention(nn.Module):
         s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (b, m, d, n, p))
         out = _weighted(s_cur, weights[:, :, -1])  # (B, M, D, N)
         for level in range(k):  # level by level: ~2x faster than one broadcast product + sum on CPU
-            out = out.add_(_weighted(s_hist[level], weights[:, :, level]))
-        out = pointwise_linear(self.output_proj, out.reshape(b, m * d, n))  # (B, C, N)
-        return cur + self.drop(out.view(b, c, h, w))
+            out = _accumulate(out, s_hist[level], weights[:, :, level])
+        out = out.reshape(b, m * d, n)
+        if self.training and self.drop.p > 0:
+            return cur + self.drop(pointwise_linear(self.output_proj, out).view(b, c, h, w))
+        # cur + output_proj(out) as one product into the residual: one (B, C, N) tensor fewer
+        proj = self.output_proj
+        fused = torch.baddbmm(cur.flatten(2), proj.weight[None].expand(b, -1, -1), out)
+        return fused.add_(proj.bias[None, :, None]).view(b, c, h, w)
 
     def _level_affines(self, theta, b: int, like: torch.Tensor) -> torch.Tensor:
         """(B, k, 2, 3) history affines (None: aligned) + the current level's identity -> (B, L, 2, 3)."""

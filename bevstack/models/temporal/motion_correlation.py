@@ -12,6 +12,8 @@ velocity prior and supervises it with the GT velocity.
 """
 from __future__ import annotations
 
+from typing import Optional, Tuple
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -25,11 +27,18 @@ __all__ = ['BEVMotionCorrelation', 'local_correlation']
 def local_correlation(cur: torch.Tensor, prev: torch.Tensor, max_disp: int, stride: int = 1) -> torch.Tensor:
     """cur, prev (B, C, H, W) -> (B, D, H, W): sum_c cur[c, r, q] * prev[c, r + dr, q + dq] for
     dr, dq in range(-max_disp, max_disp + 1, stride), dr-major; zeros outside the raster.
-    One product per displacement (D small tensors beat one (B, C, D, H, W) unfold ~5x on CPU)."""
+    One product per displacement (D small tensors beat one (B, C, D, H, W) unfold ~5x on CPU);
+    without autograd the products and sums reuse two buffers (``out=``), ~2x faster on CPU."""
     d, (h, w) = max_disp, cur.shape[-2:]
     padded = F.pad(prev, (d, d, d, d))  # (B, C, H + 2d, W + 2d)
-    shifts = range(0, 2 * d + 1, stride)
-    return torch.stack([(cur * padded[:, :, i:i + h, j:j + w]).sum(1) for i in shifts for j in shifts], 1)
+    shifts = [(i, j) for i in range(0, 2 * d + 1, stride) for j in range(0, 2 * d + 1, stride)]
+    if torch.is_grad_enabled() and (cur.requires_grad or prev.requires_grad):
+        return torch.stack([(cur * padded[:, :, i:i + h, j:j + w]).sum(1) for i, j in shifts], 1)
+    out = cur.new_empty(cur.shape[0], len(shifts), h, w)
+    prod = torch.empty_like(cur)
+    for k, (i, j) in enumerate(shifts):
+        torch.sum(torch.mul(cur, padded[:, :, i:i + h, j:j + w], out=prod), 1, out=out[:, k])
+    return out
 
 
 @ENCODERS.register_module()
@@ -67,7 +76,9 @@ class BEVMotionCorrelation(nn.Module):
         prob = (corr / self.temperature).softmax(1)
         return torch.matmul(self.displacements.t().to(prob.dtype), prob)
 
-    def forward(self, cur: torch.Tensor, prev_aligned: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def forward(self, cur: torch.Tensor, prev_aligned: torch.Tensor, valid: torch.Tensor,
+                residual: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """-> (motion features, or ``residual`` + them when given (one tensor fewer), flow)."""
         if cur.shape != prev_aligned.shape or cur.ndim != 4 or valid.shape != cur.shape[:1]:
             raise ValueError(f'BEVMotionCorrelation: expected cur and prev (B, C, H, W) and valid (B,), got '
                              f'{tuple(cur.shape)}, {tuple(prev_aligned.shape)} and {tuple(valid.shape)}')
@@ -79,6 +90,12 @@ class BEVMotionCorrelation(nn.Module):
         weight = self.hidden.weight  # (hidden, D + 2)
         hidden = torch.baddbmm(self.hidden.bias[None, :, None], weight[None, :, :n_disp].expand(b, -1, -1), corr)
         hidden = torch.baddbmm(hidden, weight[None, :, n_disp:].expand(b, -1, -1), flow, alpha=1.0 / self.max_disp)
-        motion = pointwise_linear(self.out, torch.relu(hidden)).view_as(cur)  # (B, C, H, W)
-        keep = valid.to(motion.dtype)[:, None, None, None]
-        return motion * keep, flow.view(cur.shape[0], 2, *cur.shape[2:]) * keep
+        keep = valid.to(cur.dtype)  # (B,): a sample without a previous frame gets no motion
+        act = torch.relu_(hidden) * keep[:, None, None]  # out(act) * keep = W (act * keep) + b * keep
+        bias = (self.out.bias[None] * keep[:, None])[:, :, None]  # (B, C, 1)
+        weight_out = self.out.weight[None].expand(b, -1, -1)
+        if residual is None:
+            motion = torch.baddbmm(bias, weight_out, act)
+        else:
+            motion = torch.baddbmm(residual.flatten(2), weight_out, act).add_(bias)
+        return motion.view_as(cur), flow.view(b, 2, *cur.shape[2:]) * keep[:, None, None, None]

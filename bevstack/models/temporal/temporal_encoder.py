@@ -59,10 +59,29 @@ def window_entries(entries: list, ts: int, window_us: int, num_history: int) -> 
     return [e for e in entries if ts - e[0] <= window_us][-num_history:]
 
 
-def _stack_slots(slots: list, like: torch.Tensor) -> torch.Tensor:
-    """Stack per-slot tensors (None: a missing frame, zero-filled) -> (len(slots), *like.shape)."""
-    zeros = like.new_zeros(like.shape) if any(t is None for t in slots) else None
-    return torch.stack([zeros if t is None else t for t in slots])
+class FrameRing:
+    """The newest k frames of one scene as a contiguous (k, ...) view, oldest first, without
+    stacking them every frame: each frame is written twice into 2 (k + 1) slots, so the window never
+    wraps, and the next push overwrites no slot of the window read last.  Never-written slots are
+    zeros.  A window is a view into the ring: valid until the push after next."""
+
+    def __init__(self, k: int, like: torch.Tensor):
+        self.k, self.n = int(k), int(k) + 1
+        self.buf = like.new_zeros(2 * self.n, *like.shape)
+        self.pos, self.count = 0, 0  # next write slot in [0, n); frames held (<= k)
+
+    def push(self, frame: torch.Tensor) -> None:
+        self.buf[self.pos].copy_(frame)
+        self.buf[self.pos + self.n].copy_(frame)
+        self.pos, self.count = (self.pos + 1) % self.n, min(self.count + 1, self.k)
+
+    def window(self, n_valid: int) -> torch.Tensor:
+        """(k, ...) the newest k slots; all but the newest ``n_valid`` read as zeros."""
+        view = self.buf[self.pos + 1:self.pos + self.n]
+        if n_valid < self.count:  # frames dropped from the time window: zeros, as in a clip
+            view = view.clone()
+            view[:self.k - n_valid] = 0
+        return view
 
 
 @ENCODERS.register_module()
@@ -96,7 +115,8 @@ class TemporalBEVEncoder(nn.Module):
             raise ValueError(f'TemporalBEVEncoder: the spatial encoder {type(self.spatial).__name__} must '
                              f'expose pc_range (x_min, y_min, z_min, x_max, y_max, z_max)')
         self.bev_range = (pc[0], pc[1], pc[3], pc[4])
-        self._cache: Dict[str, List[tuple]] = {}  # scene -> [(timestamp, bev, ego2global, bev_aug, values)]
+        self._cache: Dict[str, List[tuple]] = {}  # scene -> [(timestamp, ego2global, bev_aug)], oldest first
+        self._rings: Dict[str, FrameRing] = {}  # 'bev' / 'values' -> the cached frames of the current scene
         self._last_scene: Optional[str] = None
         self._last_frame_idx: Dict[str, int] = {}
 
@@ -160,13 +180,13 @@ class TemporalBEVEncoder(nn.Module):
             fused = self.fusion.forward_folded(cur_bev, hist_values, newest, valid, prev2cur, self.bev_range, cur_values)
         flow = None
         if self.motion is not None:
-            motion, flow = self.motion(cur_bev, newest, valid[:, -1])
-            fused = fused + motion
+            fused, flow = self.motion(cur_bev, newest, valid[:, -1], residual=fused)  # fused + motion
         return fused, aligned, flow
 
     # --------------------------------------------------------------- streaming
     def reset_cache(self) -> None:
         self._cache.clear()
+        self._rings.clear()
         self._last_frame_idx.clear()
         self._last_scene = None
 
@@ -178,24 +198,34 @@ class TemporalBEVEncoder(nn.Module):
         """History of each sample from the cache, then push the current BEVs (in batch order).
 
         The value projections are set for a folding fusion only (else None: each frame's values are
-        projected once, when it enters the cache);
-        samples of one scene may share a batch (they are taken in order).
+        projected once, when it enters the cache); samples of one scene may share a batch (they are
+        taken in order).  With B = 1 the history is a view into the cache (``FrameRing``): valid for
+        this forward pass, not to be kept.
         """
         b, k = cur_bev.shape[0], self.num_history
         cur_values = self.fusion.project_frames(cur_bev) if self.folds_alignment else None  # cached detached
         poses = torch.eye(4, dtype=torch.float64).repeat(b, k, 1, 1)
         augs = poses.clone()
-        valid = torch.zeros(b, k, dtype=torch.bool, device=cur_bev.device)
-        bevs, vals = [None] * (b * k), [None] * (b * k)  # filled slot by slot, stacked once (no zeros + copy)
+        valid = torch.zeros(b, k, dtype=torch.bool)
+        bevs, vals = [], []
         for i, meta in enumerate(metas):  # loop over the B samples only
             entries = self._entries_for(meta)
-            for slot, (_, bev, pose, aug, val) in zip(range(k - len(entries), k), entries):
-                bevs[i * k + slot], vals[i * k + slot] = bev, val
+            n = len(entries)
+            for slot, (_, pose, aug) in zip(range(k - n, k), entries):
                 poses[i, slot], augs[i, slot], valid[i, slot] = pose, aug, True
-            self._push(meta, cur_bev[i].detach(), None if cur_values is None else cur_values[i].detach())
-        hist = _stack_slots(bevs, cur_bev[0]).view(b, k, *cur_bev.shape[1:])
-        values = None if cur_values is None else _stack_slots(vals, cur_values[0]).view(b, k, *cur_values.shape[1:])
-        return History(hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid, values, cur_values)
+            frames = [('bev', cur_bev[i].detach())] + ([] if cur_values is None else [('values', cur_values[i].detach())])
+            for key, frame in frames:
+                if key not in self._rings:
+                    self._rings[key] = FrameRing(k, frame)
+                ring = self._rings[key]
+                window = ring.window(n)
+                (bevs if key == 'bev' else vals).append(window if b == 1 else window.clone())  # B > 1: before the push
+                ring.push(frame)
+            self._push(meta)
+        hist = torch.stack(bevs) if b > 1 else bevs[0][None]  # (B, k, C, H, W)
+        values = None if cur_values is None else (torch.stack(vals) if b > 1 else vals[0][None])
+        return History(hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid.to(cur_bev.device), values,
+                       cur_values)
 
     def _entries_for(self, meta: dict):
         scene, ts = frame_clock(meta, 'TemporalBEVEncoder streaming')
@@ -219,10 +249,11 @@ class TemporalBEVEncoder(nn.Module):
                                f'{idx}; the loader skips frames (DDP sharding by sample?). Use '
                                f'bevstack.models.temporal.streaming.SceneShardSampler / build_streaming_loader')
 
-    def _push(self, meta: dict, bev: torch.Tensor, values: Optional[torch.Tensor] = None) -> None:
+    def _push(self, meta: dict) -> None:
+        """Record the frame's clock and pose (its BEV went into the rings)."""
         if meta.get('frame_idx') is not None:
             self._last_frame_idx[meta['scene_token']] = int(meta['frame_idx'])
-        entry = (int(meta['timestamp']), bev, meta_matrix(meta, 'ego2global'),
-                 meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64), values)
+        entry = (int(meta['timestamp']), meta_matrix(meta, 'ego2global'),
+                 meta_matrix(meta, 'bev_aug') if 'bev_aug' in meta else torch.eye(4, dtype=torch.float64))
         self._cache.setdefault(meta['scene_token'], []).append(entry)
         del self._cache[meta['scene_token']][:-self.num_history]
