@@ -53,6 +53,18 @@ def test_static_point_stays_on_its_world_location(flip_y, aug_rot):
     assert out.max() > 0.9  # the peak survives the resampling
 
 
+def test_warp_in_channel_groups_equals_warping_each_channel():
+    """warp_bev samples C >= 16 channels in groups sharing one grid; each channel is what it would be alone."""
+    torch.manual_seed(0)
+    feat = torch.randn(2, 32, *SHAPE)
+    poses = [(_pose(0.1, (1.0, 2.0)), _pose(0.3, (3.5, 2.5))), (_pose(-0.2, (0.0, 0.0)), _pose(0.0, (1.2, -0.7)))]
+    rel = torch.stack([relative_pose(torch.as_tensor(p)[None], torch.as_tensor(c)[None])[0] for p, c in poses])
+    grouped, inside = warp_bev(feat, rel, BEV_RANGE)
+    alone = torch.cat([warp_bev(feat[:, i:i + 1], rel, BEV_RANGE)[0] for i in range(32)], 1)
+    assert torch.allclose(grouped, alone, atol=1e-6) and grouped.abs().sum() > 0
+    assert warp_bev(feat, rel, BEV_RANGE, need_mask=False)[1] is None and inside.shape == (2, 1, *SHAPE)
+
+
 def test_warp_rejects_bad_shapes():
     with pytest.raises(ValueError, match='prev2cur'):
         warp_bev(torch.zeros(2, 1, 4, 4), torch.eye(4)[None], BEV_RANGE)

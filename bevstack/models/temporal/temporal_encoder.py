@@ -138,7 +138,7 @@ class TemporalBEVEncoder(nn.Module):
 
     def warp(self, hist_bev: torch.Tensor, prev2cur: torch.Tensor) -> torch.Tensor:
         """hist_bev (B, k, C, H, W) warped into the current frame (zeros outside the previous raster)."""
-        aligned, _ = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range)
+        aligned, _ = warp_bev(hist_bev.flatten(0, 1), prev2cur.flatten(0, 1), self.bev_range, need_mask=False)
         return aligned.view_as(hist_bev)
 
     def align(self, hist_bev: torch.Tensor, hist_ego2global: torch.Tensor, hist_bev_aug: torch.Tensor,
