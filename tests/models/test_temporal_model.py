@@ -350,3 +350,16 @@ def test_gru_reads_each_past_step_where_the_agent_was_in_that_frame():
     assert y.shape == (1, k + 1, 6) and mask.all()
     assert torch.allclose(y[0, :k, 4], torch.tensor([1.0, 2.0]))  # each frame's own spike
     assert y[0, k, 4] == 0  # the current step reads the current BEV
+
+
+def test_a_frame_without_kept_boxes_gets_empty_forecasts():
+    """No agent (det.keep empty): (0, K, T, 2) trajectories, not a reshape error in the cascade."""
+    pc = (-51.2, -51.2, -1.0, 51.2, 51.2, 3.0)
+    head = TemporalGRUMotionHead(pc, query_dims=8, bev_channels=8, hidden_dims=16, past_steps=4,
+                                 velocity_prior=True, free_modes=3, free_past='here', alternative_priors=True).eval()
+    context = {'det.queries': torch.randn(1, 10, 8), 'det.boxes': torch.randn(1, 10, 9),
+               'det.keep': [torch.zeros(0, dtype=torch.long)]}
+    temporal = dict(hist_raw=torch.randn(1, 4, 8, 20, 20), hist_valid=torch.ones(1, 4, dtype=torch.bool),
+                    prev2cur=torch.eye(4, dtype=torch.float64).repeat(1, 4, 1, 1))
+    out = head.predict(torch.randn(1, 8, 20, 20), dict(temporal=temporal), context)
+    assert out[0]['trajs'].shape == (0, 6, 12, 2) and out[0]['traj_scores'].shape == (0, 6)

@@ -112,14 +112,21 @@ class TemporalGRUMotionHead(nn.Module):
         (A, K, C_bev) BEV features (used with ``path_features``), free_steps (y, mask) like y_steps /
         step_mask but read where the agent is now (what the free modes observe with
         ``free_past='here'``) -> trajectories (A, K, T, 2) and mode logits (A, K)."""
-        h = self._observe(y_steps, step_mask, offsets)  # (A, D)
         if self.free_past == 'here':
             if free_steps is None:
                 raise ValueError("TemporalGRUMotionHead(free_past='here'): forward needs free_steps (the "
                                  "history read where each agent is now)")
             y_here, mask_here = free_steps
-            h_free = self._observe(y_here, mask_here, torch.zeros_like(y_here[..., :2]))  # (A, D): offsets 0
+            here_offsets = torch.zeros_like(y_here[..., :2])  # read where the agent is now: offsets 0
+            if offsets is None:
+                h, h_free = self._observe(y_steps, step_mask, None), self._observe(y_here, mask_here, here_offsets)
+            else:  # one GRU pass over both (2A, D)
+                both = self._observe(torch.cat([y_steps, y_here]), torch.cat([step_mask, mask_here]),
+                                     torch.cat([offsets, here_offsets]))
+                h, h_free = both[:len(y_steps)], both[len(y_steps):]
             h = torch.where(self._is_free(h.device)[None, :, None], h_free[:, None], h[:, None])  # (A, K, D)
+        else:
+            h = self._observe(y_steps, step_mask, offsets)  # (A, D)
         prior = self._prior(velocity, h) if self.velocity_prior and velocity is not None else None
         trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
         return (trajs if prior is None else trajs + prior), logits
@@ -157,8 +164,9 @@ class TemporalGRUMotionHead(nn.Module):
         (prior (A, K, T, 2) added)."""
         base, a, k = self.base, x.shape[0], self.base.num_modes
         x = x[:, None].expand(-1, k, -1) if x.dim() == 2 else x  # (A, K, D)
-        h = (torch.tanh(base.init_hidden(x)) + base.mode_embed.weight[None]).reshape(a * k, -1)
-        x = x.reshape(a * k, -1)
+        d = x.shape[-1]  # explicit sizes: a frame without agents (a = 0) has no -1 to infer
+        h = (torch.tanh(base.init_hidden(x)) + base.mode_embed.weight[None]).reshape(a * k, base.hidden_dims)
+        x = x.reshape(a * k, d)
         pos = x.new_zeros(a * k, 2)
         steps = []
         for t in range(base.fut_steps):
@@ -167,7 +175,7 @@ class TemporalGRUMotionHead(nn.Module):
                 where = pos.detach().view(a, k, 2)
                 if prior is not None and t > 0:
                     where = where + prior[:, :, t - 1]
-                inp = inp + self.path_proj(path_lookup(where).to(inp.dtype)).reshape(a * k, -1)
+                inp = inp + self.path_proj(path_lookup(where).to(inp.dtype)).reshape(a * k, d)
             h = base.grus[min(t, len(base.grus) - 1)](inp, h)
             pos = pos + base.decoders[t](h)
             steps.append(pos)
