@@ -117,23 +117,20 @@ class TemporalGRUMotionHead(nn.Module):
                 raise ValueError("TemporalGRUMotionHead(free_past='here'): forward needs free_steps (the "
                                  "history read where each agent is now)")
             y_here, mask_here = free_steps
-            here_offsets = torch.zeros_like(y_here[..., :2])  # read where the agent is now: offsets 0
-            if offsets is None:
-                h, h_free = self._observe(y_steps, step_mask, None), self._observe(y_here, mask_here, here_offsets)
-            else:  # one GRU pass over both (2A, D)
-                both = self._observe(torch.cat([y_steps, y_here]), torch.cat([step_mask, mask_here]),
-                                     torch.cat([offsets, here_offsets]))
-                h, h_free = both[:len(y_steps)], both[len(y_steps):]
+            x_here = self._step_inputs(y_here, mask_here, torch.zeros_like(y_here[..., :2]))  # offsets 0: now
+            x = torch.cat([self._step_inputs(y_steps, step_mask, offsets), x_here])  # one GRU pass over both
+            both = self._observe(x, torch.cat([step_mask, mask_here]))  # (2A, D)
+            h, h_free = both[:len(y_steps)], both[len(y_steps):]
             h = torch.where(self._is_free(h.device)[None, :, None], h_free[:, None], h[:, None])  # (A, K, D)
         else:
-            h = self._observe(y_steps, step_mask, offsets)  # (A, D)
+            h = self._observe(self._step_inputs(y_steps, step_mask, offsets), step_mask)  # (A, D)
         prior = self._prior(velocity, h) if self.velocity_prior and velocity is not None else None
         trajs, logits = self._rollout(h, prior, path_lookup if self.path_proj is not None else None)
         return (trajs if prior is None else trajs + prior), logits
 
-    def _observe(self, y_steps: torch.Tensor, step_mask: torch.Tensor,
-                 offsets: Optional[torch.Tensor]) -> torch.Tensor:
-        """Eq. (5) over the valid observed steps: (A, S, C), (A, S), (A, S, 2) -> hidden (A, D)."""
+    def _step_inputs(self, y_steps: torch.Tensor, step_mask: torch.Tensor,
+                     offsets: Optional[torch.Tensor]) -> torch.Tensor:
+        """The GRU inputs of the observed steps: (A, S, C), (A, S), (A, S, 2) or None -> (A, S, D)."""
         a, s = y_steps.shape[:2]
         if s != self.past_steps + 1 or tuple(step_mask.shape) != (a, s):
             raise ValueError(f'TemporalGRUMotionHead: expected y_steps (A, {self.past_steps + 1}, C) and a '
@@ -141,8 +138,12 @@ class TemporalGRUMotionHead(nn.Module):
         x = self.base.input_proj(y_steps) + self.step_embed.weight[None]  # (A, S, D)
         if offsets is not None:
             x = x + self.offset_proj(offsets.to(x.dtype) / 10.0)
-        h = x.new_zeros(a, self.base.hidden_dims)
-        for t in range(s):  # the k observed steps, then now
+        return x
+
+    def _observe(self, x: torch.Tensor, step_mask: torch.Tensor) -> torch.Tensor:
+        """Eq. (5) over the valid observed steps: inputs (A, S, D), mask (A, S) -> hidden (A, D)."""
+        h = x.new_zeros(len(x), self.base.hidden_dims)
+        for t in range(x.shape[1]):  # the k observed steps, then now
             h = torch.where(step_mask[:, t, None], self.obs_gru(x[:, t], h), h)
         return h
 

@@ -207,25 +207,28 @@ class TemporalBEVEncoder(nn.Module):
         poses = torch.eye(4, dtype=torch.float64).repeat(b, k, 1, 1)
         augs = poses.clone()
         valid = torch.zeros(b, k, dtype=torch.bool)
-        bevs, vals = [], []
+        current = {'bev': cur_bev.detach()}
+        if cur_values is not None:
+            current['values'] = cur_values.detach()
+        # B > 1: each window is copied out before the next push (one copy); B = 1: the ring's view
+        out = {key: t.new_empty(b, k, *t.shape[1:]) for key, t in current.items()} if b > 1 else {}
         for i, meta in enumerate(metas):  # loop over the B samples only
             entries = self._entries_for(meta)
             n = len(entries)
             for slot, (_, pose, aug) in zip(range(k - n, k), entries):
                 poses[i, slot], augs[i, slot], valid[i, slot] = pose, aug, True
-            frames = [('bev', cur_bev[i].detach())] + ([] if cur_values is None else [('values', cur_values[i].detach())])
-            for key, frame in frames:
+            for key, frames in current.items():
                 if key not in self._rings:
-                    self._rings[key] = FrameRing(k, frame)
-                ring = self._rings[key]
-                window = ring.window(n)
-                (bevs if key == 'bev' else vals).append(window if b == 1 else window.clone())  # B > 1: before the push
-                ring.push(frame)
+                    self._rings[key] = FrameRing(k, frames[i])
+                window = self._rings[key].window(n)
+                if b > 1:
+                    out[key][i].copy_(window)
+                else:
+                    out[key] = window[None]
+                self._rings[key].push(frames[i])
             self._push(meta)
-        hist = torch.stack(bevs) if b > 1 else bevs[0][None]  # (B, k, C, H, W)
-        values = None if cur_values is None else (torch.stack(vals) if b > 1 else vals[0][None])
-        return History(hist, poses.to(cur_bev.device), augs.to(cur_bev.device), valid.to(cur_bev.device), values,
-                       cur_values)
+        return History(out['bev'], poses.to(cur_bev.device), augs.to(cur_bev.device), valid.to(cur_bev.device),
+                       out.get('values'), cur_values)
 
     def _entries_for(self, meta: dict):
         scene, ts = frame_clock(meta, 'TemporalBEVEncoder streaming')
