@@ -12,8 +12,8 @@ import inspect
 from typing import Any, Callable, Dict, Iterator, List, Optional
 
 __all__ = ['Registry', 'BuildError', 'build_from_cfg', 'MODELS', 'BACKBONES', 'NECKS', 'ATTENTION',
-           'ENCODERS', 'HEADS', 'LOSSES', 'DETECTORS', 'DATASETS', 'TRANSFORMS', 'METRICS',
-           'HOOKS', 'OPTIMIZERS', 'LR_SCHEDULERS']
+           'ENCODERS', 'HEADS', 'TRACKERS', 'LOSSES', 'DETECTORS', 'DATASETS', 'TRANSFORMS',
+           'METRICS', 'POSTPROCESSORS', 'HOOKS', 'OPTIMIZERS', 'LR_SCHEDULERS']
 
 
 class BuildError(RuntimeError):
@@ -170,18 +170,21 @@ def build_from_cfg(cfg: Any, registry: Registry, default_args: Optional[dict] = 
 # ----------------------------------------------------------------------------- the registries
 # One family for everything that is an nn.Module: MODELS is its root and the children sort
 # names for listings and errors.  A name is unique across the family (see Registry docstring).
+# What goes where is decided once in docs/architecture.md ("Registries").
 MODELS = Registry('model')
-BACKBONES = Registry('backbone', parent=MODELS)
-NECKS = Registry('neck', parent=MODELS)
-ATTENTION = Registry('attention', parent=MODELS)
-ENCODERS = Registry('encoder', parent=MODELS)
-HEADS = Registry('head', parent=MODELS)
+BACKBONES = Registry('backbone', parent=MODELS)   # image or BEV feature extractors
+NECKS = Registry('neck', parent=MODELS)           # multi-scale feature fusion (FPN, ...)
+ATTENTION = Registry('attention', parent=MODELS)  # attention operators
+ENCODERS = Registry('encoder', parent=MODELS)     # sensors -> BEV (view transforms, point encoders, temporal fusion)
+HEADS = Registry('head', parent=MODELS)           # task heads and their sub-networks (depth, query init)
+TRACKERS = Registry('tracker', parent=MODELS)     # associate detections over frames (velocity, past tracks)
 LOSSES = Registry('loss', parent=MODELS)
-DETECTORS = Registry('detector', parent=MODELS)
+DETECTORS = Registry('detector', parent=MODELS)   # whole models: forward(batch, mode)
 
 DATASETS = Registry('dataset')
 TRANSFORMS = Registry('transform')
 METRICS = Registry('metric')
+POSTPROCESSORS = Registry('postprocessor')        # non-learned steps after a model (stereo, RANSAC, contours)
 HOOKS = Registry('hook')
 OPTIMIZERS = Registry('optimizer')
 LR_SCHEDULERS = Registry('lr_scheduler')
