@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import math
 import os
 import resource
 import statistics
@@ -35,6 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bevstack.models  # noqa: E402,F401  (registers every model component)
+from bevstack.benchmarks.rig import ring_rig  # noqa: E402
 from bevstack.config import Config, ConfigError, _exec_file, merge_dicts, parse_cfg_options  # noqa: E402
 from bevstack.constants import CAMERAS  # noqa: E402
 from bevstack.registry import MODELS  # noqa: E402
@@ -91,21 +91,6 @@ def load_config(path: str, options=()):
 
 
 # -------------------------------------------------------------------------- input
-def ring_rig(h: int, w: int) -> torch.Tensor:
-    """(6, 4, 4) ego2img of six pinhole cameras 1.5 m up, nuScenes-like yaws and ~70 deg field of view."""
-    yaws = torch.tensor([0.0, -55.0, 55.0, 180.0, 110.0, -110.0]) * math.pi / 180  # CAMERAS order
-    focal = w / (2 * math.tan(math.radians(35)))
-    k = torch.tensor([[focal, 0, w / 2], [0, focal, h / 2], [0, 0, 1.0]])
-    mats = torch.zeros(len(CAMERAS), 4, 4)
-    for i, yaw in enumerate(yaws):
-        c, s = math.cos(yaw), math.sin(yaw)
-        rot = torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])  # ego -> camera axes
-        mats[i, :3, :3] = k @ rot
-        mats[i, :3, 3] = k @ (rot @ torch.tensor([0.0, 0.0, -1.5]))
-        mats[i, 3, 3] = 1
-    return mats
-
-
 def random_batch(hw) -> dict:
     h, w = hw
     g = torch.Generator().manual_seed(0)

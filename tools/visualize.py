@@ -24,7 +24,8 @@ from bevstack.config import Config, parse_cfg_options  # noqa: E402
 from bevstack.constants import CAMERAS, MAP_CLASSES  # noqa: E402
 from bevstack.engine import (build_dataset, build_model, default_device,  # noqa: E402
                              load_checkpoint, load_model_weights)
-from bevstack.engine.build import _collate_for, register_builtins  # noqa: E402
+from bevstack.engine.build import register_builtins  # noqa: E402
+from bevstack.engine.data import collate_for  # noqa: E402
 from bevstack.engine.evaluator import to_cpu, to_device  # noqa: E402
 from bevstack.geometry import box_corners, project_points  # noqa: E402
 
@@ -178,7 +179,7 @@ def main(argv=None) -> int:
     model = build_model(cfg.model).to(device).eval()
     load_model_weights(model, load_checkpoint(args.checkpoint, device), source=args.checkpoint)
     dataset = build_dataset(cfg.data, args.split)
-    collate = _collate_for(dataset)
+    collate = collate_for(dataset)
     for idx in args.samples:
         if not 0 <= idx < len(dataset):
             raise IndexError(f'--samples {idx}: data.{args.split} has {len(dataset)} samples')

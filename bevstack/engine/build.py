@@ -1,18 +1,17 @@
-"""Builders the train and test commands share: environment, model, datasets, dataloaders."""
+"""Builders the train and test commands share: environment, model, datasets (loaders: ``data.py``)."""
 from __future__ import annotations
 
 import importlib
 import os
 import random
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Dict
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
 
 from ..registry import DATASETS, MODELS, BuildError
-from .dist import barrier, get_rank, get_world_size
-from .sampler import EpochSeededDataset, ResumableSampler
+from .data import build_dataloader, build_eval_dataloader  # noqa: F401  (the runner imports them from here)
+from .dist import barrier, get_rank
 
 __all__ = ['register_builtins', 'setup_env', 'set_seed', 'build_model', 'build_dataset', 'build_dataloader',
            'default_device', 'CREATE_DATA_HINT']
@@ -101,43 +100,3 @@ def _build_dataset(data_cfg: Dict[str, Any], split: str):
         if _file_missing(err):
             raise FileNotFoundError(f'data.{split}: {err}\n  -> {CREATE_DATA_HINT}') from err
         raise
-
-
-def _collate_for(dataset) -> Callable:
-    fn = getattr(dataset, 'collate_fn', None)
-    if fn is not None:
-        return fn
-    try:
-        from ..datasets.collate import collate
-    except ImportError as err:
-        raise ImportError(f'bevstack.datasets.collate.collate is needed to batch '
-                          f'{type(dataset).__name__} samples: {err}') from err
-    return collate
-
-
-def build_dataloader(dataset, samples_per_gpu: int, workers_per_gpu: int, seed: int,
-                     train: bool, shuffle: Optional[bool] = None) -> DataLoader:
-    """A loader over ``(epoch, index)`` keys from a :class:`ResumableSampler`.
-
-    Training pads shards to equal length and drops the last partial batch; evaluation keeps
-    every sample exactly once.
-    """
-    sampler = ResumableSampler(len(dataset), shuffle=train if shuffle is None else shuffle,
-                               seed=seed, pad=train)
-    drop_last = train and sampler.shard_size() >= samples_per_gpu
-    return DataLoader(EpochSeededDataset(dataset, seed), batch_size=samples_per_gpu,
-                      sampler=sampler, num_workers=workers_per_gpu, collate_fn=_collate_for(dataset),
-                      drop_last=drop_last, pin_memory=torch.cuda.is_available(),
-                      generator=torch.Generator(),  # keeps the global RNG untouched per epoch
-                      persistent_workers=False)
-
-
-def build_eval_dataloader(model, dataset, samples_per_gpu: int, workers_per_gpu: int,
-                          seed: int = 0) -> DataLoader:
-    """The evaluation loader for ``model``: a streaming (temporal) model gets whole scenes in time
-    order, rank r of w taking scenes r, r + w, ... (docs/temporal.md); others the plain loader."""
-    from ..models.temporal.streaming import build_streaming_loader, is_streaming_model
-    if is_streaming_model(model):
-        return build_streaming_loader(dataset, samples_per_gpu, workers_per_gpu, seed,
-                                      num_replicas=get_world_size(), rank=get_rank())
-    return build_dataloader(dataset, samples_per_gpu, workers_per_gpu, seed, train=False)

@@ -1,7 +1,7 @@
 """build_eval_dataloader: a streaming model gets whole scenes in time order per DDP rank."""
 import torch.nn as nn
 
-import bevstack.engine.build as build
+import bevstack.engine.data as data_mod
 
 
 class StreamingStub(nn.Module):
@@ -33,14 +33,14 @@ def _order(loader):
 
 def test_streaming_model_gets_scene_shards_in_time_order(monkeypatch):
     data = ScenesDataset()
-    monkeypatch.setattr(build, 'get_world_size', lambda: 2)
+    monkeypatch.setattr(data_mod, 'get_world_size', lambda: 2)
     orders = []
     for rank in (0, 1):
-        monkeypatch.setattr(build, 'get_rank', lambda rank=rank: rank)
-        orders.append(_order(build.build_eval_dataloader(StreamingStub(), data, 2, 0)))
+        monkeypatch.setattr(data_mod, 'get_rank', lambda rank=rank: rank)
+        orders.append(_order(data_mod.build_eval_dataloader(StreamingStub(), data, 2, 0)))
     assert orders == [[2, 4, 0], [1, 3, 5]]  # scene a on rank 0, scene b on rank 1, time order
 
 
 def test_plain_model_keeps_every_sample_once_in_dataset_order():
-    loader = build.build_eval_dataloader(nn.Linear(1, 1), ScenesDataset(), 2, 0)
+    loader = data_mod.build_eval_dataloader(nn.Linear(1, 1), ScenesDataset(), 2, 0)
     assert sorted(_order(loader)) == list(range(6)) and _order(loader) == list(range(6))

@@ -99,7 +99,7 @@ def test_paper_config_self_attention_flops_drop_10x():
 @pytest.mark.parametrize('kind', ['standard', 'quantify'])
 def test_meta_device_count_equals_real_count(kind):
     """The benchmark counts on the meta device; it must agree with a real CPU run."""
-    from bevstack.models.attention.bench import KINDS, measure_self_attention
+    from bevstack.benchmarks.attention import KINDS, measure_self_attention
     torch.manual_seed(0)
     attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=32, num_heads=4))
     real = _flops(attn, torch.randn(1, 96, 32), query_pos=torch.randn(1, 96, 32))

@@ -79,7 +79,7 @@ def test_bad_configs_and_inputs_are_clear_errors():
 
 def test_encoder_flops_on_meta_device_drop_with_quantify():
     """The benchmark's whole-encoder count runs on the meta device (no data is allocated)."""
-    from bevstack.models.attention.bench import measure_encoder
+    from bevstack.benchmarks.attention import measure_encoder
     small = dict(embed_dims=32, bev_h=20, bev_w=20, num_layers=1, ffn_dims=64)
     std = measure_encoder('standard', img_hw=(64, 96), **small)
     quant = measure_encoder('quantify', img_hw=(64, 96), **small)

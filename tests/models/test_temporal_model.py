@@ -13,7 +13,8 @@ from bevstack import geometry
 from bevstack.models.heads.bev_sampling import sample_bev
 from bevstack.models.heads.temporal_gru_motion_head import TemporalGRUMotionHead
 from bevstack.models.temporal.checkpoint import load_single_frame_weights
-from bevstack.models.temporal.streaming import SceneShardSampler, is_streaming_model, reset_streaming
+from bevstack.engine.data import SceneShardSampler
+from bevstack.models.temporal.streaming import is_streaming_model, reset_streaming
 from bevstack.registry import DETECTORS
 
 TINY = 'configs/quantify/quantify_r18_synthetic_tiny.py'

@@ -250,7 +250,7 @@ class TemporalBEVEncoder(nn.Module):
         if idx is not None and last is not None and int(idx) != last + 1 and self._cache.get(scene):
             raise RuntimeError(f'TemporalBEVEncoder streaming: scene {scene} went from key frame {last} to '
                                f'{idx}; the loader skips frames (DDP sharding by sample?). Use '
-                               f'bevstack.models.temporal.streaming.SceneShardSampler / build_streaming_loader')
+                               f'bevstack.engine.data.SceneShardSampler / build_streaming_loader')
 
     def _push(self, meta: dict) -> None:
         """Record the frame's clock and pose (its BEV went into the rings)."""

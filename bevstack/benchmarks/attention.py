@@ -3,7 +3,7 @@
 FLOPs are counted on the meta device (nothing is allocated), so standard attention at 40k
 tokens is counted without forming its 40k x 40k matrix.  Prints one JSON line.
 
-    python -m bevstack.models.attention.bench [--tokens 40000] [--encoder] [--latency]
+    python tools/benchmark_parts.py attention [--tokens 40000] [--encoder] [--latency]
         [--encoder-latency --bev 50 --dims 128]
 """
 import argparse
@@ -17,7 +17,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from bevstack.geometry import camera_ego2img
 from bevstack.registry import ATTENTION, ENCODERS
-from .quantify import attention_flops
+from bevstack.models.attention.quantify import attention_flops
 
 KINDS = {'standard': 'MultiheadAttention', 'quantify': 'QuantifyAttention'}
 PAPER_IMG_HW = (928, 1600)  # 1600 x 900 padded to a multiple of 32
@@ -115,7 +115,8 @@ def encoder_latency_ms(kind: str, bev: int, dims: int, layers: int, img_hw, runs
     return _median_ms(lambda: enc(feats, ego2img, img_hw), runs, device)
 
 
-def main() -> None:
+def main(argv=None) -> dict:
+    import bevstack.models  # noqa: F401  (registers every module)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--tokens', type=int, default=200 * 200)
     parser.add_argument('--dims', type=int, default=256)
@@ -136,7 +137,7 @@ def main() -> None:
     parser.add_argument('--img-w', type=int, default=352)
     parser.add_argument('--runs', type=int, default=5)
     parser.add_argument('--device', default='cpu', help='device of the latency runs')
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     row = dict(tokens=args.tokens, dims=args.dims, heads=args.heads)
     for kind in KINDS:
         row[f'{kind}_gflops'] = measure_self_attention(kind, args.tokens, args.dims, args.heads) / 1e9
@@ -167,8 +168,8 @@ def main() -> None:
             row['sca_gather_speedup'] = (row['encoder_quantify_no_gather_latency_ms_median']
                                          / row['encoder_quantify_latency_ms_median'])
     print(json.dumps(row))
+    return row
 
 
 if __name__ == '__main__':
-    import bevstack.models  # noqa: F401  (registers every module)
     main()

@@ -1,8 +1,9 @@
-"""Time the camera ray casters on one synthetic frame: python -m bevstack.datasets.synthetic.benchmark
+"""Time the camera ray casters on one synthetic frame: python tools/benchmark_parts.py raycast
 
 Brute force (all pixels x boxes, float64), tiled (tiles x boxes, float32) and tiled with z-culled
 buildings; CPU seconds for the six cameras of one key frame, median of 3.
 """
+import argparse
 import time
 
 import numpy as np
@@ -10,11 +11,11 @@ import numpy as np
 from bevstack.constants import CAMERAS
 from bevstack.geometry import make_transform, yaw_to_quat
 
-from . import raycast
-from . import render as R
-from .rig import camera_calibration
-from .scene import make_scene
-from .town import build_town
+from bevstack.datasets.synthetic import raycast
+from bevstack.datasets.synthetic import render as R
+from bevstack.datasets.synthetic.rig import camera_calibration
+from bevstack.datasets.synthetic.scene import make_scene
+from bevstack.datasets.synthetic.town import build_town
 
 
 def _setups(size):
@@ -38,7 +39,10 @@ def _setups(size):
     return out
 
 
-def main(size=(352, 192)):
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--size', type=int, nargs=2, default=(352, 192), metavar=('W', 'H'), help='image size')
+    size = tuple(parser.parse_args(argv).size)
     setups = _setups(size)
     grid = (size[1], size[0])
     variants = {

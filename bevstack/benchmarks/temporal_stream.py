@@ -1,6 +1,6 @@
 """Side-by-side streaming latency of a temporal config and its single-frame twin (one process).
 
-    PYTHONPATH=. python -m bevstack.models.temporal.bench [--single CFG] [--temporal CFG]
+    python tools/benchmark_parts.py temporal [--single CFG] [--temporal CFG]
         [--frames 6] [--rounds 3] [--threads N] [--device cpu|cuda] [--img-size H W]
         [--temporal-options model.bev_encoder.fusion.type=ConcatConvFusion]
 
@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import time
 
 import numpy as np
@@ -27,8 +26,9 @@ from bevstack.config import Config, parse_cfg_options
 from bevstack.models.temporal.streaming import reset_streaming
 from bevstack.registry import MODELS
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-sys.path.insert(0, os.path.join(REPO, 'tools'))
+from .rig import ring_rig
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def parse_args(argv=None):
@@ -50,7 +50,6 @@ def parse_args(argv=None):
 
 def scene_frames(n: int, hw, device) -> list:
     """n B=1 batches of one scene: noise images, ring rig, poses 2.5 m apart, 0.5 s apart."""
-    from benchmark import ring_rig  # tools/benchmark.py's 6-camera rig
     g = torch.Generator().manual_seed(0)
     rig = ring_rig(*hw)[None].to(device)
     frames = []

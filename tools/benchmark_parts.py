@@ -1,0 +1,34 @@
+"""Benchmarks of single parts (the measurement code lives in ``bevstack/benchmarks/``).
+
+    python tools/benchmark_parts.py attention [--tokens 40000] [--encoder] [--latency] ...
+    python tools/benchmark_parts.py temporal [--frames 6] [--rounds 6] [--threads 1] [--parts] ...
+    python tools/benchmark_parts.py raycast [--size 352 192]
+
+``attention``: Quantify vs standard attention FLOPs (meta device) and latency;
+``temporal``: streaming per-frame latency of the temporal tiny config against its single-frame
+twin, frame by frame alternated; ``raycast``: the synthetic world's camera ray casters.
+``python tools/benchmark_parts.py NAME --help`` lists a benchmark's options.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+PARTS = {'attention': 'bevstack.benchmarks.attention', 'temporal': 'bevstack.benchmarks.temporal_stream',
+         'raycast': 'bevstack.benchmarks.raycast'}
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in PARTS:
+        got = repr(argv[0]) if argv else 'nothing'
+        sys.exit(f'{__doc__}\nbenchmark_parts: the first argument names the benchmark, one of '
+                 f'{", ".join(PARTS)}; got {got}')
+    return importlib.import_module(PARTS[argv[0]]).main(argv[1:])
+
+
+if __name__ == '__main__':
+    main()
