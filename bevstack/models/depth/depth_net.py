@@ -12,12 +12,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ...registry import NECKS
+from ...registry import HEADS
 
 __all__ = ['DepthNet']
 
 
-@NECKS.register_module()
+@HEADS.register_module()
 class DepthNet(nn.Module):
     """mlvl feats [(B, N_cam, C, H_l, W_l)] -> depth logits (B, N_cam, num_bins, H_lvl, W_lvl)."""
 

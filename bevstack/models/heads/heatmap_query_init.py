@@ -15,13 +15,13 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ...registry import MODELS
+from ...registry import HEADS
 from ..utils.centre_heatmap import centre_heatmap, gaussian_focal_loss, top_peaks
 
 __all__ = ['HeatmapQueryInit']
 
 
-@MODELS.register_module()
+@HEADS.register_module()
 class HeatmapQueryInit(nn.Module):
     """BEV (B, C, H, W) -> K queries at heatmap peaks; ``loss`` trains the heatmap (see module doc).
 
