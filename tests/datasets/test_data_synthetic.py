@@ -12,8 +12,6 @@ from bevstack.datasets import NuScenesDataset, collate
 from bevstack.datasets.info_cache import load_info_cache
 from bevstack.registry import DATASETS
 
-pytest.importorskip('bevstack.datasets.synthetic', reason='the synthetic world (branch world)')
-
 ROAD = dict(type='MapRasterizer', bev_range=(-30.0, -30.0, 30.0, 30.0), resolution=0.25,
             classes=('road',), class_layers=dict(road=('road_segment', 'lane')),
             contour_classes=())
@@ -114,11 +112,7 @@ def test_filled_layers_match_the_devkit_map_mask(synthetic_root, synthetic_info_
 
 def test_full_pipeline_with_rendered_images(synthetic_dataset_cfg, synthetic_root):
     """``synthetic_dataset_cfg`` as the other areas use it: images, map, targets, collate."""
-    import os
     ds = DATASETS.build(synthetic_dataset_cfg)
-    first = ds.infos[0]['cams']['CAM_FRONT']['data_path']
-    if not os.path.isfile(os.path.join(str(synthetic_root), first)):
-        pytest.skip('the synthetic_root fixture is generated without images (render=False)')
     batch = collate([ds[0], ds[1]])
     h, w = batch['metas'][0]['img_shape']
     assert batch['img'].shape == (2, 6, 3, h, w) and batch['gt_map'].shape[1:] == (3, 200, 100)
@@ -139,14 +133,10 @@ def test_augmented_ego2img_still_hits_the_rendered_objects(synthetic_dataset_cfg
     """Rendered images: after resize/crop/rotate/flip of the images and a BEV rotation/flip,
     each GT centre projected with the sample's ``ego2img`` shows the same colour as the raw
     image at its raw projection (measured: ~92 % agree; ignoring the augmentation: ~18 %)."""
-    import os
     from bevstack.geometry import project_points
     base = {k: v for k, v in synthetic_dataset_cfg.items() if k not in ('type', 'pipeline')}
     raw = NuScenesDataset(**base, pipeline=[dict(type='LoadMultiViewImages'),
                                             dict(type='FormatSample')])
-    if not os.path.isfile(os.path.join(str(synthetic_root),
-                                       raw.infos[0]['cams']['CAM_FRONT']['data_path'])):
-        pytest.skip('the synthetic_root fixture is generated without images (render=False)')
     aug = NuScenesDataset(**base, pipeline=[
         dict(type='LoadMultiViewImages'),
         dict(type='ResizeCropFlipImage', final_size=(96, 176), scale_range=(1.1, 1.1),

@@ -3,13 +3,11 @@ import json
 
 import numpy as np
 import pytest
+from nuscenes import NuScenes
+from nuscenes.map_expansion.map_api import NuScenesMap
+from nuscenes.utils import splits
 
 from bevstack.constants import DETECTION_CLASSES, MAP_LOCATIONS
-
-nuscenes = pytest.importorskip('nuscenes')
-from nuscenes import NuScenes  # noqa: E402
-from nuscenes.map_expansion.map_api import NuScenesMap  # noqa: E402
-from nuscenes.utils import splits  # noqa: E402
 
 
 @pytest.fixture(scope='module')

@@ -5,18 +5,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from nuscenes import NuScenes
+from nuscenes.eval.detection.utils import category_to_detection_name
+from nuscenes.utils.data_classes import LidarPointCloud
+from nuscenes.utils.geometry_utils import BoxVisibility, points_in_box, view_points
 
 from bevstack.constants import CAMERAS, DETECTION_CLASSES
 from bevstack.datasets.synthetic import raycast
 from bevstack.datasets.synthetic.classes import CLASS_COLOR
 from bevstack.datasets.synthetic.render import pixel_bounds, pixel_rays
 from bevstack.datasets.synthetic.rig import camera_calibration
-
-nuscenes = pytest.importorskip('nuscenes')
-from nuscenes import NuScenes  # noqa: E402
-from nuscenes.eval.detection.utils import category_to_detection_name  # noqa: E402
-from nuscenes.utils.data_classes import LidarPointCloud  # noqa: E402
-from nuscenes.utils.geometry_utils import BoxVisibility, points_in_box, view_points  # noqa: E402
 
 
 @pytest.fixture(scope='module')

@@ -15,8 +15,6 @@ CONFIG = os.path.join(ROOT, 'configs', 'quantify', 'quantify_r18_synthetic_tiny.
 
 
 def test_train_step_benchmark_alternates_base_and_variant(synthetic_root, synthetic_info_path, capsys, monkeypatch):
-    if not os.path.isdir(os.path.join(str(synthetic_root), 'samples')):
-        pytest.skip('the synthetic_root fixture world has no rendered camera images (render=False)')
     built = []
     real_build = tool.MODELS.build
     monkeypatch.setattr(tool.MODELS, 'build', lambda cfg: built.append(cfg.get('img_precision')) or real_build(cfg))

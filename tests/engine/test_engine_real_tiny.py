@@ -3,7 +3,6 @@ then tools/test.py (the submission loads in the devkit; metrics.json has the lea
 import json
 import os
 
-import pytest
 import torch
 
 from engine_helpers import ROOT, call_tool, run_tool
@@ -28,8 +27,6 @@ def _overrides(root, info):
 
 def test_two_iterations_of_the_tiny_config_then_test(synthetic_root, synthetic_info_path, tmp_path,
                                                     capsys):
-    if not os.path.isdir(os.path.join(str(synthetic_root), 'samples')):
-        pytest.skip('the synthetic_root fixture world has no rendered camera images (render=False)')
     opts = _overrides(synthetic_root, synthetic_info_path)
     wd = tmp_path / 'wd'
     run_tool('train.py', CONFIG, '--work-dir', wd, '--cfg-options', *opts, timeout=400)
