@@ -1,4 +1,4 @@
-"""Evaluate a nuScenes detection submission (the devkit CLI's meaning, ~100x faster).
+"""Evaluate a nuScenes detection submission (the devkit CLI's meaning; speed: docs/benchmarks_eval.md).
 
     python tools/eval_nuscenes.py RESULT_JSON --dataroot D --version V --eval-set S \
         --output-dir O [--cache-dir C]

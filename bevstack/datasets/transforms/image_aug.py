@@ -137,7 +137,7 @@ class NormalizeImages:
                              f'mean={list(mean)}, std={list(std)}')
 
     def normalize(self, img: np.ndarray) -> np.ndarray:
-        # cv2's per-channel scalar arithmetic: ~3x faster than numpy broadcasting over (H, W, 3)
+        # cv2's per-channel scalar arithmetic works in place of numpy's (H, W, 3) broadcast temporaries
         out = cv2.subtract(img.astype(np.float32), tuple(self.mean.tolist()) + (0.0,))
         return cv2.multiply(out, tuple((1.0 / self.std).tolist()) + (0.0,))
 

@@ -29,7 +29,8 @@ def pillar_reference_points(pc_range: Sequence[float], bev_h: int, bev_w: int,
 
 def _channel_first(query: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """(B, N, C) queries -> contiguous (B, C, h, w): the heads, the fusion and the streaming cache
-    read it channel-first, and one batched transpose copy is ~5x slower on CPU than 2-D ones."""
+    read it channel-first; 2-D transpose copies per sample use the fast CPU copy kernel, a batched
+    3-D one does not."""
     planes = [q.t().contiguous() for q in query]  # B x (C, N)
     out = planes[0][None] if len(planes) == 1 else torch.stack(planes)
     return out.view(len(planes), -1, h, w)

@@ -61,7 +61,7 @@ def warp_bev(prev_bev: torch.Tensor, prev2cur: torch.Tensor, bev_range: Sequence
     theta = grid_cur2prev(prev2cur, bev_range)  # (B, 2, 3) on grid_sample's [-1, 1] coordinates
     grid = F.affine_grid(theta, [b, 1, h, w], align_corners=False).to(prev_bev.dtype)  # (B, H, W, 2)
     # the channels in 4 groups sharing the grid: grid_sample parallelises over the batch only (and
-    # smaller maps stay in cache), ~2x faster with 2 CPU threads, the same numbers
+    # smaller maps stay in cache); the result is the same
     groups = 4 if c % 4 == 0 and c >= 16 else 1
     aligned = F.grid_sample(prev_bev.reshape(b * groups, c // groups, h, w),
                             grid.repeat_interleave(groups, 0) if groups > 1 else grid,

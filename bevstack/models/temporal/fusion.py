@@ -63,7 +63,7 @@ def sample_frames(values: torch.Tensor, locations: torch.Tensor, weights: torch.
 
     values (L, B, M, D, H, W); locations (B, Q, M, L, P, 2) normalised (x=col, y=row) in [0, 1];
     weights (B, Q, M, L, P) -> (B, Q, M * D).  Equal to ``attention.deformable.ms_deform_sample``
-    with the frames as levels, but with contiguous inputs (a strided grid is ~5x slower on CPU).
+    with the frames as levels, but with contiguous inputs (``grid_sample`` reads a strided grid slowly on CPU).
     """
     lv, b, m, d, h, w = values.shape
     q, p = locations.shape[1], locations.shape[4]
@@ -184,7 +184,7 @@ class TemporalSelfAttention(nn.Module):
         s_hist = _sample(hist_values.transpose(0, 1).reshape(k * b * m, d, h, w), grid[:-1], (k, b, m, d, n, p))
         s_cur = _sample(cur_values.view(b * m, d, h, w), grid[-1], (b, m, d, n, p))
         out = _weighted(s_cur, weights[:, :, -1])  # (B, M, D, N)
-        for level in range(k):  # level by level: ~2x faster than one broadcast product + sum on CPU
+        for level in range(k):  # level by level: no (B, M, D, N, k) broadcast temporary to reduce
             out = _accumulate(out, s_hist[level], weights[:, :, level])
         out = out.reshape(b, m * d, n)
         if self.training and self.drop.p > 0:

@@ -27,8 +27,8 @@ __all__ = ['BEVMotionCorrelation', 'local_correlation']
 def local_correlation(cur: torch.Tensor, prev: torch.Tensor, max_disp: int, stride: int = 1) -> torch.Tensor:
     """cur, prev (B, C, H, W) -> (B, D, H, W): sum_c cur[c, r, q] * prev[c, r + dr, q + dq] for
     dr, dq in range(-max_disp, max_disp + 1, stride), dr-major; zeros outside the raster.
-    One product per displacement (D small tensors beat one (B, C, D, H, W) unfold ~5x on CPU);
-    without autograd the products and sums reuse two buffers (``out=``), ~2x faster on CPU."""
+    One product per displacement (D small tensors instead of one (B, C, D, H, W) unfold, which
+    stays out of cache); without autograd the products and sums reuse two buffers (``out=``)."""
     d, (h, w) = max_disp, cur.shape[-2:]
     padded = F.pad(prev, (d, d, d, d))  # (B, C, H + 2d, W + 2d)
     shifts = [(i, j) for i in range(0, 2 * d + 1, stride) for j in range(0, 2 * d + 1, stride)]
@@ -68,7 +68,7 @@ class BEVMotionCorrelation(nn.Module):
     def _keys(self, bev: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> unit-length keys (B, C_k, H, W)."""
         keys = pointwise_linear(self.key_proj, bev.flatten(2)).view(bev.shape[0], -1, *bev.shape[2:])
-        # = F.normalize(keys, dim=1) (eps 1e-12); its norm over a non-inner dim is ~12x slower on CPU
+        # = F.normalize(keys, dim=1) (eps 1e-12), whose norm over a non-inner dim is a slow CPU kernel
         return keys / keys.square().sum(1, keepdim=True).sqrt().clamp_min(1e-12)
 
     def flow(self, corr: torch.Tensor) -> torch.Tensor:

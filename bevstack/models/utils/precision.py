@@ -1,7 +1,7 @@
 """Reduced precision for conv stacks: bfloat16 autocast for the image backbone + neck and the dense heads.
 
 bfloat16 keeps fp32's exponent range, so it needs no loss scaling; on a CPU with native bf16
-kernels (AVX512-BF16 or AMX, oneDNN) a ResNet-18 forward + backward runs ~2x faster. Where the
+kernels (AVX512-BF16 or AMX, oneDNN) convolutions run faster (docs/benchmarks.md). Where the
 device has no native bf16 the context falls back to fp32 (with one log line), never to a slow path.
 """
 from __future__ import annotations
