@@ -11,7 +11,8 @@ from .sampler import EpochSeededDataset, ResumableSampler
 from .schedulers import build_scheduler
 
 __all__ = ['Runner', 'NonFiniteLossError', 'TrainingInterrupted', 'CheckpointError',
-           'build_model', 'build_dataset', 'build_dataloader', 'build_eval_dataloader', 'build_streaming_loader', 'build_metrics', 'build_optimizer',
+           'build_model', 'build_dataset', 'build_dataloader', 'build_eval_dataloader', 'build_streaming_loader',
+           'build_metrics', 'build_optimizer',
            'build_scheduler', 'param_groups', 'run_inference', 'save_checkpoint', 'load_checkpoint',
            'load_model_weights', 'init_dist', 'get_rank', 'get_world_size', 'is_main_process',
            'setup_env', 'default_device', 'RunLogger', 'ResumableSampler', 'EpochSeededDataset']

@@ -27,7 +27,7 @@ def _stack_images(results: Dict[str, Any]) -> torch.Tensor:
     height, width, chans = results['img'][0].shape
     out = np.empty((len(results['img']), chans, height, width), np.float32)  # (N_cam, 3, H, W)
     for i, img in enumerate(results['img']):
-        out[i] = img.transpose(2, 0, 1)  # one strided copy per camera into the preallocated array (no stacked temporary)
+        out[i] = img.transpose(2, 0, 1)  # one strided copy per camera, no stacked temporary
     return torch.from_numpy(out)
 
 
