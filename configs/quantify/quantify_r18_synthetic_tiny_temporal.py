@@ -6,6 +6,8 @@
 # stream the scenes in order and keep the previous BEVs in a cache (one backbone pass per frame).
 # Swap the fusion for the aligned-concat + conv baseline: --cfg-options model.bev_encoder.fusion.type=ConcatConvFusion
 # (model.bev_encoder.motion=None drops the motion cost volume)
+from bevstack.config import ref
+
 _base_ = ['./quantify_r18_synthetic_tiny.py']
 
 
@@ -18,12 +20,7 @@ model = dict(
     history_velocity=dict(type='HistoryVelocity', alternatives=1),
     bev_encoder=dict(
         _delete_=True, type='TemporalBEVEncoder', num_history=4, history_seconds=2.0,
-        spatial=dict(
-            type='QuantifyBEVEncoder', embed_dims=64, bev_h=100, bev_w=100,
-            pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), num_layers=1, num_points_in_pillar=2,
-            self_attn=dict(type='QuantifyAttention', num_heads=4),
-            cross_attn=dict(type='SpatialCrossAttention', num_points=2, num_heads=4),
-            ffn_dims=128, num_cams=6, num_levels=4, dropout=0.0),
+        spatial=ref('_base_.model.bev_encoder'),  # the single-frame encoder of the base config
         fusion=dict(type='TemporalSelfAttention'),  # defaults: 4 heads x 1 point per frame, 32-ch values
         # a cost volume of the newest frame pair (+-6 cells every 3): states the motion the
         # velocity regression needs instead of leaving it to learned offsets

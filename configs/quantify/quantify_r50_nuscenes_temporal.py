@@ -2,6 +2,8 @@
 # "the last 2 seconds" (Sec. III-E, IV-A): 4 previous key frames at 2 Hz, temporal self-attention over
 # the ego-aligned previous BEVs, GRU over the observed steps.  docs/temporal.md.  (The fusion sets num_heads,
 # so swapping it for ConcatConvFusion needs a config file with fusion=dict(_delete_=True, type='ConcatConvFusion').)
+from bevstack.config import ref
+
 _base_ = ['./quantify_r50_nuscenes.py']
 
 
@@ -10,12 +12,7 @@ model = dict(
     history_grad=False,
     bev_encoder=dict(
         _delete_=True, type='TemporalBEVEncoder', num_history=4, history_seconds=2.0,
-        spatial=dict(
-            type='QuantifyBEVEncoder', embed_dims=256, bev_h=200, bev_w=200,
-            pc_range=(-51.2, -51.2, -5.0, 51.2, 51.2, 3.0), num_layers=6, num_points_in_pillar=4,
-            self_attn=dict(type='QuantifyAttention', num_heads=8),
-            cross_attn=dict(type='SpatialCrossAttention', num_points=8, num_heads=8),
-            ffn_dims=512, num_cams=6, num_levels=4, dropout=0.1),
+        spatial=ref('_base_.model.bev_encoder'),  # the single-frame encoder of the base config
         fusion=dict(type='TemporalSelfAttention', num_heads=8, num_points=4, dropout=0.1),
         # 0.512 m cells: +-12 cells covers 12 m/s over the 0.5 s frame gap
         motion=dict(type='BEVMotionCorrelation', corr_dims=32, max_disp=12, stride=3, hidden_dims=64)),

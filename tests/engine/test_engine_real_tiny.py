@@ -15,7 +15,7 @@ METRICS = "[{'type': 'NuScenesDetectionMetric'}, {'type': 'BEVMapSegMetric'}, {'
 def _overrides(root, info):
     """The tiny config, smaller still (64x112 images, 25x25 BEV, 20 boxes), on the fixture world."""
     opts = ['data.samples_per_gpu=1', 'runner.max_epochs=1', 'runner.max_iters=2',
-            'lr_config.warmup_iters=1', f'evaluation.metrics={METRICS}', 'evaluation.interval=1',
+            'lr_config.warmup_iters=1', f'evaluation.metrics={METRICS}', 'val_interval=1',
             'evaluation.save_best=det/NDS', 'model.heads.det.max_num=20', 'log_config.interval=1',
             'model.bev_encoder.bev_h=25', 'model.bev_encoder.bev_w=25',
             # the synthetic_tiny dataset rasterises the map at 0.3 m: 200 x 100 cells

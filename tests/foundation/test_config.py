@@ -18,6 +18,7 @@ def chain(tmp_path):
     write(tmp_path / '_base_/models/net.py', """
         model = dict(type='Net', backbone=dict(type='ResNet', depth=50, out_indices=(1, 2, 3)),
                      head=dict(type='Head', num_classes=10, loss=dict(type='Focal', gamma=2.0)))
+        lr = 1e-4
     """)
     write(tmp_path / '_base_/datasets/data.py', """
         data = dict(train=dict(type='DS', pipeline=[dict(type='Load'), dict(type='Resize', scale=0.5)]))
@@ -60,7 +61,7 @@ def test_merge_from_dict_with_list_indices_and_types(chain):
         'model.backbone.depth=18', 'data.train.pipeline.0.type=LoadMultiView',
         'model.head.num_classes=3', 'lr=1e-3', 'model.backbone.frozen=True',
         'model.backbone.out_indices=(0,1)', 'model.head.names=[a,b]', 'model.head.extra=None',
-        "model.head.tag='x y'", 'data.train.pipeline.-1.scale=0.25', 'new.key=hello']))
+        "model.head.tag='x y'", 'data.train.pipeline.-1.scale=0.25', '+new.key=hello']))
     assert cfg.model.backbone.depth == 18 and isinstance(cfg.model.backbone.depth, int)
     assert cfg.data.train.pipeline[0].type == 'LoadMultiView'
     assert cfg.lr == 1e-3 and cfg.model.backbone.frozen is True
@@ -83,7 +84,7 @@ def test_cfg_options_errors(chain):
 
 def test_dump_reload_equal(chain, tmp_path):
     cfg = Config.fromfile(str(chain))
-    cfg.merge_from_dict({'model.backbone.depth': 34, 'flag': None, 'pair': (1, 'a')})
+    cfg.merge_from_dict({'model.backbone.depth': 34, '+flag': None, '+pair': (1, 'a')})
     out = tmp_path / 'dumped' / 'config.py'
     cfg.dump(str(out))
     again = Config.fromfile(str(out))

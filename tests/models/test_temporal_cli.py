@@ -48,7 +48,7 @@ def _run(tool, *args):
 
 def test_temporal_tiny_config_trains_two_iterations_and_tests_streaming(world_with_images, tmp_path):
     small = (64, 112)
-    opts = [f'data_root={world_with_images}', 'runner.max_epochs=1', 'evaluation.interval=1',
+    opts = [f'data_root={world_with_images}', 'runner.max_epochs=1', 'val_interval=1',
             'log_config.interval=1', 'checkpoint_config.iter_interval=0',
             "evaluation.metrics=[{'type':'MotionMetric'},{'type':'BEVMapSegMetric'}]"]
     for split in ('train', 'val', 'test'):

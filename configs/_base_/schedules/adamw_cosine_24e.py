@@ -6,5 +6,5 @@ optimizer = dict(
 lr_config = dict(policy='cosine', warmup_iters=500, warmup_ratio=1.0 / 3, min_lr_ratio=1e-3)
 grad_clip = dict(max_norm=35, norm_type=2)
 accumulate_steps = 1
-runner = dict(max_epochs=24)
+runner = dict(max_epochs=24, max_iters=None)  # max_iters: a cap for smoke runs (None: the epochs decide)
 val_interval = 1
