@@ -1,4 +1,8 @@
-"""Print the merged config of a file: ``python tools/print_config.py CONFIG [--cfg-options k=v ...]``."""
+"""Print the merged config of a file with every ``ref(...)`` resolved.
+
+    python tools/print_config.py configs/quantify/quantify_r18_synthetic_tiny.py --cfg-options pc_range=[-40,-40,-1,40,40,3]
+    python tools/print_config.py CONFIG --refs    # also list which keys refer to which
+"""
 import argparse
 import os
 import sys
@@ -9,10 +13,14 @@ from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('config', help='path to a Python config file')
     parser.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
-                        help="override keys, e.g. model.img_backbone.depth=18 'a.b.0.c=[1,2]'")
+                        help="override keys, e.g. model.img_backbone.depth=18 'a.b.0.c=[1,2]'; "
+                             '+KEY=VALUE adds a key the config does not have')
+    parser.add_argument('--refs', action='store_true',
+                        help='after the config, list each key that refers to another (ref(...))')
     args = parser.parse_args(argv)
     try:
         cfg = Config.fromfile(args.config, import_custom=False)
@@ -20,8 +28,12 @@ def main(argv=None) -> int:
     except (ConfigError, ImportError) as err:
         print(f'error: {err}', file=sys.stderr)
         return 2
-    print(f'# config: {cfg.filename}')
+    print(f'# config: {cfg.filename} (references resolved)')
     print(cfg.pretty_text, end='')
+    if args.refs:
+        print('# references:')
+        for key, target in cfg.references():
+            print(f'#   {key} = {target}')
     return 0
 
 

@@ -49,8 +49,9 @@ def parse_value(text: str, key: str = '<value>') -> Any:
     if len(low) >= 2 and low[0] + low[-1] in ('[]', '()'):
         items = [parse_value(v, key) for v in _split_top_level(low[1:-1]) if v.strip()]
         return items if low[0] == '[' else tuple(items)
-    if ',' in low:
-        return [parse_value(v, key) for v in _split_top_level(low)]
+    parts = _split_top_level(low)
+    if len(parts) > 1:
+        return [parse_value(v, key) for v in parts]
     if low and (low[0] in '[({\'"' or low[-1] in '])}\'"' or _NUMBER_START.match(low)):
         raise ConfigError(f"--cfg-options {key}: {text!r} looks like a Python literal but does not "
                           f"parse ({reason}); fix it, or quote a string: {key}='\"{text}\"'")

@@ -12,7 +12,7 @@ import sys
 from typing import Any, List, Optional, Sequence, Tuple
 
 from .errors import ConfigError, closest_hint
-from .merge import merge_dicts
+from .merge import DELETE_KEY, merge_dicts, strip_delete
 
 __all__ = ['Ref', 'ref', 'BASE_PREFIX', 'lookup', 'resolve_refs', 'substitute_base_refs']
 
@@ -89,14 +89,15 @@ def _is_index(part: str, n: int) -> bool:
 
 def apply_edits(value: Any, edits: Sequence[dict], where: str) -> Any:
     for edit in edits:
-        if isinstance(value, dict):
+        if isinstance(value, (dict, list)) and edit.get(DELETE_KEY):
+            value = strip_delete(edit)
+        elif isinstance(value, dict):
             value = merge_dicts(value, edit)
         elif isinstance(value, list):
             value = list(value)
             for key, patch in edit.items():
                 i = _step_index(value, key, where)
-                both_dicts = isinstance(patch, dict) and isinstance(value[i], dict)
-                value[i] = merge_dicts(value[i], patch) if both_dicts else copy.deepcopy(patch)
+                value[i] = merge_dicts({0: value[i]}, {0: patch})[0]  # a step merges like a key
         else:
             raise ConfigError(f'{where}: .edit() needs a dict or a list, the value is a '
                               f'{type(value).__name__}')
