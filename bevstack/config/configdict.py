@@ -82,34 +82,6 @@ def _to_plain(obj: Any) -> Any:
     return obj
 
 
-def _join(prefix: Optional[str], key: Any) -> str:
-    return f'{prefix}.{key}' if prefix else str(key)
-
-
-def _to_config_dict(obj: Any, path: Optional[str] = None) -> Any:
-    """Convert nested dicts to ConfigDict (setting each node's path), recursing into lists."""
-    if isinstance(obj, dict):
-        node = ConfigDict()
-        node.cfg_path = path
-        for k, v in obj.items():
-            dict.__setitem__(node, k, _to_config_dict(v, _join(path, k)))
-        return node
-    if isinstance(obj, (list, tuple)):
-        items = [_to_config_dict(v, _join(path, i)) for i, v in enumerate(obj)]
-        return type(obj)(items) if isinstance(obj, list) else tuple(items)
-    return obj
-
-
-def _to_plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _to_plain(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_to_plain(v) for v in obj]
-    if isinstance(obj, tuple):
-        return tuple(_to_plain(v) for v in obj)
-    return obj
-
-
 class Config(ConfigDict):
     """The merged config of a file: a :class:`ConfigDict` that knows its ``filename``."""
 
