@@ -60,7 +60,7 @@ def main(argv=None) -> int:
                        agents_per_scene=args.agents_per_scene, workers=args.workers, split=args.split,
                        scene_offset=args.scene_offset)
         if args.preview and not args.no_render:
-            from bevstack.datasets.synthetic.preview import save_preview
+            from bevstack.datasets.synthetic.driving.preview import save_preview
             print('preview:', save_preview(args.out, args.version, Path(args.out) / 'preview.png'))
     else:
         try:

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from bevstack.constants import CAMERAS, DETECTION_CLASSES
-from bevstack.datasets.synthetic import raycast
-from bevstack.datasets.synthetic.classes import CLASS_COLOR
-from bevstack.datasets.synthetic.render import pixel_bounds, pixel_rays
-from bevstack.datasets.synthetic.rig import camera_calibration
+from bevstack.datasets.synthetic.core import raycast
+from bevstack.datasets.synthetic.driving.classes import CLASS_COLOR
+from bevstack.datasets.synthetic.core.camera import pixel_bounds, pixel_rays
+from bevstack.datasets.synthetic.core.rig import camera_calibration
 
 nuscenes = pytest.importorskip('nuscenes')
 from nuscenes import NuScenes  # noqa: E402
@@ -95,7 +95,7 @@ def test_tiled_caster_matches_brute_force():
 
 
 def test_preview_contact_sheet(synthetic_root, synthetic_version, tmp_path):
-    from bevstack.datasets.synthetic.preview import save_preview
+    from bevstack.datasets.synthetic.driving.preview import save_preview
     out = save_preview(synthetic_root, synthetic_version, tmp_path / 'preview.png')
     img = cv2.imread(str(out))
     assert img.shape == (2 * 112, 3 * 200 + 2 * 112, 3)

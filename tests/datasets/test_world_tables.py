@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bevstack.datasets.synthetic import generate_world, split_scene_names
-from bevstack.datasets.synthetic.tables import TABLES
+from bevstack.datasets.synthetic.core.tables import TABLES
 
 
 def _load(root, version):

@@ -10,11 +10,11 @@ import numpy as np
 from bevstack.constants import CAMERAS
 from bevstack.geometry import make_transform, yaw_to_quat
 
-from . import raycast
-from . import render as R
-from .rig import camera_calibration
-from .scene import make_scene
-from .town import build_town
+from .core import raycast
+from .driving import render as R
+from .core.rig import camera_calibration
+from .driving.scene import make_scene
+from .driving.town import build_town
 
 
 def _setups(size):

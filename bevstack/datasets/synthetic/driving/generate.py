@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 import time
 from pathlib import Path
 
@@ -12,11 +11,12 @@ from tqdm import tqdm
 
 from bevstack.constants import CAMERAS, DETECTION_CLASSES, LIDAR, MAP_LOCATIONS
 
+from ..core.rig import CAMERA_TIME_OFFSET, camera_calibration, lidar_calibration
+from ..core.tables import SceneData, TokenFactory, attribute_index, build_tables, file_name, write_tables
+from ..core.workers import worker_count
 from . import classes as C
 from .map_expansion import write_map, write_prior_mask
-from .rig import CAMERA_TIME_OFFSET, camera_calibration, lidar_calibration
 from .scene import make_scene
-from .tables import SceneData, TokenFactory, attribute_index, build_tables, file_name, write_tables
 from .town import build_town
 
 ANNOTATION_RANGE = 60.0   # m from the ego: agents beyond are not annotated (the eval uses <= 50 m)
@@ -105,16 +105,6 @@ def _scene_data(idx, name, town, rng, samples, n_agents, logfile):
         attrs=attribute_index(tracks.cls, tracks.moving, speed),
         annotated=dist < ANNOTATION_RANGE, num_lidar=num_lidar, num_radar=num_radar,
         visibility=np.full(dist.shape, 4, dtype=np.int64)), (ego, tracks, cal_rng)
-
-
-def worker_count(n_jobs: int, workers: int | None = None) -> int:
-    """Worker processes: `workers`, else BEVSTACK_RENDER_WORKERS, else all cores; at most n_jobs;
-    1 where fork is unavailable."""
-    if 'fork' not in mp.get_all_start_methods():
-        return 1
-    if workers is None:
-        workers = int(os.environ.get('BEVSTACK_RENDER_WORKERS', os.cpu_count() or 1))
-    return max(1, min(int(workers), n_jobs))
 
 
 def _simulate_scene(job):

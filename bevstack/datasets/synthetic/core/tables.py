@@ -10,7 +10,17 @@ import numpy as np
 from bevstack.constants import ATTRIBUTES, CAMERAS, DETECTION_CLASSES, LIDAR
 from bevstack.geometry import yaw_to_quat
 
-from .classes import CLASS_CATEGORY, CYCLES, VEHICLES
+# Detection class -> the nuScenes general category written to category.json for it.
+CLASS_CATEGORY = {
+    'car': 'vehicle.car', 'truck': 'vehicle.truck', 'bus': 'vehicle.bus.rigid',
+    'trailer': 'vehicle.trailer', 'construction_vehicle': 'vehicle.construction',
+    'pedestrian': 'human.pedestrian.adult', 'motorcycle': 'vehicle.motorcycle',
+    'bicycle': 'vehicle.bicycle', 'traffic_cone': 'movable_object.trafficcone',
+    'barrier': 'movable_object.barrier',
+}
+
+VEHICLES = {'car', 'truck', 'bus', 'trailer', 'construction_vehicle'}
+CYCLES = {'motorcycle', 'bicycle'}
 
 VISIBILITY_LEVELS = (('1', 'v0-40', 'visibility of whole object is between 0 and 40%'),
                      ('2', 'v40-60', 'visibility of whole object is between 40 and 60%'),

@@ -16,9 +16,10 @@ from tqdm import tqdm
 from bevstack.constants import CAMERAS, LIDAR
 from bevstack.geometry import make_transform, yaw_to_quat
 
+from ..core.rig import LIDAR_YAW_DEG
+from ..core.workers import worker_count
 from .lidar import cast_lidar
 from .render import BUILDING, pixel_rays, render_camera, sky_colors
-from .rig import LIDAR_YAW_DEG
 from .texture import GroundRaster
 
 _STATE = {}
@@ -105,7 +106,6 @@ def render_scenes(root, towns, scene_data, sims, image_size, with_depth, progres
                   with_depth=with_depth, seed=seed, rays=rays, sun=suns,
                   towns_of=[towns[sc.location] for sc in scene_data])
     jobs = [(s, k) for s, sc in enumerate(scene_data) for k in range(len(sc.timestamps))]
-    from .generate import worker_count
     workers = worker_count(len(jobs), workers)
     bar = tqdm(total=len(jobs), desc='render key frames', disable=not progress)
     try:

@@ -5,9 +5,9 @@ import numpy as np
 
 from bevstack.geometry import box_corners
 
-from .raycast import cast_boxes_grid, cast_ground
-from .render import BUILDING
+from ..core.raycast import cast_boxes_grid, cast_ground
 from .classes import CLASS_INTENSITY
+from .render import BUILDING
 from .texture import GROUND_INTENSITY, GroundRaster
 
 ELEVATIONS = np.deg2rad(np.linspace(-30.67, 10.67, 32))

@@ -5,14 +5,7 @@ import numpy as np
 
 from bevstack.constants import DETECTION_CLASSES
 
-# Detection class -> the nuScenes general category written to category.json for it.
-CLASS_CATEGORY = {
-    'car': 'vehicle.car', 'truck': 'vehicle.truck', 'bus': 'vehicle.bus.rigid',
-    'trailer': 'vehicle.trailer', 'construction_vehicle': 'vehicle.construction',
-    'pedestrian': 'human.pedestrian.adult', 'motorcycle': 'vehicle.motorcycle',
-    'bicycle': 'vehicle.bicycle', 'traffic_cone': 'movable_object.trafficcone',
-    'barrier': 'movable_object.barrier',
-}
+from ..core.tables import CLASS_CATEGORY, CYCLES, VEHICLES  # noqa: F401
 
 # Mean box sizes (w, l, h) in metres: nuScenes train-set class means (as used for anchors by
 # mmdet3d's nuScenes configs).
@@ -53,8 +46,6 @@ MOVING_SHARE = np.array([0.75, 0.6, 0.8, 0.0, 0.0, 0.8, 0.7, 0.7, 0.0, 0.0])
 CRUISE_SPEED = np.array([[7, 11], [6, 9], [5, 8], [0, 0], [0, 0], [1.0, 1.6], [7, 11],
                          [3.5, 5.5], [0, 0], [0, 0]], dtype=np.float64)  # m/s ranges
 TURN_SPEED = np.array([4.5, 3.5, 3.0, 3.0, 3.0, 1.6, 4.5, 3.5, 0, 0])
-VEHICLES = {'car', 'truck', 'bus', 'trailer', 'construction_vehicle'}
-CYCLES = {'motorcycle', 'bicycle'}
 STATIC_ONLY = {'trailer', 'construction_vehicle', 'traffic_cone', 'barrier'}
 
 
