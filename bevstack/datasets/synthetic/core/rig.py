@@ -1,4 +1,5 @@
-"""The nuScenes-like sensor rig: six cameras and LIDAR_TOP with realistic calibrations."""
+"""Sensor rigs: the nuScenes-like six cameras and LIDAR_TOP, the 4-camera robot rig and a rectified
+stereo pair; every camera is a level pinhole in the ego frame (x forward, y left, z up)."""
 from __future__ import annotations
 
 import numpy as np
@@ -22,6 +23,10 @@ LIDAR_YAW_DEG = -90.0  # nuScenes' LIDAR_TOP x axis points to the ego's right
 CAMERA_TIME_OFFSET = {'CAM_FRONT': 0.012, 'CAM_FRONT_RIGHT': 0.020, 'CAM_FRONT_LEFT': 0.004,
                       'CAM_BACK': -0.038, 'CAM_BACK_LEFT': -0.013, 'CAM_BACK_RIGHT': 0.037}
 NATIVE_WIDTH, NATIVE_HEIGHT = 1600, 900
+ROBOT_CAMERAS = ('CAM_FRONT', 'CAM_LEFT', 'CAM_BACK', 'CAM_RIGHT')
+ROBOT_CAMERA_HEIGHT = 0.6
+STEREO_CAMERAS = ('CAM_STEREO_LEFT', 'CAM_STEREO_RIGHT')
+STEREO_BASELINE = 0.12  # m
 
 # Camera axes (x right, y down, z forward) expressed in the ego frame (x fwd, y left, z up).
 _CAM_BASE = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -51,23 +56,57 @@ def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def camera_calibration(channel: str, image_size: tuple, rng=None) -> dict:
-    """Calibration of one camera: translation, rotation quaternion, 3x3 intrinsic, cam2ego 4x4.
-
-    `rng` adds a small per-log mounting jitter (< 0.5 deg, < 1 cm) as real rigs have."""
-    (tx, ty, tz), yaw, focal = CAMERA_RIG[channel]
+def pinhole_calibration(translation, yaw_deg: float, focal: float, image_size: tuple, pitch_deg: float = 0.0) -> dict:
+    """Calibration of a level pinhole camera looking along ego yaw `yaw_deg` (pitch down > 0)."""
     width, height = image_size
+    rot = _rot_z(yaw_deg) @ _CAM_BASE @ _rot_x(-pitch_deg)
+    intrinsic = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1]])
+    quat = matrix_to_quat(rot)
+    trans = np.asarray(translation, dtype=np.float64)
+    return {'translation': trans, 'rotation': quat, 'intrinsic': intrinsic,
+            'cam2ego': make_transform(trans, quat)}
+
+
+def camera_calibration(channel: str, image_size: tuple, rng=None) -> dict:
+    """Calibration of one camera of the nuScenes rig: translation, rotation quaternion, 3x3
+    intrinsic, cam2ego 4x4.  `rng` adds a small per-log mounting jitter (< 0.5 deg, < 1 cm)."""
+    (tx, ty, tz), yaw, focal = CAMERA_RIG[channel]
     pitch, d_yaw, d_t = 0.0, 0.0, np.zeros(3)
     if rng is not None:
         pitch, d_yaw = rng.normal(0, 0.3), rng.normal(0, 0.3)
         d_t = rng.normal(0, 0.005, 3)
-    rot = _rot_z(yaw + d_yaw) @ _CAM_BASE @ _rot_x(-pitch)
-    scale = width / NATIVE_WIDTH
-    intrinsic = np.array([[focal * scale, 0, width / 2], [0, focal * scale, height / 2], [0, 0, 1]])
-    quat = matrix_to_quat(rot)
-    trans = np.array([tx, ty, tz]) + d_t
-    return {'translation': trans, 'rotation': quat, 'intrinsic': intrinsic,
-            'cam2ego': make_transform(trans, quat)}
+    scale = image_size[0] / NATIVE_WIDTH
+    return pinhole_calibration(np.array([tx, ty, tz]) + d_t, yaw + d_yaw, focal * scale, image_size, pitch)
+
+
+def focal_from_fov(width: int, fov_deg: float) -> float:
+    """Focal length (px) of a horizontal field of view."""
+    return width / 2 / np.tan(np.deg2rad(fov_deg) / 2)
+
+
+def robot_rig(image_size: tuple, height: float = ROBOT_CAMERA_HEIGHT, fov_deg: float = 90.0,
+              lever: float = 0.1) -> dict:
+    """The seed-000 robot rig: 4 pinhole cameras, yaw 0 / 90 / 180 / 270 deg, `height` m above the
+    base, `lever` m out from its centre; channel -> calibration."""
+    focal = focal_from_fov(image_size[0], fov_deg)
+    out = {}
+    for ch, yaw in zip(ROBOT_CAMERAS, (0.0, 90.0, 180.0, 270.0)):
+        a = np.deg2rad(yaw)
+        out[ch] = pinhole_calibration([lever * np.cos(a), lever * np.sin(a), height], yaw, focal, image_size)
+    return out
+
+
+def stereo_rig(image_size: tuple, baseline: float = STEREO_BASELINE, height: float = 0.8, forward: float = 0.3,
+               fov_deg: float = 70.0, pitch_deg: float = 8.0) -> dict:
+    """A rectified forward stereo pair: equal intrinsics and rotation, the right camera `baseline` m
+    along the left camera's x axis; channel -> calibration (each with 'baseline')."""
+    if baseline <= 0:
+        raise ValueError(f'stereo baseline={baseline}: must be > 0 m')
+    focal = focal_from_fov(image_size[0], fov_deg)
+    left = pinhole_calibration([forward, baseline / 2, height], 0.0, focal, image_size, pitch_deg)
+    x_axis = left['cam2ego'][:3, 0]
+    right = pinhole_calibration(left['translation'] + baseline * x_axis, 0.0, focal, image_size, pitch_deg)
+    return {ch: dict(cal, baseline=float(baseline)) for ch, cal in zip(STEREO_CAMERAS, (left, right))}
 
 
 def lidar_calibration() -> dict:

@@ -5,6 +5,7 @@ import numpy as np
 
 from bevstack.geometry import box_corners
 
+from ..core.lidar_patterns import spinning_pattern
 from ..core.raycast import cast_boxes_grid, cast_ground
 from .classes import CLASS_INTENSITY
 from .render import BUILDING
@@ -15,15 +16,7 @@ N_AZIMUTH = 1084  # ~0.33 deg steps
 MAX_RANGE = 70.0
 
 
-def _beam_dirs() -> tuple:
-    az = np.linspace(-np.pi, np.pi, N_AZIMUTH, endpoint=False)
-    el, az = np.meshgrid(ELEVATIONS, az, indexing='ij')
-    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
-    ring = np.broadcast_to(np.arange(len(ELEVATIONS))[:, None], el.shape).ravel()
-    return dirs, ring
-
-
-BEAM_DIRS, BEAM_RING = _beam_dirs()
+BEAM_DIRS, BEAM_RING = spinning_pattern(ELEVATIONS, N_AZIMUTH)
 
 
 def _azimuth_bounds(boxes, origin, lidar_yaw) -> np.ndarray:

@@ -16,6 +16,7 @@ from tqdm import tqdm
 from bevstack.constants import CAMERAS, LIDAR
 from bevstack.geometry import make_transform, yaw_to_quat
 
+from ..core.images import aux_name, depth_to_mm
 from ..core.rig import LIDAR_YAW_DEG
 from ..core.workers import worker_count
 from .lidar import cast_lidar
@@ -23,12 +24,6 @@ from .render import BUILDING, pixel_rays, render_camera, sky_colors
 from .texture import GroundRaster
 
 _STATE = {}
-
-
-def _depth_name(fname: str, kind: str) -> str:
-    """samples/CAM_X/<stem>.jpg -> depth/CAM_X/<stem>.png (or semantic/...)."""
-    parts = Path(fname).parts
-    return str(Path(kind, *parts[1:-1], Path(parts[-1]).stem + '.png'))
 
 
 def _ego2global(pose) -> np.ndarray:
@@ -76,8 +71,8 @@ def _render_sample(job):
         path.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(path), rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 92])
         if with_depth:
-            for kind, img in (('depth', np.clip(depth * 1000.0, 0, 65535).astype(np.uint16)), ('semantic', sem)):
-                out = root / _depth_name(fname, kind)
+            for kind, img in (('depth', depth_to_mm(depth)), ('semantic', sem)):
+                out = root / aux_name(fname, kind)
                 out.parent.mkdir(parents=True, exist_ok=True)
                 cv2.imwrite(str(out), img)
     frac = np.where(crossing > 0, visible / np.maximum(crossing, 1), 0.0)[:n_agents]
