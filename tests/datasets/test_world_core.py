@@ -32,7 +32,7 @@ def _first_hit_on_surface(t, origin, d, implicit):
 def test_sphere_hit_matches_closed_form():
     o = np.array([0.0, -5.0, 1.0])
     d = np.array([[0.0, 2.0, 0.0], [0.0, 1.0, 1.0]])  # straight at the centre, and a miss
-    t = P.hit_sphere(o, d, np.array([[0.0, 0.0, 1.0, 1.5]]))[:, 0]
+    t = P.hit_sphere(o, d, np.array([[0.0, 0.0, 1.0, 1.5]]))
     assert t[0] == pytest.approx((5.0 - 1.5) / 2)
     assert np.isinf(t[1])
 
@@ -58,7 +58,7 @@ def test_primitive_hits_lie_on_the_analytic_surface(kind):
         s = np.clip(((q - a) @ (b - a)) / ((b - a) @ (b - a)), 0, 1)
         return np.linalg.norm(q - (a + s[:, None] * (b - a)), axis=1) - x0[6]
 
-    t = P.HIT[kind](origin, d, p)[:, 0]
+    t = P.HIT[kind](origin, d, p)  # (1, k) params broadcast against the (P, 3) rays
     hit, on, before = _first_hit_on_surface(t, origin, d, implicit)
     assert hit.sum() > 50
     assert on.max() < 1e-6

@@ -1,7 +1,9 @@
 """Terrain as a gridded height map (bilinear between nodes) with per-node semantic / material ids.
 
-Rays are intersected by marching inside the terrain's height slab with a step that grows with the
-distance (so the sampling stays below a pixel's footprint), then bisection on the first bracket
+Rays are intersected by marching inside the terrain's height slab.  The step is the larger of a
+fine step that grows with the distance (sampling below a pixel's footprint) and a safe skip: the
+ray's height above the highest node within `skip_radius` (a max-filtered copy of the grid) over its
+descent rate, capped at that radius, so no crossing is jumped.  Then bisection on the first bracket
 where the ray goes below the surface and a final secant step (exact on planar pieces).
 """
 from __future__ import annotations
@@ -31,6 +33,7 @@ class HeightField:
         if self.material is None:
             self.material = self.semantic
         self.h_min, self.h_max = float(self.heights.min()), float(self.heights.max())
+        self._skip = None  # (radius m, max-filtered heights), built on first use
 
     def _cell(self, x, y):
         nx, ny = self.heights.shape
@@ -62,8 +65,15 @@ class HeightField:
         j = np.clip(np.rint((np.asarray(y) - self.y0) / self.res), 0, ny - 1).astype(np.int64)
         return layer[i, j]
 
+    def _max_near(self, radius: float):
+        if self._skip is None or self._skip[0] != radius:
+            from scipy.ndimage import maximum_filter
+            k = 2 * int(np.ceil(radius / self.res)) + 1
+            self._skip = (radius, maximum_filter(self.heights, size=k, mode='nearest'))
+        return self._skip[1]
+
     def intersect(self, origin, dirs: np.ndarray, max_t: float = 100.0, min_step: float | None = None,
-                  rel_step: float = 0.01, n_bisect: int = 12) -> np.ndarray:
+                  rel_step: float = 0.02, n_bisect: int = 12, skip_radius: float = 2.0) -> np.ndarray:
         """Ray parameter t (P,) of the first terrain hit of rays o + t d (inf: none within max_t,
         in units of d). `origin` is (3,) or (P, 3)."""
         scale = np.linalg.norm(dirs, axis=1)
@@ -72,14 +82,23 @@ class HeightField:
         lo, hi = _slab(o[:, 2], d[:, 2], self.h_min - 1e-3, self.h_max + 1e-3, max_t)
         out = np.full(len(d), np.inf)
         live = np.nonzero(lo < hi)[0]
-        step0 = self.res / 2 if min_step is None else min_step
+        step0 = self.res if min_step is None else min_step
         t = lo[live]
         f = self._gap(o[live], d[live], t)
         above = f > 0
         live, t, f = live[above], t[above], f[above]  # rays starting under the terrain see nothing
         brackets = []
+        top = self._max_near(skip_radius)
+        safe_h = skip_radius - self.res  # the nearest node's window covers this radius around the point
+        horiz = np.hypot(d[:, 0], d[:, 1])
+        descent = np.maximum(-d[:, 2], 0.0)
         while len(live):
-            t_new = np.minimum(t + np.maximum(step0, rel_step * t), hi[live])
+            p = o[live] + t[:, None] * d[live]
+            clear = p[:, 2] - self.lookup(top, p[:, 0], p[:, 1])
+            with np.errstate(divide='ignore', invalid='ignore'):
+                skip = np.where(clear > 0, np.minimum(clear / descent[live], safe_h / horiz[live]), 0.0)
+            step = np.maximum(np.maximum(step0, rel_step * t), np.nan_to_num(skip, posinf=max_t))
+            t_new = np.minimum(t + step, hi[live])
             f_new = self._gap(o[live], d[live], t_new)
             crossed = f_new <= 0
             if crossed.any():

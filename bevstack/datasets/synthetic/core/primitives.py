@@ -6,7 +6,8 @@ Parameter rows (one row per solid, global frame, metres):
   cylinder  (N, 6): x, y, z, r, h, yaw      (vertical axis, z is the centre; yaw only turns its texture)
   capsule   (N, 7): x0, y0, z0, x1, y1, z1, r (segment end points and radius, any orientation)
 Rays are o + t d with d of any length (t is in units of d); rays starting inside a solid ignore it.
-Each `hit_*` returns t (P, n) for P rays against n solids (inf = miss), vectorised over both.
+Each `hit_*(o, d, params)` broadcasts o (..., 3), d (..., 3) and params (..., k) against each other
+and returns t of the broadcast shape (inf = miss): all rays x all solids, or ray-solid pairs.
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ T_EPS = 1e-6
 
 def _rotate_z(v: np.ndarray, cos, sin) -> np.ndarray:
     """v (..., 3) rotated by the angle whose cos / sin broadcast against v[..., 0]."""
-    return np.stack([cos * v[..., 0] - sin * v[..., 1], sin * v[..., 0] + cos * v[..., 1], v[..., 2]], -1)
+    x, y = cos * v[..., 0] - sin * v[..., 1], sin * v[..., 0] + cos * v[..., 1]
+    return np.stack([x, y, np.broadcast_to(v[..., 2], x.shape)], -1)
 
 
 def _near_root(a, b, c):
@@ -30,25 +32,24 @@ def _near_root(a, b, c):
 
 def hit_ellipsoid(origin: np.ndarray, dirs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """t (P, n) of rays against yaw-rotated ellipsoids (a unit sphere after an affine map)."""
-    cos, sin = np.cos(params[:, 6]), np.sin(params[:, 6])
-    axes = params[None, :, 3:6]
-    o = _rotate_z(np.asarray(origin)[..., None, :] - params[None, :, :3], cos, -sin) / axes
-    d = _rotate_z(dirs[:, None, :], cos, -sin) / axes
+    cos, sin = np.cos(params[..., 6]), np.sin(params[..., 6])
+    axes = params[..., 3:6]
+    o = _rotate_z(origin - params[..., :3], cos, -sin) / axes
+    d = _rotate_z(dirs, cos, -sin) / axes
     return _near_root((d * d).sum(-1), (o * d).sum(-1), (o * o).sum(-1) - 1.0)
 
 
 def hit_sphere(origin: np.ndarray, dirs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """t (P, n) of rays against spheres."""
-    o = np.asarray(origin)[..., None, :] - params[None, :, :3]
-    d = dirs[:, None, :]
-    return _near_root((d * d).sum(-1), (o * d).sum(-1), (o * o).sum(-1) - params[None, :, 3] ** 2)
+    o = origin - params[..., :3]
+    return _near_root((dirs * dirs).sum(-1), (o * dirs).sum(-1), (o * o).sum(-1) - params[..., 3] ** 2)
 
 
 def hit_cylinder(origin: np.ndarray, dirs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """t (P, n) of rays against vertical capped cylinders (side quadratic, then the two caps)."""
-    o = np.asarray(origin)[..., None, :] - params[None, :, :3]
-    d = np.broadcast_to(dirs[:, None, :], (len(dirs), len(params), 3))
-    r2, half = params[None, :, 3] ** 2, params[None, :, 4] / 2
+    o = origin - params[..., :3]
+    d = np.broadcast_to(dirs, np.broadcast_shapes(o.shape, dirs.shape))
+    r2, half = params[..., 3] ** 2, params[..., 4] / 2
     o_xy, d_xy = o[..., :2], d[..., :2]
     c_side = (o_xy * o_xy).sum(-1) - r2
     t_side = _near_root((d_xy * d_xy).sum(-1), (o_xy * d_xy).sum(-1), np.where(c_side > 0, c_side, 1.0))
@@ -65,10 +66,10 @@ def hit_cylinder(origin: np.ndarray, dirs: np.ndarray, params: np.ndarray) -> np
 def hit_capsule(origin: np.ndarray, dirs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """t (P, n) of rays against capsules: the first entry into the union of the finite cylinder
     side and the two end spheres (each convex, so the union's entry is the smallest entry)."""
-    pa, pb, r = params[None, :, 0:3], params[None, :, 3:6], params[None, :, 6]
+    pa, pb, r = params[..., 0:3], params[..., 3:6], params[..., 6]
     ba = pb - pa
-    oa = np.asarray(origin)[..., None, :] - pa
-    d = dirs[:, None, :]
+    oa = origin - pa
+    d = dirs
     baba, bard, baoa = (ba * ba).sum(-1), (ba * d).sum(-1), (ba * oa).sum(-1)
     dd, doa, oaoa = (d * d).sum(-1), (d * oa).sum(-1), (oa * oa).sum(-1)
     # side: |(oa + t d) x ba|^2 = r^2 |ba|^2 as a quadratic in t
@@ -79,7 +80,8 @@ def hit_capsule(origin: np.ndarray, dirs: np.ndarray, params: np.ndarray) -> np.
     with np.errstate(invalid='ignore'):  # inf * 0 on misses: masked below
         along = baoa + t_side * bard
     t_side = np.where((c > 0) & (along > 0) & (along < baba), t_side, np.inf)
-    ends = np.concatenate([params[:, 0:3], params[:, 6:7]], 1), np.concatenate([params[:, 3:6], params[:, 6:7]], 1)
+    ends = (np.concatenate([params[..., 0:3], params[..., 6:7]], -1),
+            np.concatenate([params[..., 3:6], params[..., 6:7]], -1))
     t_end = np.minimum(hit_sphere(origin, dirs, ends[0]), hit_sphere(origin, dirs, ends[1]))
     return np.minimum(t_side, t_end)
 
@@ -104,6 +106,21 @@ def normals(kind: str, params: np.ndarray, points: np.ndarray) -> np.ndarray:
     else:
         raise ValueError(f'primitive kind {kind!r}: expected one of {sorted(HIT)}')
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def bounding_spheres(kind: str, params: np.ndarray):
+    """Centres (n, 3) and radii (n,) of spheres that contain each solid."""
+    if kind == 'sphere':
+        return params[:, :3], params[:, 3]
+    if kind == 'ellipsoid':
+        return params[:, :3], params[:, 3:6].max(1)
+    if kind == 'cylinder':
+        return params[:, :3], np.hypot(params[:, 3], params[:, 4] / 2)
+    if kind == 'capsule':
+        return (params[:, 0:3] + params[:, 3:6]) / 2, np.linalg.norm(params[:, 3:6] - params[:, 0:3], axis=1) / 2 + params[:, 6]
+    if kind == 'box':
+        return params[:, :3], np.linalg.norm(params[:, 3:6], axis=1) / 2
+    raise ValueError(f'primitive kind {kind!r}: expected one of {sorted(N_PARAMS)}')
 
 
 HIT = {'sphere': hit_sphere, 'ellipsoid': hit_ellipsoid, 'cylinder': hit_cylinder, 'capsule': hit_capsule}

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .heightfield import HeightField
-from .primitives import HIT, N_PARAMS, normals
-from .raycast import cast_boxes, face_normals
+from .primitives import HIT, N_PARAMS, bounding_spheres, normals
+from .raycast import _slab, face_normals
 
 KINDS = ('box', 'sphere', 'ellipsoid', 'cylinder', 'capsule')  # kind code = index + 1 (0 = terrain)
 RAY_PAIRS_PER_CHUNK = 1 << 21  # rays x solids tested at once (bounds the temporary arrays)
@@ -61,20 +61,48 @@ class Hits:
     normal: np.ndarray
 
 
-def _nearest(origin, dirs, kind: str, params: np.ndarray):
-    """Nearest solid of one kind per ray: t (P,), index (P,), chunked over the solids."""
-    if kind == 'box':
-        t, idx, _, _ = cast_boxes(origin, dirs, params)
-        return t, idx
-    best_t, best_i = np.full(len(dirs), np.inf), np.full(len(dirs), -1, dtype=np.int64)
-    chunk = max(1, RAY_PAIRS_PER_CHUNK // max(len(dirs), 1))
+def _nearest(origin, dirs, kind: str, params: np.ndarray, t_best: np.ndarray):
+    """Nearest solid of one kind per ray nearer than t_best: t (P,), index (P,).  Only the
+    ray-solid pairs whose ray passes through the solid's bounding sphere before t_best are
+    tested exactly (the pair test is vectorised, in chunks of solids)."""
+    n_rays = len(dirs)
+    best_t, best_i = np.full(n_rays, np.inf), np.full(n_rays, -1, dtype=np.int64)
+    centre, radius = bounding_spheres(kind, params)
+    o = np.broadcast_to(np.asarray(origin, dtype=np.float64), dirs.shape)
+    dd = (dirs * dirs).sum(1)
+    inv_len = 1 / np.sqrt(dd)
+    od, oo = (o * dirs).sum(1), (o * o).sum(1)
+    chunk = max(1, RAY_PAIRS_PER_CHUNK // max(n_rays, 1))
     for s0 in range(0, len(params), chunk):
-        t = HIT[kind](origin, dirs, params[s0:s0 + chunk])
-        k = t.argmin(axis=1)
-        t_k = t[np.arange(len(dirs)), k]
-        better = t_k < best_t
-        best_t, best_i = np.where(better, t_k, best_t), np.where(better, s0 + k, best_i)
+        c, r = centre[s0:s0 + chunk], radius[None, s0:s0 + chunk]
+        # |c - o|^2 and the closest approach t of each (ray, sphere) as matrix products
+        along = (dirs @ c.T - od[:, None]) / dd[:, None]
+        dist2 = (c * c).sum(1)[None] - 2 * (o @ c.T) + oo[:, None]
+        miss2 = dist2 - along ** 2 * dd[:, None]
+        near = along - r * inv_len[:, None]
+        ray, sol = np.nonzero((miss2 <= r * r) & (along + r * inv_len[:, None] > 0) & (near < t_best[:, None]))
+        if not len(ray):
+            continue
+        sol = sol + s0
+        if kind == 'box':
+            t = _box_pairs(o[ray], dirs[ray], params[sol])
+        else:
+            t = HIT[kind](o[ray], dirs[ray], params[sol])
+        order = np.lexsort((t, ray))
+        first = order[np.r_[True, ray[order][1:] != ray[order][:-1]]]
+        win = first[t[first] < best_t[ray[first]]]
+        best_t[ray[win]], best_i[ray[win]] = t[win], sol[win]
     return best_t, best_i
+
+
+def _box_pairs(o, d, boxes):
+    """t (Q,) of ray-box pairs (slab test in the box frame; inf = miss)."""
+    cos, sin = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    rel = o - boxes[:, :3]
+    o_l = np.stack([cos * rel[:, 0] + sin * rel[:, 1], -sin * rel[:, 0] + cos * rel[:, 1], rel[:, 2]], 1)
+    d_l = np.stack([cos * d[:, 0] + sin * d[:, 1], -sin * d[:, 0] + cos * d[:, 1], d[:, 2]], 1)
+    half = np.stack([boxes[:, 4], boxes[:, 3], boxes[:, 5]], 1) / 2
+    return _slab(o_l[:, None], d_l[:, None], half[:, None])[0][:, 0]
 
 
 def cast(scene: Scene, origin, dirs: np.ndarray, max_t: float = 100.0) -> Hits:
@@ -89,7 +117,7 @@ def cast(scene: Scene, origin, dirs: np.ndarray, max_t: float = 100.0) -> Hits:
         solids = scene.solids.get(name)
         if solids is None or not len(solids.params):
             continue
-        t_k, i_k = _nearest(origin, dirs, name, solids.params)
+        t_k, i_k = _nearest(origin, dirs, name, solids.params, t * np.ones(n))
         better = t_k < t
         t, kind, index = np.where(better, t_k, t), np.where(better, code, kind), np.where(better, i_k, index)
     far = t * np.linalg.norm(dirs, axis=1) > max_t

@@ -55,7 +55,7 @@ class SceneData:
     logfile: str
     timestamps: np.ndarray        # (M,) µs of the LiDAR key frames
     cam_timestamps: np.ndarray    # (M, N_cam) µs
-    ego_pose: np.ndarray          # (M, 1 + N_cam, 3) x, y, yaw at the lidar / each camera time
+    ego_pose: np.ndarray          # (M, 1 + N_cam, 3 or 4) x, y, yaw[, z] at the lidar / each camera time
     calib: dict                   # channel -> calibration dict (see rig.py)
     cls: np.ndarray               # (A,)
     boxes: np.ndarray             # (M, A, 7)
@@ -65,6 +65,8 @@ class SceneData:
     num_radar: np.ndarray         # (M, A) int
     visibility: np.ndarray        # (M, A) int 1..4
     files: dict = field(default_factory=dict)  # channel -> list of M relative file names
+    channels: tuple = (LIDAR,) + CAMERAS  # the key-frame LiDAR first, then the cameras in cam_timestamps order
+    description: str = ''                # scene.description ('' -> 'synthetic drive in <location>')
 
 
 def attribute_index(cls: np.ndarray, moving_agent: np.ndarray, speed: np.ndarray) -> np.ndarray:
@@ -90,8 +92,9 @@ def file_name(logfile: str, channel: str, timestamp: int) -> str:
 
 def _pose_record(tok, timestamp, xyy) -> dict:
     q = yaw_to_quat(xyy[2])
+    z = float(xyy[3]) if len(xyy) > 3 else 0.0
     return {'token': tok, 'timestamp': int(timestamp), 'rotation': [float(v) for v in q],
-            'translation': [float(xyy[0]), float(xyy[1]), 0.0]}
+            'translation': [float(xyy[0]), float(xyy[1]), z]}
 
 
 def build_tables(scenes: list, map_files: dict, image_size: tuple, tokens: TokenFactory) -> dict:
@@ -107,7 +110,7 @@ def build_tables(scenes: list, map_files: dict, image_size: tuple, tokens: Token
         tab['attribute'].append({'token': attr_tok[name], 'name': name, 'description': name})
     for tok, level, desc in VISIBILITY_LEVELS:
         tab['visibility'].append({'token': tok, 'level': level, 'description': desc})
-    channels = (LIDAR,) + CAMERAS
+    channels = tuple(dict.fromkeys(ch for sc in scenes for ch in sc.channels)) if scenes else (LIDAR,) + CAMERAS
     sensor_tok = {}
     for ch in channels:
         sensor_tok[ch] = tokens()
@@ -128,7 +131,7 @@ def build_tables(scenes: list, map_files: dict, image_size: tuple, tokens: Token
 
 
 def _add_scene(tab, sc: SceneData, log_tok, sensor_tok, cat_tok, attr_tok, image_size, tokens):
-    channels = (LIDAR,) + CAMERAS
+    channels = sc.channels
     n_samples = len(sc.timestamps)
     calib_tok = {}
     for ch in channels:
@@ -163,7 +166,7 @@ def _add_scene(tab, sc: SceneData, log_tok, sensor_tok, cat_tok, attr_tok, image
     _add_annotations(tab, sc, sample_toks, cat_tok, attr_tok, tokens)
     tab['scene'].append({'token': scene_tok, 'log_token': log_tok, 'nbr_samples': n_samples,
                          'first_sample_token': sample_toks[0], 'last_sample_token': sample_toks[-1],
-                         'name': sc.name, 'description': f'synthetic drive in {sc.location}'})
+                         'name': sc.name, 'description': sc.description or f'synthetic drive in {sc.location}'})
 
 
 def _add_annotations(tab, sc: SceneData, sample_toks, cat_tok, attr_tok, tokens):

@@ -12,6 +12,7 @@ from tqdm import tqdm
 from bevstack.constants import CAMERAS, DETECTION_CLASSES, LIDAR, MAP_LOCATIONS
 
 from ..core.rig import CAMERA_TIME_OFFSET, camera_calibration, lidar_calibration
+from ..core.splits import split_scene_names  # noqa: F401 (re-exported)
 from ..core.tables import SceneData, TokenFactory, attribute_index, build_tables, file_name, write_tables
 from ..core.workers import worker_count
 from . import classes as C
@@ -24,33 +25,6 @@ KEYFRAME_DT = 0.5         # s (2 Hz)
 BASE_TIMESTAMP = 1533000000000000  # µs, an August-2018 epoch like the real logs
 LIDAR_AZ_RES, LIDAR_EL_RES = np.deg2rad(0.33), np.deg2rad(41.3 / 31)  # HDL-32E-like
 LIDAR_RANGE = 70.0
-
-
-def split_scene_names(version: str, scenes: int, split: str = 'all') -> list:
-    """Scene names from the devkit's own split lists, filling train and val in proportion
-    (``split='train'`` / ``'val'``: that list's first ``scenes`` names only)."""
-    from nuscenes.utils import splits
-    if version.endswith('mini'):
-        train, val = splits.mini_train, splits.mini_val
-    elif version.endswith('trainval'):
-        train, val = splits.train, splits.val
-    elif version.endswith('test'):
-        return list(splits.test[:scenes])
-    else:
-        raise ValueError(f'version {version!r}: expected a name ending in mini, trainval or test '
-                         '(the devkit picks the split lists by that suffix)')
-    if split in ('train', 'val'):
-        names = train if split == 'train' else val
-        if scenes > len(names):
-            raise ValueError(f'--scenes {scenes}: the {version} {split} list has only {len(names)} scene names')
-        return list(names[:scenes])
-    if split != 'all':
-        raise ValueError(f"split {split!r}: expected 'all', 'train' or 'val'")
-    if scenes > len(train) + len(val):
-        raise ValueError(f'--scenes {scenes}: {version} has only {len(train) + len(val)} scene names')
-    n_val = 0 if scenes < 2 else max(1, int(round(scenes * len(val) / (len(train) + len(val)))))
-    n_train = scenes - n_val
-    return list(train[:n_train]) + list(val[:n_val])
 
 
 def estimate_lidar_points(boxes: np.ndarray, sensor_xy: np.ndarray, sensor_z: float) -> np.ndarray:

@@ -1,0 +1,158 @@
+"""One off-road scene's terrain: a winding dirt or gravel track with a semi-road margin band on
+grass, optional road-textured but non-drivable patches (mounds, steps, steep banks) beside it, and
+trees, bushes, rocks and logs as solids.  Coordinates: the track runs along +x from x = 0."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.heightfield import HeightField
+from ..core.scene import Scene
+
+RES = 0.1  # m per height-field node
+# drivability labels of the label PNGs
+BACKGROUND, ROAD, SEMI_ROAD, IGNORE = 0, 1, 2, 255
+# semantic / material ids of the semantic PNGs (0 = sky)
+DIRT, GRAVEL, GRASS, MARGIN, TRUNK, FOLIAGE, ROCK, LOG = 1, 2, 3, 4, 10, 11, 12, 13
+PALETTE = np.zeros((256, 3))
+PALETTE[[DIRT, GRAVEL, GRASS, MARGIN, TRUNK, FOLIAGE, ROCK, LOG]] = [
+    [150, 112, 78], [158, 152, 140], [76, 120, 52], [118, 118, 66], [92, 66, 44], [46, 92, 40],
+    [120, 116, 110], [104, 80, 56]]
+INTENSITY = np.zeros(256)
+INTENSITY[[DIRT, GRAVEL, GRASS, MARGIN, TRUNK, FOLIAGE, ROCK, LOG]] = [30, 45, 12, 20, 25, 10, 50, 28]
+PATCH_KINDS = ('mound', 'step', 'bank')
+
+
+@dataclass
+class Track:
+    """Centre line y = sum a_k sin(w_k x + p_k); road half width and margin band width (m)."""
+
+    amp: np.ndarray
+    freq: np.ndarray
+    phase: np.ndarray
+    half_width: float
+    margin: float
+
+    def centre(self, x):
+        x = np.asarray(x, dtype=np.float64)
+        return (self.amp * np.sin(np.multiply.outer(x, self.freq) + self.phase)).sum(-1)
+
+    def heading(self, x):
+        x = np.asarray(x, dtype=np.float64)
+        slope = (self.amp * self.freq * np.cos(np.multiply.outer(x, self.freq) + self.phase)).sum(-1)
+        return np.arctan(slope)
+
+
+@dataclass
+class OffroadTerrain:
+    field: HeightField
+    label: np.ndarray       # (nx, ny) uint8 drivability label per node
+    track: Track
+    scene: Scene
+    patches: list           # (kind, x, y) of the non-drivable patches
+
+
+def make_track(rng) -> Track:
+    freq = 2 * np.pi / rng.uniform([40.0, 90.0], [70.0, 160.0])
+    return Track(amp=rng.uniform([0.8, 1.5], [2.0, 4.0]), freq=freq, phase=rng.uniform(0, 2 * np.pi, 2),
+                 half_width=float(rng.uniform(1.3, 1.8)), margin=float(rng.uniform(0.5, 0.9)))
+
+
+def build_terrain(rng, length: float, flat: bool, n_patches: int = 8) -> OffroadTerrain:
+    """The terrain of one scene along `length` m of track (plus 40 m seen ahead); `flat`: no
+    non-drivable patches (the flat-only subset)."""
+    x0, y0 = -12.0, -30.0
+    xs = x0 + np.arange(int((length + 60.0) / RES) + 1) * RES
+    ys = y0 + np.arange(int(60.0 / RES) + 1) * RES
+    gx, gy = np.meshgrid(xs, ys, indexing='ij')
+    track = make_track(rng)
+    lateral = np.abs(gy - track.centre(xs)[:, None]) * np.cos(track.heading(xs))[:, None]
+    heights = _undulation(rng, gx, gy)
+    road_mat = DIRT if rng.random() < 0.6 else GRAVEL
+    material = np.full(gx.shape, GRASS, dtype=np.uint8)
+    label = np.full(gx.shape, BACKGROUND, dtype=np.uint8)
+    margin = lateral <= track.half_width + track.margin
+    road = lateral <= track.half_width
+    material[margin], label[margin] = MARGIN, SEMI_ROAD
+    material[road], label[road] = road_mat, ROAD
+    patches = []
+    if not flat:
+        patches = _add_patches(rng, heights, material, label, gx, gy, track, road_mat, length, n_patches)
+    field = HeightField(x0, y0, RES, heights, material)
+    scene = Scene(terrain=field)
+    _add_vegetation(rng, scene, field, track, length)
+    return OffroadTerrain(field, label, track, scene, patches)
+
+
+def _undulation(rng, gx, gy):
+    """Gentle low-frequency relief (slopes of a few degrees at most)."""
+    h = np.zeros(gx.shape)
+    for _ in range(3):
+        k = rng.uniform(0.02, 0.06, 2) * 2 * np.pi
+        h += rng.uniform(0.05, 0.15) * np.sin(k[0] * gx + rng.uniform(0, 6.3)) * np.cos(k[1] * gy + rng.uniform(0, 6.3))
+    return h
+
+
+def _add_patches(rng, heights, material, label, gx, gy, track, road_mat, length, n_patches):
+    """Road-textured non-drivable relief beside the track, labelled background: mounds (Gaussian
+    bumps), steps (raised plateaus with vertical edges) and steep banks (30-45 deg)."""
+    out = []
+    for k in range(n_patches):
+        kind = PATCH_KINDS[k % len(PATCH_KINDS)]
+        px = rng.uniform(4.0, length + 25.0)
+        side = rng.choice([-1.0, 1.0])
+        inner = track.half_width + track.margin  # the patch starts where the margin band ends
+        c = track.centre(px)
+        u = (gx - px)  # along the track (approximately)
+        v = side * (gy - track.centre(gx[:, :1]))  # signed lateral distance, > 0 on the patch side
+        if kind == 'mound':
+            sig, height = rng.uniform(0.8, 1.4), rng.uniform(0.5, 1.0)
+            dv = inner + 2.6 * sig
+            bump = height * np.exp(-(u ** 2 + (v - dv) ** 2) / (2 * sig ** 2)) * (v >= inner)
+            mask = bump > 0.03
+            py = c + side * dv
+        elif kind == 'step':
+            along, depth, height = rng.uniform(2.0, 4.0), rng.uniform(2.0, 3.5), rng.uniform(0.25, 0.5)
+            mask = (np.abs(u) <= along / 2) & (v >= inner) & (v <= inner + depth)
+            bump = np.where(mask, height, 0.0)
+            py = c + side * (inner + depth / 2)
+        else:
+            along, slope, top = rng.uniform(4.0, 8.0), np.tan(np.deg2rad(rng.uniform(30.0, 45.0))), rng.uniform(0.8, 1.5)
+            rise = np.clip((v - inner) * slope, 0.0, top)
+            mask = (np.abs(u) <= along / 2) & (v >= inner) & (v <= inner + top / slope + 2.0)
+            bump = np.where(mask, rise, 0.0)
+            py = c + side * (inner + top / slope / 2)
+        heights += bump
+        material[mask], label[mask] = road_mat, BACKGROUND
+        out.append((kind, float(px), float(py)))
+    return out
+
+
+def _add_vegetation(rng, scene: Scene, field: HeightField, track: Track, length: float):
+    """Trees (trunk cylinder + ellipsoid crown), bushes and rocks (ellipsoids), logs (capsules),
+    all at least 2 m outside the margin band; instance ids count from 1."""
+    n = int(length / 2.0) + 20
+    x = rng.uniform(-5.0, length + 40.0, n)
+    side = rng.choice([-1.0, 1.0], n)
+    off = track.half_width + track.margin + rng.uniform(2.5, 25.0, n)
+    y = track.centre(x) + side * off
+    z = field.height(x, y)
+    kind = rng.choice(4, n, p=[0.35, 0.35, 0.2, 0.1])
+    inst = np.arange(1, n + 1)
+    tree, bush, rock, log = (kind == k for k in range(4))
+    r_trunk, h_trunk = rng.uniform(0.12, 0.3, n), rng.uniform(2.0, 4.0, n)
+    scene.add('cylinder', np.stack([x, y, z + h_trunk / 2, r_trunk, h_trunk, 0 * x], 1)[tree], TRUNK, inst[tree])
+    crown = rng.uniform(1.0, 2.2, n)
+    scene.add('ellipsoid', np.stack([x, y, z + h_trunk + 0.6 * crown, crown, crown * rng.uniform(0.8, 1.2, n),
+                                     crown * 1.2, rng.uniform(0, np.pi, n)], 1)[tree], FOLIAGE, inst[tree])
+    size = rng.uniform(0.4, 1.2, n)
+    scene.add('ellipsoid', np.stack([x, y, z + 0.3 * size, size * 1.3, size, size * 0.8, rng.uniform(0, np.pi, n)],
+                                    1)[bush], FOLIAGE, inst[bush])
+    scene.add('ellipsoid', np.stack([x, y, z + 0.1 * size, size * 0.7, size * 0.5, size * 0.4,
+                                     rng.uniform(0, np.pi, n)], 1)[rock], ROCK, inst[rock])
+    yaw, half = rng.uniform(0, np.pi, n), rng.uniform(1.0, 2.5, n)
+    r_log = rng.uniform(0.12, 0.25, n)
+    ends = np.stack([x - half * np.cos(yaw), y - half * np.sin(yaw), z + r_log,
+                     x + half * np.cos(yaw), y + half * np.sin(yaw), z + r_log, r_log], 1)
+    scene.add('capsule', ends[log], LOG, inst[log])
