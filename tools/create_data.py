@@ -2,6 +2,7 @@
 
     python tools/create_data.py synthetic --out data/synthetic [--version v1.0-mini] [--scenes 10]
         [--samples-per-scene 40] [--image-size 800x450] [--seed 0] [--with-depth]
+    python tools/create_data.py synthetic --world offroad --stereo --out data/offroad [--baseline 0.12]
     python tools/create_data.py nuscenes --dataroot data/nuscenes --version v1.0-mini [--out DIR]
 """
 import argparse
@@ -27,10 +28,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', required=True)
     syn = sub.add_parser('synthetic', help='write a synthetic world in the nuScenes layout')
     syn.add_argument('--out', required=True, help='output dataroot')
+    syn.add_argument('--world', choices=('driving', 'offroad', 'robot', 'indoor'), default='driving',
+                     help='world kind (docs/synthetic_world.md); robot and indoor are not built yet')
+    syn.add_argument('--stereo', action='store_true', help='offroad: also write CAM_STEREO_RIGHT (the rectified pair)')
+    syn.add_argument('--baseline', type=float, default=0.12, help='offroad: stereo baseline in m')
     syn.add_argument('--version', default='v1.0-mini', help='v1.0-mini, v1.0-trainval or v1.0-test')
     syn.add_argument('--scenes', type=int, default=10, help='number of scenes (split in proportion)')
     syn.add_argument('--samples-per-scene', type=int, default=40, help='2 Hz key frames per scene')
-    syn.add_argument('--image-size', type=_image_size, default=(800, 450), help='WIDTHxHEIGHT')
+    syn.add_argument('--image-size', type=_image_size, default=None,
+                     help='WIDTHxHEIGHT (default 800x450 driving, 640x480 offroad)')
     syn.add_argument('--seed', type=int, default=0)
     syn.add_argument('--split', choices=('all', 'train', 'val'), default='all',
                      help="only that split's scene names (e.g. a larger held-out val world)")
@@ -51,11 +57,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.command == 'synthetic':
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == 'synthetic' and args.world != 'offroad' and (args.stereo or args.baseline != 0.12):
+        parser.error(f'--stereo / --baseline apply to --world offroad only (got --world {args.world})')
+    if args.command == 'synthetic' and args.world != 'driving':
+        from bevstack.datasets.synthetic.worlds import world_generator
+        world_generator(args.world)(args.out, version=args.version, scenes=args.scenes,
+                                    samples_per_scene=args.samples_per_scene, image_size=args.image_size or (640, 480),
+                                    seed=args.seed, stereo=args.stereo, baseline=args.baseline, workers=args.workers)
+    elif args.command == 'synthetic':
         from bevstack.datasets.synthetic import generate_world
         generate_world(args.out, version=args.version, scenes=args.scenes,
-                       samples_per_scene=args.samples_per_scene, image_size=args.image_size,
+                       samples_per_scene=args.samples_per_scene, image_size=args.image_size or (800, 450),
                        seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
                        agents_per_scene=args.agents_per_scene, workers=args.workers, split=args.split,
                        scene_offset=args.scene_offset)

@@ -28,7 +28,9 @@ from .terrain import BACKGROUND, IGNORE, INTENSITY, PALETTE, ROAD, SEMI_ROAD, bu
 KEYFRAME_DT = 0.5          # s (2 Hz)
 SPEED = 1.5                # m/s along the track
 LABEL_RANGE = 40.0         # m: terrain farther than this is labelled 255 (ignore)
-LIDAR_HEIGHT = 0.9         # m above the base
+LIDAR_HEIGHT = 1.4         # m above the base
+# the pair 1.2 m up, tilted 4 deg up, 90 deg FOV: the label balance comes near the seed's 80 / 15 / 5
+STEREO_MOUNT = dict(height=1.2, fov_deg=90.0, pitch_deg=-4.0)
 BASE_TIMESTAMP = 1600000000000000
 _STATE = {}
 
@@ -52,7 +54,7 @@ def _scene_data(idx, name, seed, samples, size, baseline, stereo):
     x = 2.0 + np.arange(samples) * KEYFRAME_DT * SPEED
     y, yaw = terrain.track.centre(x), terrain.track.heading(x)
     pose = np.stack([x, y, yaw, terrain.field.height(x, y)], 1)
-    rig = stereo_rig(size, baseline=baseline)
+    rig = stereo_rig(size, baseline=baseline, **STEREO_MOUNT)
     cams = STEREO_CAMERAS if stereo else STEREO_CAMERAS[:1]
     location = f'offroad-{idx:04d}'
     logfile = f'synth{seed}-offroad-{idx:04d}'

@@ -56,7 +56,7 @@ class OffroadTerrain:
 def make_track(rng) -> Track:
     freq = 2 * np.pi / rng.uniform([40.0, 90.0], [70.0, 160.0])
     return Track(amp=rng.uniform([0.8, 1.5], [2.0, 4.0]), freq=freq, phase=rng.uniform(0, 2 * np.pi, 2),
-                 half_width=float(rng.uniform(1.3, 1.8)), margin=float(rng.uniform(0.5, 0.9)))
+                 half_width=float(rng.uniform(0.9, 1.3)), margin=float(rng.uniform(0.3, 0.5)))
 
 
 def build_terrain(rng, length: float, flat: bool, n_patches: int = 8) -> OffroadTerrain:

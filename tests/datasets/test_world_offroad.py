@@ -1,0 +1,77 @@
+"""The off-road world: nuScenes tables the devkit loads, stereo pair, GT depth, drivability labels."""
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from bevstack.datasets.synthetic.core.images import read_depth_png
+from bevstack.datasets.synthetic.offroad import generate_offroad_world
+from bevstack.datasets.synthetic.offroad.terrain import BACKGROUND, ROAD, build_terrain
+
+nuscenes = pytest.importorskip('nuscenes')
+from nuscenes import NuScenes  # noqa: E402
+from pyquaternion import Quaternion  # noqa: E402
+
+VERSION = 'v1.0-mini'
+
+
+@pytest.fixture(scope='module')
+def offroad_root(tmp_path_factory):
+    return generate_offroad_world(tmp_path_factory.mktemp('offroad'), version=VERSION, scenes=2, samples_per_scene=2,
+                                  image_size=(96, 64), seed=0, stereo=True, baseline=0.2, progress=False, workers=1)
+
+
+def test_devkit_loads_the_stereo_pair_and_lidar(offroad_root):
+    nusc = NuScenes(VERSION, str(offroad_root), verbose=False)
+    assert len(nusc.scene) == 2 and len(nusc.sample) == 4 and len(nusc.sample_annotation) == 0
+    sample = nusc.sample[0]
+    assert set(sample['data']) == {'LIDAR_TOP', 'CAM_STEREO_LEFT', 'CAM_STEREO_RIGHT'}
+    cal = {ch: nusc.get('calibrated_sensor', nusc.get('sample_data', sample['data'][ch])['calibrated_sensor_token'])
+           for ch in ('CAM_STEREO_LEFT', 'CAM_STEREO_RIGHT')}
+    left, right = (np.array(cal[ch]['translation']) for ch in cal)
+    assert np.linalg.norm(right - left) == pytest.approx(0.2)
+    assert cal['CAM_STEREO_LEFT']['camera_intrinsic'] == cal['CAM_STEREO_RIGHT']['camera_intrinsic']
+    for ch in sample['data']:
+        path, _, _ = nusc.get_sample_data(sample['data'][ch])
+        assert Path(path).is_file()
+    pts = np.fromfile(nusc.get_sample_data_path(sample['data']['LIDAR_TOP']), dtype=np.float32).reshape(-1, 5)
+    assert len(pts) > 2000  # the rays below the horizon (-7..0 deg) and those on trees return
+
+
+def test_left_depth_back_projects_onto_the_road_surface(offroad_root):
+    """Road pixels of the label PNG, lifted with the depth PNG and the devkit's poses, lie on the
+    terrain: their global z follows the ego's height (gentle relief) and the labels are valid."""
+    nusc = NuScenes(VERSION, str(offroad_root), verbose=False)
+    meta = json.loads((Path(offroad_root) / 'synthetic_world.json').read_text())
+    assert set(meta['subsets']) == {'flat', 'nondrivable'}
+    assert sum(meta['class_balance'].values()) == pytest.approx(1.0)
+    for sample in nusc.sample:
+        sd = nusc.get('sample_data', sample['data']['CAM_STEREO_LEFT'])
+        stem = Path(sd['filename']).stem
+        depth = read_depth_png(Path(offroad_root) / 'depth' / 'CAM_STEREO_LEFT' / f'{stem}.png')
+        label = cv2.imread(str(Path(offroad_root) / 'label' / 'CAM_STEREO_LEFT' / f'{stem}.png'), cv2.IMREAD_UNCHANGED)
+        assert depth.shape == label.shape == (sd['height'], sd['width'])
+        assert set(np.unique(label)) <= {0, 1, 2, 255} and (label == ROAD).any() and (label == 2).any()
+        cs = nusc.get('calibrated_sensor', sd['calibrated_sensor_token'])
+        pose = nusc.get('ego_pose', sd['ego_pose_token'])
+        v, u = np.nonzero((label == ROAD) & (depth > 0))
+        cam = np.linalg.inv(np.array(cs['camera_intrinsic'])) @ np.stack([u + 0.5, v + 0.5, np.ones_like(u)]) * depth[v, u]
+        ego = Quaternion(cs['rotation']).rotation_matrix @ cam + np.array(cs['translation'])[:, None]
+        world = Quaternion(pose['rotation']).rotation_matrix @ ego + np.array(pose['translation'])[:, None]
+        assert np.abs(world[2] - pose['translation'][2]).max() < 0.5  # the track is near the ego's height
+        assert np.abs(ego[2]).max() < 0.5
+
+
+def test_flat_and_nondrivable_terrains():
+    flat = build_terrain(np.random.default_rng(0), 20.0, flat=True)
+    rough = build_terrain(np.random.default_rng(0), 20.0, flat=False)
+    assert flat.patches == [] and len(rough.patches) > 0
+    road_mat = rough.field.material[rough.label == ROAD][0]
+    # road-textured but non-drivable: the road material on background nodes, raised above the relief
+    patch = (rough.field.material == road_mat) & (rough.label == BACKGROUND)
+    assert patch.sum() > 1000
+    assert not ((flat.field.material == road_mat) & (flat.label == BACKGROUND)).any()
+    relief = rough.field.heights - flat.field.heights  # same seed, same relief: the difference is the patches
+    assert relief[patch].max() > 0.25 and np.abs(relief[~patch]).max() < 0.05
