@@ -37,3 +37,22 @@ def test_bad_version_names_the_suffix_rule(tmp_path):
         generate_world(tmp_path, version='v2.0-foo', scenes=2, render=False, progress=False)
     with pytest.raises(ValueError, match='samples_per_scene'):
         generate_world(tmp_path, scenes=2, samples_per_scene=1, render=False, progress=False)
+
+
+def test_offroad_world_from_the_cli(tmp_path, capsys):
+    out = tmp_path / 'offroad'
+    rc = create_data.main(['synthetic', '--world', 'offroad', '--stereo', '--baseline', '0.15', '--out', str(out),
+                           '--scenes', '2', '--samples-per-scene', '2', '--image-size', '48x32', '--workers', '1'])
+    assert rc == 0
+    meta = json.loads((out / 'synthetic_world.json').read_text())
+    assert meta['world'] == 'offroad' and meta['stereo'] and meta['baseline'] == 0.15
+    assert 'label balance background / road / semi-road' in capsys.readouterr().out
+    assert len(list((out / 'samples' / 'CAM_STEREO_RIGHT').glob('*.jpg'))) == 4
+
+
+def test_unbuilt_worlds_and_misplaced_options_are_named(capsys):
+    with pytest.raises(NotImplementedError, match='issue 24'):
+        create_data.main(['synthetic', '--world', 'robot', '--out', 'x'])
+    with pytest.raises(SystemExit):
+        create_data.main(['synthetic', '--out', 'x', '--stereo'])
+    assert '--world offroad only' in capsys.readouterr().err

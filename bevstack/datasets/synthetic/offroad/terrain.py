@@ -131,7 +131,7 @@ def _add_patches(rng, heights, material, label, gx, gy, track, road_mat, length,
 
 def _add_vegetation(rng, scene: Scene, field: HeightField, track: Track, length: float):
     """Trees (trunk cylinder + ellipsoid crown), bushes and rocks (ellipsoids), logs (capsules),
-    all at least 2 m outside the margin band; instance ids count from 1."""
+    all at least 2.5 m outside the margin band; instance ids count from 1."""
     n = int(length / 2.0) + 20
     x = rng.uniform(-5.0, length + 40.0, n)
     side = rng.choice([-1.0, 1.0], n)
