@@ -191,3 +191,19 @@ def test_mid360_points_lie_on_surfaces_within_three_sigma():
     ground = sem == 1  # range error along the ray on the ground plane is the noise itself
     range_err = np.linalg.norm(pts[ground], axis=1) - 1.2 / -dirs[kept][ground, 2]
     assert 0.8 * sigma < np.std(range_err) < 1.0 * sigma and abs(range_err.mean()) < 0.1 * sigma
+
+
+def test_cylinder_cap_capsule_end_and_ellipsoid_axis_closed_forms():
+    down = np.array([[0.0, 0.0, -2.0]])
+    cyl = np.array([[1.0, 2.0, 0.5, 0.4, 1.0, 0.0]])  # top cap at z = 1.0
+    assert P.hit_cylinder(np.array([1.1, 2.0, 3.0]), down, cyl)[0] == pytest.approx((3.0 - 1.0) / 2)
+    side = np.array([[1.0, 0.0, 0.0]])
+    assert P.hit_cylinder(np.array([-2.0, 2.0, 0.5]), side, cyl)[0] == pytest.approx(3.0 - 0.4)
+    cap = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.3]])  # vertical capsule, top end sphere at z = 2
+    assert P.hit_capsule(np.array([0.0, 0.0, 5.0]), down, cap)[0] == pytest.approx((5.0 - 2.3) / 2)
+    assert P.hit_capsule(np.array([-4.0, 0.0, 1.0]), side, cap)[0] == pytest.approx(4.0 - 0.3)
+    ell = np.array([[0.0, 0.0, 0.0, 2.0, 1.0, 0.5, np.pi / 2]])  # yawed 90 deg: the 2 m axis along y
+    assert P.hit_ellipsoid(np.array([0.0, -5.0, 0.0]), np.array([[0.0, 1.0, 0.0]]), ell)[0] == pytest.approx(3.0)
+    assert P.hit_ellipsoid(np.array([-5.0, 0.0, 0.0]), side, ell)[0] == pytest.approx(4.0)
+    inside = P.hit_sphere(np.zeros(3), side, np.array([[0.0, 0.0, 0.0, 1.0]]))
+    assert np.isinf(inside[0])  # rays starting inside a solid ignore it

@@ -106,7 +106,8 @@ def _box_pairs(o, d, boxes):
 
 
 def cast(scene: Scene, origin, dirs: np.ndarray, max_t: float = 100.0) -> Hits:
-    """Nearest hit of rays o + t d (t in units of d) over the terrain and every solid kind."""
+    """Nearest hit of rays o + t d (t in units of d) over the terrain and every solid kind, up to
+    `max_t` metres along each ray."""
     n = len(dirs)
     t = np.full(n, np.inf)
     kind, index = np.full(n, -1, dtype=np.int8), np.full(n, -1, dtype=np.int64)
