@@ -75,3 +75,37 @@ def test_flat_and_nondrivable_terrains():
     assert not ((flat.field.material == road_mat) & (flat.label == BACKGROUND)).any()
     relief = rough.field.heights - flat.field.heights  # same seed, same relief: the difference is the patches
     assert relief[patch].max() > 0.25 and np.abs(relief[~patch]).max() < 0.05
+
+
+def test_sgbm_recovers_road_depth_from_the_rendered_pair():
+    """The texture lives in world coordinates, so a matcher finds the road in both views:
+    StereoSGBM's median depth error on road pixels stays under 5 %."""
+    from bevstack.datasets.synthetic.core.render import render_view
+    from bevstack.datasets.synthetic.core.rig import stereo_rig
+    from bevstack.datasets.synthetic.offroad.generate import STEREO_MOUNT
+    from bevstack.datasets.synthetic.offroad.terrain import PALETTE
+    from bevstack.geometry import make_transform, yaw_to_quat
+    terrain = build_terrain(np.random.default_rng(3), 10.0, flat=True)
+    x = 2.0
+    y, yaw = terrain.track.centre(x), terrain.track.heading(x)
+    ego = make_transform([x, y, terrain.field.height(x, y)], yaw_to_quat(yaw))
+    size, baseline = (192, 144), 0.12
+    rig = stereo_rig(size, baseline=baseline, **STEREO_MOUNT)
+    sun = np.array([0.4, 0.2, 0.9]) / np.linalg.norm([0.4, 0.2, 0.9])
+    views = [render_view(terrain.scene, ego @ cal['cam2ego'], cal['intrinsic'], size, PALETTE, sun,
+                         np.random.default_rng(k), gain=1.0) for k, cal in enumerate(rig.values())]
+    gray = [cv2.cvtColor(v['rgb'], cv2.COLOR_RGB2GRAY) for v in views]
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=32, blockSize=5, P1=200, P2=800, uniquenessRatio=5)
+    disp = sgbm.compute(gray[0], gray[1]).astype(np.float32) / 16
+    f = rig['CAM_STEREO_LEFT']['intrinsic'][0, 0]
+    depth = views[0]['depth']
+    cam2global = ego @ rig['CAM_STEREO_LEFT']['cam2ego']
+    v, u = np.nonzero(views[0]['hit'] & (views[0]['instance'] == 0))
+    rays = np.stack([(u + 0.5 - size[0] / 2) / f, (v + 0.5 - size[1] / 2) / f, np.ones(len(u))], 1)
+    pts = cam2global[:3, 3] + (rays * depth[v, u, None]) @ cam2global[:3, :3].T
+    road = terrain.field.lookup(terrain.label, pts[:, 0], pts[:, 1]) == ROAD
+    v, u = v[road], u[road]
+    ok = disp[v, u] > 1.0
+    assert ok.mean() > 0.8 and ok.sum() > 500
+    rel = np.abs(f * baseline / disp[v, u][ok] - depth[v, u][ok]) / depth[v, u][ok]
+    assert np.median(rel) < 0.05

@@ -1,7 +1,8 @@
 """Render one pinhole camera of a `Scene`: RGB, z-depth, semantic-id and instance-id images.
 
 Colours come from a per-id palette (terrain by its material layer, solids by semantic id) with
-Lambert shading from the sun, a grain on the terrain, a sky gradient, a per-image gain and noise.
+Lambert shading from the sun, a world-space texture (the same in every view), a sky gradient, fog,
+a gain (pass one per key frame to keep a stereo pair's exposure equal) and pixel noise.
 """
 from __future__ import annotations
 
@@ -9,12 +10,15 @@ import numpy as np
 
 from .camera import SKY_HORIZON, pixel_rays, sky_colors
 from .scene import Scene, cast
+from .textures import grain
 
 AMBIENT = 0.55
+TEXTURE = {True: 0.5, False: 0.25}  # texture contrast on terrain / on solids
 
 
 def render_view(scene: Scene, cam2global: np.ndarray, intrinsic: np.ndarray, size: tuple, palette: np.ndarray,
-                sun: np.ndarray, rng=None, max_depth: float = 80.0, rays: np.ndarray | None = None) -> dict:
+                sun: np.ndarray, rng=None, max_depth: float = 80.0, rays: np.ndarray | None = None,
+                gain: float | None = None) -> dict:
     """Images of one camera (cam2global 4x4; size (W, H)): 'rgb' (H, W, 3) uint8, 'depth' (H, W)
     float32 z-depth in m (0 = none), 'semantic' uint8, 'instance' int64, 'hit' (H, W) bool."""
     width, height = size
@@ -25,20 +29,23 @@ def render_view(scene: Scene, cam2global: np.ndarray, intrinsic: np.ndarray, siz
     hit = np.isfinite(hits.t) & (hits.t <= max_depth)
     color_id = hits.semantic.copy()
     ground = hits.kind == 0
+    p = origin + hits.t[hit, None] * dirs[hit]
     if ground.any():
-        p = origin + hits.t[ground, None] * dirs[ground]
-        color_id[ground] = scene.terrain.lookup(scene.terrain.material, p[:, 0], p[:, 1])
-        grain = (np.sin(p[:, 0] * 91.7 + p[:, 1] * 47.3) * 43758.5) % 1.0 - 0.5
+        on_ground = ground[hit]
+        color_id[ground & hit] = scene.terrain.lookup(scene.terrain.material, p[on_ground, 0], p[on_ground, 1])
     rgb = sky_colors(rays_cam, rot).astype(np.float64)
-    shade = AMBIENT + (1 - AMBIENT) * np.clip(hits.normal @ sun, 0, None)
-    rgb[hit] = palette[color_id[hit]] * shade[hit, None]
-    if ground.any():
-        rgb[ground & hit] *= 1 + 0.15 * grain[hit[ground], None]
+    shade = AMBIENT + (1 - AMBIENT) * np.clip(hits.normal[hit] @ sun, 0, None)
+    contrast = np.where(ground[hit], TEXTURE[True], TEXTURE[False])
+    rgb[hit] = palette[color_id[hit]] * (shade * (1 + contrast * grain(p)))[:, None]
     depth = np.where(hit, hits.t, 0.0)
     fog = (1 - np.exp(-depth / 400.0))[:, None]
     rgb = rgb * (1 - fog) + SKY_HORIZON * fog
+    if gain is None and rng is not None:
+        gain = rng.uniform(0.9, 1.1)
+    if gain is not None:
+        rgb = rgb * gain
     if rng is not None:
-        rgb = rgb * rng.uniform(0.9, 1.1) + rng.normal(0, 2.5, rgb.shape)
+        rgb = rgb + rng.normal(0, 2.5, rgb.shape)
     shape = (height, width)
     return {'rgb': np.clip(rgb, 0, 255).astype(np.uint8).reshape(height, width, 3),
             'depth': depth.astype(np.float32).reshape(shape),

@@ -95,10 +95,11 @@ def _render_sample(job):
     ego2global = make_transform([pose[0], pose[1], pose[3]], yaw_to_quat(pose[2]))
     sun = _STATE['sun'][s]
     counts = np.zeros(3, np.int64)
+    gain = rng.uniform(0.9, 1.1)  # one exposure for the synchronised pair
     for ch in sc.channels[1:]:
         cal = sc.calib[ch]
         cam2global = ego2global @ cal['cam2ego']
-        view = render_view(terrain.scene, cam2global, cal['intrinsic'], size, PALETTE, sun, rng)
+        view = render_view(terrain.scene, cam2global, cal['intrinsic'], size, PALETTE, sun, rng, gain=gain)
         fname = sc.files[ch][k]
         path = root / fname
         path.parent.mkdir(parents=True, exist_ok=True)
