@@ -11,11 +11,11 @@ import numpy as np
 from bevstack.constants import CAMERAS
 from bevstack.geometry import make_transform, yaw_to_quat
 
-from bevstack.datasets.synthetic import raycast
-from bevstack.datasets.synthetic import render as R
-from bevstack.datasets.synthetic.rig import camera_calibration
-from bevstack.datasets.synthetic.scene import make_scene
-from bevstack.datasets.synthetic.town import build_town
+from bevstack.datasets.synthetic.core import raycast
+from bevstack.datasets.synthetic.core.rig import camera_calibration
+from bevstack.datasets.synthetic.driving import render as R
+from bevstack.datasets.synthetic.driving.scene import make_scene
+from bevstack.datasets.synthetic.driving.town import build_town
 
 
 def _setups(size):
