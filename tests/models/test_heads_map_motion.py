@@ -106,14 +106,14 @@ def test_motion_winner_takes_all_trains_only_the_best_mode():
     gt = trajs.detach()[:, 1] + 0.01  # mode 1 is the nearest for every agent
     mask = torch.ones(5, 12)
     mask[0, 6:] = 0
-    losses = head._wta_losses(trajs, logits, gt, mask)
+    losses = head.wta_loss(trajs, logits, gt, mask)
     assert losses['loss_reg'].item() == pytest.approx(0.02 * head.loss_reg_weight, rel=1e-4)
     grad = torch.autograd.grad(losses['loss_reg'], trajs)[0]
     assert grad[:, 1].abs().sum() > 0 and grad[:, [0, 2]].abs().sum() == 0
     assert grad[0, 1, 6:].abs().sum() == 0  # masked steps carry no loss
     nan_gt = gt.clone()
     nan_gt[0, 6:] = float('nan')  # unknown steps may hold NaN: same loss as masking them
-    torch.testing.assert_close(head._wta_losses(trajs, logits, nan_gt, mask)['loss_reg'], losses['loss_reg'])
+    torch.testing.assert_close(head.wta_loss(trajs, logits, nan_gt, mask)['loss_reg'], losses['loss_reg'])
     expected_cls = torch.nn.functional.cross_entropy(logits, torch.ones(5, dtype=torch.long))
     assert losses['loss_cls'].item() == pytest.approx(head.loss_cls_weight * expected_cls.item(), rel=1e-5)
 
@@ -127,3 +127,30 @@ def test_motion_without_agents_or_det_context():
         head.loss(torch.randn(1, C, 8, 8), make_targets([1]), {})
     with pytest.raises(ValueError, match='fut_steps'):
         tiny_motion_head(fut_steps=6).loss(torch.randn(2, C, 8, 8), make_targets([2, 1]), _det_context([2, 1]))
+
+
+def test_motion_rollout_per_agent_or_per_mode_and_its_step_hook():
+    torch.manual_seed(0)
+    head = tiny_motion_head()
+    x = head.input_proj(torch.randn(4, 8 + C))
+    trajs, logits = head.rollout(x)
+    per_mode = head.rollout(x[:, None].expand(-1, 3, -1))  # one summary per mode: the same cascade
+    torch.testing.assert_close(per_mode[0], trajs)
+    torch.testing.assert_close(per_mode[1], logits)
+    seen = []
+
+    def hook(t, inp, pos):
+        seen.append(pos.clone())
+        return inp
+
+    hooked = head.rollout(x, step_hook=hook)
+    assert torch.equal(hooked[0], trajs) and torch.equal(hooked[1], logits) and len(seen) == 12
+    assert not seen[0].any() and all(torch.equal(seen[t + 1], trajs[:, :, t]) for t in range(11))  # reached so far
+
+    def push_mode0(t, inp, pos):  # (A*K, D) rows are agent-major: mode 0 is every K-th row
+        inp = inp.clone()
+        inp[::3] += 1.0
+        return inp
+
+    pushed, _ = head.rollout(x, step_hook=push_mode0)
+    assert not torch.allclose(pushed[:, 0], trajs[:, 0]) and torch.equal(pushed[:, 1:], trajs[:, 1:])

@@ -1,5 +1,5 @@
-"""HistoryVelocity: velocities from past detections under ego motion; the detector's hook; the
-motion head's gt_velocity_prob."""
+"""HistoryVelocity: velocities from past detections under ego motion; the detector's hook for the
+heads with a ``tracker_context``."""
 import numpy as np
 import pytest
 import torch
@@ -9,9 +9,8 @@ import bevstack.models.temporal  # noqa: F401
 import test_temporal_model as tm  # the temporal area's tiny model and streamed frames
 from bevstack import geometry
 from bevstack.constants import DETECTION_CLASSES
-from bevstack.models.heads.temporal_gru_motion_head import TemporalGRUMotionHead
 from bevstack.models.temporal import HistoryVelocity
-from bevstack.registry import MODELS
+from bevstack.registry import MODELS, TRACKERS
 
 CAR, TRUCK, PED = (DETECTION_CLASSES.index(c) for c in ('car', 'truck', 'pedestrian'))
 HEAD_VEL = 9.9  # the "head's" velocity: must be replaced where the history supports it
@@ -140,42 +139,36 @@ def test_the_detector_hook_rewrites_the_kept_cells_of_det_boxes_when_streaming()
     assert model.refine_predictions('motion', clip_parts, batch, {}) is clip_parts
 
 
+def test_any_head_with_a_tracker_context_feeds_the_tracker_under_any_name():
+    """What a head gives the tracker is the head's own ``tracker_context``, not its name in the config."""
+    model = tm.build()
+    model.history_velocity = _FixedVelocity()
+    assert model.heads['det'].tracker_context == 'det' and getattr(model.heads['map'], 'tracker_context', None) is None
+
+    class _UserHead(nn.Module):
+        tracker_context = 'mine'
+
+    model.heads['boxes'] = _UserHead()
+    context = {'mine.boxes': torch.zeros(1, 4, 9), 'mine.keep': [torch.tensor([1])]}
+    parts = [dict(boxes=torch.zeros(1, 9), labels=torch.tensor([CAR]), scores=torch.ones(1))]
+    model.refine_predictions('boxes', parts, tm._frame(0), context)
+    assert context['mine.boxes'][0, 1, 7:9].tolist() == [7.0, -7.0] and not context['mine.boxes'][0, 0].any()
+    assert model.refine_predictions('map', parts, tm._frame(0), {}) is parts
+
+
 def test_streaming_predict_with_the_history_velocity_runs_and_the_config_enables_it():
     cfg = tm._shrink_temporal(tm.hd.model_section(tm.TINY_T)['model'])
-    assert cfg['history_velocity']['type'] == 'HistoryVelocity' and cfg['history_velocity']['alternatives'] == 1
+    assert cfg['history_velocity']['type'] == 'HistoryVelocity'
     model = tm.build()
-    assert model.heads['motion'].alternative_priors  # the runner-ups reach the motion head
-    model.history_velocity = MODELS.build(dict(type='HistoryVelocity', min_score=0.0, alternatives=1))
+    assert type(model.history_velocity).__name__ == 'HistoryVelocity' and model.history_velocity.alternatives == 1
+    assert 'HistoryVelocity' in TRACKERS.list()  # a tracker, not a root model
+    model.history_velocity = TRACKERS.build(dict(type='HistoryVelocity', min_score=0.0))
     with torch.no_grad():
         outs = [model.predict(tm._frame(t))[0] for t in range(3)]
     assert all(o['boxes'].shape[-1] == 9 and torch.isfinite(o['boxes']).all() for o in outs)
     assert len(model.history_velocity._frames) == 3
     leaked = ('track_past', 'track_past_mask', 'velocity_alternatives', 'velocity_alternatives_mask')
     assert not any(k in o for o in outs for k in leaked)  # context only, not outputs
-
-
-def _motion_head(**kw):
-    """A small TemporalGRUMotionHead: 2 past steps 0.5 s apart."""
-    return TemporalGRUMotionHead(pc_range=(-51.2, -51.2, -1.0, 51.2, 51.2, 3.0), query_dims=8, bev_channels=8,
-                                 hidden_dims=8, num_modes=2, fut_steps=3, past_steps=2, step_seconds=0.5, **kw)
-
-
-def test_gt_velocity_prob_swaps_in_the_matched_gt_velocity_in_training():
-    boxes = torch.zeros(3, 9)
-    boxes[:, 7:9] = 1.0
-    gt = torch.zeros(4, 9)
-    gt[:, 7:9] = torch.tensor([[2.0, 2.0], [3.0, 3.0], [float('nan'), float('nan')], [5.0, 5.0]])
-    batch = dict(gt_boxes=[gt])
-    assert _motion_head(gt_velocity_prob=0.0)._train_velocity(boxes, batch, 0, torch.tensor([3, 0, 2])) is boxes
-    out = _motion_head(gt_velocity_prob=1.0)._train_velocity(boxes, batch, 0, torch.tensor([3, 0, 2]))
-    assert torch.equal(out[:, 7:9], torch.tensor([[5.0, 5.0], [2.0, 2.0], [1.0, 1.0]]))  # NaN GT: predicted
-    assert torch.all(boxes[:, 7:9] == 1.0)  # not in place
-    torch.manual_seed(0)
-    many = _motion_head(gt_velocity_prob=0.5)._train_velocity(torch.zeros(2000, 9), dict(gt_boxes=[torch.ones(1, 9)]), 0,
-                                              torch.zeros(2000, dtype=torch.long))
-    assert 0.4 < many[:, 7].mean().item() < 0.6
-    with pytest.raises(ValueError, match='gt_velocity_prob'):
-        _motion_head(gt_velocity_prob=1.5)
 
 
 def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
@@ -199,47 +192,9 @@ def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
     assert out['track_past_mask'][1].tolist() == [True, True, False, True]
 
 
-def test_the_motion_head_observes_the_tracked_past_and_backtracks_the_untracked():
-    boxes = torch.zeros(2, 9)
-    boxes[:, 7:9] = torch.tensor([2.0, 0.0])
-    track = torch.tensor([[[-3.0, 1.0], [-1.0, 0.5]], [[9.0, 9.0], [9.0, 9.0]]])
-    mask = torch.tensor([[True, False], [False, False]])
-    past, pmask = _motion_head()._predict_past([boxes], {'det.track_past': [track], 'det.track_past_mask': [mask]})
-    assert torch.equal(past[0][0], track[0]) and pmask[0][0].tolist() == [True, False]
-    assert torch.allclose(past[0][1], torch.tensor([[-2.0, 0.0], [-1.0, 0.0]])) and pmask[0][1].all()
-    past, pmask = _motion_head()._predict_past([boxes], {})  # no tracker: the backtrack
-    assert torch.allclose(past[0][0], past[0][1]) and pmask[0].all()
-    # a tracker with more slots gives its newest ones, with fewer the oldest steps are masked
-    long_track = torch.cat([torch.full((2, 1, 2), 5.0), track], 1)
-    past, pmask = _motion_head()._predict_past([boxes], {'det.track_past': [long_track],
-                                                        'det.track_past_mask': [torch.cat([mask[:, :1], mask], 1)]})
-    assert torch.equal(past[0][0], track[0]) and pmask[0][0].tolist() == [True, False]
-    past, pmask = _motion_head()._predict_past([boxes], {'det.track_past': [track[:, 1:]],
-                                                        'det.track_past_mask': [~mask[:, 1:]]})
-    assert torch.equal(past[0][0, 1], track[0, 1]) and pmask[0][0].tolist() == [False, True]
-    with pytest.raises(ValueError, match='det.track_past'):
-        _motion_head()._predict_past([boxes], {'det.track_past': [track[0]], 'det.track_past_mask': [mask]})
-
-
-def test_gt_past_noise_and_drop_imitate_tracked_detections():
-    centers = [torch.zeros(3000, 2)]
-    gt_past = torch.tensor([[-2.0, 0.0], [-1.0, 0.0]]).expand(3000, -1, -1)
-    batch = dict(gt_past=[gt_past], gt_past_mask=[torch.ones(3000, 2, dtype=torch.bool)])
-    assign = [(None, torch.arange(3000))]
-    past, mask = _motion_head()._gt_past(centers, batch, assign)
-    assert torch.equal(past[0], gt_past) and mask[0].all()
-    torch.manual_seed(0)
-    past, mask = _motion_head(past_noise=0.3, past_drop=0.25)._gt_past(centers, batch, assign)
-    assert abs((past[0] - gt_past).std().item() - 0.3) < 0.02 and abs(mask[0].float().mean().item() - 0.75) < 0.03
-    with pytest.raises(ValueError, match='past_drop'):
-        _motion_head(past_drop=2.0)
-    with pytest.raises(ValueError, match='past_noise'):
-        _motion_head(past_noise=-1.0)
-
-
 def test_standing_still_counts_past_boxes_of_any_tracked_class():
-    """A parked truck seen as a bus in the past frames, and a truck driving through its spot: with
-    static_any_class the bus boxes support standing still; without, the decoy's line wins."""
+    """A parked truck seen as a bus in the past frames, and a truck driving through its spot: the bus
+    boxes support standing still, so the decoy's line (which the truck's own class alone would pick) loses."""
     bus = DETECTION_CLASSES.index('bus')
     v = np.array([8.0, 0.0])
 
@@ -255,7 +210,6 @@ def test_standing_still_counts_past_boxes_of_any_tracked_class():
                     ego2global=np.eye(4).tolist())
         return dict(boxes=boxes, scores=torch.full((len(xy),), 0.8), labels=torch.tensor(lab)), meta
 
-    for any_class, expected in ((True, (0.0, 0.0)), (False, tuple(v))):
-        hv = HistoryVelocity(static_any_class=any_class)
-        out = [hv(*map(lambda x: [x], frame(t)))[0]['boxes'] for t in range(5)][-1]
-        assert torch.allclose(out[0, 7:9], torch.tensor(expected, dtype=torch.float32), atol=1e-4), (any_class, out[0, 7:9])
+    hv = HistoryVelocity()
+    out = [hv(*map(lambda x: [x], frame(t)))[0]['boxes'] for t in range(5)][-1]
+    assert torch.allclose(out[0, 7:9], torch.zeros(2), atol=1e-4), out[0, 7:9]

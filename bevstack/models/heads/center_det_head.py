@@ -46,6 +46,8 @@ class CenterDetHead(nn.Module):
     sample) or ``det.keep`` (predict: the cells of the returned boxes).
     """
 
+    tracker_context = 'det'  # a tracker follows its predicted boxes and writes back under ``det.*``
+
     def __init__(self, pc_range: Sequence[float], in_channels: int = 256, mid_channels: int = 64,
                  num_convs: int = 2, class_names: Sequence[str] = DETECTION_CLASSES,
                  code_weights=DEFAULT_CODE_WEIGHTS, loss_heatmap_weight: float = 1.0,

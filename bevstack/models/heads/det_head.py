@@ -54,6 +54,8 @@ class QuantifyDetHead(nn.Module):
     mode ``det.keep`` (list of (K,) query indices of the returned boxes).
     """
 
+    tracker_context = 'det'  # a tracker follows its predicted boxes and writes back under ``det.*``
+
     def __init__(self, pc_range: Sequence[float], embed_dims: int = 256, num_query: int = 900,
                  num_layers: int = 6, num_heads: int = 8, ffn_dims: int = 512, num_points: int = 4,
                  dropout: float = 0.1, self_attn: Optional[dict] = None,

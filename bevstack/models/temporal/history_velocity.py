@@ -6,21 +6,20 @@ are sharp enough.  For each current box of a configured class the hypotheses are
 and one constant velocity per same-class box of each past frame within reach (``max_speed``, per
 class ``class_max_speed``); a hypothesis' support is the number of past frames holding a same-class
 box within ``support_radius`` of where the hypothesis puts the box then (for standing still a box of
-any tracked class, ``static_any_class``: trucks, buses and trailers swap classes between frames).
-A moving hypothesis wins only with ``min_extra_support`` more frames than standing still (parked
-rows of cars are ambiguous); the winner is refit by least squares over its supporting centres and
-snapped to zero below ``static_speed``.  Boxes with too little support keep the head's velocity.  Past centres are moved
-into the current frame with the relative ego pose, so the velocity is over the ground, in the current
-frame's axes (the head's convention).  Each result also gets ``track_past`` (K, num_history, 2):
-the supporting past centres in the current frame at the 2 Hz slots ``step_seconds`` apart (oldest
-first), with ``track_past_mask`` (K, num_history) (False: no supported box then, or a box the
-tracker does not follow), which the motion head observes as the agent's past.  With
-``alternatives`` > 0 each result also gets ``velocity_alternatives`` (K, alternatives, 2) and its
-mask: the runner-up hypotheses (standing still included), best supported first, each refit and at
-least ``alternative_gap`` m/s from the chosen velocity and from each other, for the forecaster
-(``TemporalGRUMotionHead(alternative_priors=True)`` extrapolates the first for a box held still: a
-far mover whose track was lost is often a runner-up).  No parameters: it
-only changes inference outputs.
+any tracked class: trucks, buses and trailers swap classes between frames).  A moving hypothesis
+wins only with ``MIN_EXTRA_SUPPORT`` more frames than standing still (parked rows of cars are
+ambiguous); the winner is refit by least squares over its supporting centres and snapped to zero
+below ``static_speed``.  Boxes with fewer than ``MIN_SUPPORT`` supporting frames keep the head's
+velocity.  Past centres are moved into the current frame with the relative ego pose, so the velocity
+is over the ground, in the current frame's axes (the head's convention).  Each result also gets
+``track_past`` (K, num_history, 2): the supporting past centres in the current frame at the key-frame
+slots ``history_seconds / num_history`` apart (oldest first), with ``track_past_mask`` (K, num_history)
+(False: no supported box then, or a box the tracker does not follow), which the motion head observes
+as the agent's past, and ``velocity_alternatives`` (K, alternatives, 2) with its mask: the runner-up
+hypotheses (standing still included), best supported first, each refit and at least
+``alternative_gap`` m/s from the chosen velocity and from each other (``TemporalGRUMotionHead``'s
+prior modes extrapolate the first for a box held still: a far mover whose track was lost is often a
+runner-up).  No parameters: it only changes inference outputs.
 """
 from __future__ import annotations
 
@@ -30,7 +29,7 @@ import torch
 import torch.nn as nn
 
 from ...constants import DETECTION_CLASSES
-from ...registry import MODELS
+from ...registry import TRACKERS
 from .bev_warp import aug_ego2global
 from .temporal_encoder import frame_clock, history_window_us, meta_matrix, window_entries
 
@@ -41,6 +40,8 @@ VEHICLE_CLASSES = ('car', 'truck', 'bus', 'trailer', 'construction_vehicle', 'mo
 # a physical prior, not fitted: work machines on site and cycles are slower than road traffic (the
 # 15 m/s = 54 km/h default); a lower limit leaves fewer wrong hypotheses among parked neighbours
 SLOW_CLASSES = {'construction_vehicle': 5.0, 'bicycle': 10.0}
+MIN_SUPPORT = 2        # past frames that must hold the box for a velocity (one frame is any neighbour)
+MIN_EXTRA_SUPPORT = 2  # extra frames a moving hypothesis needs over standing still (parked rows)
 
 
 def _frame2global(meta: dict) -> torch.Tensor:
@@ -49,16 +50,14 @@ def _frame2global(meta: dict) -> torch.Tensor:
     return aug_ego2global(meta_matrix(meta, 'ego2global', 'HistoryVelocity'), aug)
 
 
-@MODELS.register_module()
+@TRACKERS.register_module()
 class HistoryVelocity(nn.Module):
     """Per-scene cache of past detections; ``forward(det_results, metas)`` rewrites ``boxes[:, 7:9]``."""
 
     def __init__(self, classes: Sequence[str] = VEHICLE_CLASSES, num_history: int = 4,
                  history_seconds: float = 2.0, min_score: float = 0.1, support_radius: float = 2.5,
                  max_speed: float = 15.0, class_max_speed: Optional[Dict[str, float]] = None,
-                 min_extra_support: int = 2, min_support: int = 2, static_speed: float = 2.0,
-                 step_seconds: float = 0.5, static_any_class: bool = True, alternatives: int = 0,
-                 alternative_gap: float = 1.0):
+                 static_speed: float = 2.0, alternatives: int = 1, alternative_gap: float = 1.0):
         super().__init__()
         unknown = [c for c in classes if c not in DETECTION_CLASSES]
         if unknown:
@@ -67,9 +66,9 @@ class HistoryVelocity(nn.Module):
             raise ValueError(f'HistoryVelocity: alternatives ({alternatives}) must be >= 0 and alternative_gap '
                              f'({alternative_gap} m/s) > 0')
         self.alternatives, self.alternative_gap = int(alternatives), float(alternative_gap)
-        if support_radius <= 0 or max_speed <= 0 or num_history < 1 or step_seconds <= 0:
+        if support_radius <= 0 or max_speed <= 0 or num_history < 1 or history_seconds <= 0:
             raise ValueError(f'HistoryVelocity: support_radius ({support_radius}), max_speed ({max_speed}) and '
-                             f'step_seconds ({step_seconds}) must be > 0 and num_history ({num_history}) >= 1')
+                             f'history_seconds ({history_seconds}) must be > 0 and num_history ({num_history}) >= 1')
         class_max_speed = dict(SLOW_CLASSES if class_max_speed is None else class_max_speed)
         unknown = [c for c in class_max_speed if c not in DETECTION_CLASSES]
         if unknown:
@@ -82,12 +81,8 @@ class HistoryVelocity(nn.Module):
         self.register_buffer('class_mask', mask, persistent=False)
         self.num_history, self.window_us = int(num_history), history_window_us(history_seconds)
         self.min_score, self.radius = float(min_score), float(support_radius)
-        self.min_extra, self.min_support, self.static_speed = int(min_extra_support), int(min_support), float(static_speed)
-        self.step_seconds = float(step_seconds)
-        # standing still is supported by a past box of any tracked class (big vehicles swap classes
-        # between frames): on mini_train detections 3.6% of the static vehicles got a speed >= 2 m/s
-        # with it and 2.5 m, 8.7% without it at 3 m (docs/benchmarks_temporal.md)
-        self.static_any_class = bool(static_any_class)
+        self.static_speed = float(static_speed)
+        self.step_seconds = float(history_seconds) / self.num_history  # the key-frame spacing of track_past
         self.reset_cache()
 
     def reset_cache(self) -> None:
@@ -172,7 +167,7 @@ class HistoryVelocity(nn.Module):
         own, src = reach.nonzero(as_tuple=True)
         owner = torch.cat([torch.arange(n), own])                          # (P,)
         hyp_v = torch.cat([xy.new_zeros(n, 2), (xy[own] - q[src]) / q_dt[src, None]])  # (P, 2)
-        any_class = (torch.arange(len(owner)) < n) & self.static_any_class  # (P,): the static hypotheses
+        any_class = torch.arange(len(owner)) < n  # (P,): standing still is supported by any tracked class
         support, resid, match_xy, match_ok = self._support(xy[owner], labels[owner], hyp_v, pts, labs, dt, any_class)
         # per box: the best moving hypothesis (most frames, then tightest) against standing still
         key = torch.where(torch.arange(len(owner)) < n, torch.full_like(resid, -1e9), support * 1e3 - resid)
@@ -180,10 +175,10 @@ class HistoryVelocity(nn.Module):
         is_best = (key == best_key[owner]) & (key > -1e9)
         best = torch.arange(n).scatter_reduce(0, owner[is_best], torch.nonzero(is_best)[:, 0], 'amin',
                                               include_self=False)          # (N,) index into P (self: none)
-        moving = (best >= n) & (support[best] >= support[:n] + self.min_extra)
+        moving = (best >= n) & (support[best] >= support[:n] + MIN_EXTRA_SUPPORT)
         best = torch.where(moving, best, torch.arange(n))
         vel = self._fit(xy, match_xy[best], match_ok[best], dt)
-        enough = support[best] >= self.min_support
+        enough = support[best] >= MIN_SUPPORT
         vel = torch.where(enough[:, None], vel, torch.full_like(vel, float('nan'))).double()
         alt = self._alternatives(owner, support, resid, match_xy, match_ok, xy, dt, vel) if self.alternatives else None
         return vel, match_xy[best], match_ok[best] & enough[:, None], alt
@@ -194,7 +189,7 @@ class HistoryVelocity(nn.Module):
         n, p_n = len(xy), len(owner)
         v_all = self._fit(xy[owner], match_xy, match_ok, dt)                         # (P, 2)
         key, idx = support * 1e3 - resid, torch.arange(p_n)
-        cand = support >= self.min_support                                          # (P,)
+        cand = support >= MIN_SUPPORT                                          # (P,)
         taken, out = chosen.float(), []
         for _ in range(self.alternatives):  # a few ranks, vectorised over the boxes
             cand = cand & ~((v_all - taken[owner]).norm(dim=-1) < self.alternative_gap)  # NaN taken: no veto

@@ -7,8 +7,10 @@ included) and ``batch['temporal']`` = ``dict(hist_valid (B, k), prev2cur (B, k, 
 H, W) unwarped)`` for heads that read the past (``TemporalGRUMotionHead`` samples ``hist_raw`` at
 positions moved with ``prev2cur``); ``hist_bev`` (the densely aligned history) is added only when a
 head sets ``reads_aligned_history = True``; ``flow`` (B, 2, H, W) when the encoder has a motion module.
-``history_velocity`` (e.g. ``dict(type='HistoryVelocity')``): when streaming, the detection boxes'
-velocities are re-estimated from the previous frames' detections before the motion head reads them.
+``history_velocity`` (a TRACKERS entry, e.g. ``dict(type='HistoryVelocity')``): when streaming, the
+boxes of every head with a ``tracker_context`` (the detection heads: ``'det'``) are tracked over the
+previous frames' boxes, and their re-estimated velocities and tracked past are written back under that
+context prefix before the heads that require it (the motion head) read them.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from typing import Dict, List, Optional
 
 import torch
 
-from ...registry import DETECTORS, MODELS
+from ...registry import DETECTORS, TRACKERS
 from ..detectors.multitask_bev import MultiTaskBEVDetector
 from .temporal_encoder import History
 
@@ -44,7 +46,7 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
             raise TypeError(f'TemporalMultiTaskBEVDetector needs bev_encoder=dict(type="TemporalBEVEncoder", '
                             f'...), got {type(self.bev_encoder).__name__}')
         self.history_grad = history_grad  # backpropagate through the history frames (k x the cost)
-        self.history_velocity = MODELS.build(history_velocity) if history_velocity else None
+        self.history_velocity = TRACKERS.build(history_velocity) if history_velocity else None
 
     def spatial_bev(self, batch: dict) -> torch.Tensor:
         """The single-frame BEV of ``batch['img']`` (B, C, H, W)."""
@@ -97,24 +99,24 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         return any(getattr(h, 'reads_aligned_history', False) for h in self.heads.values())
 
     def refine_predictions(self, name: str, parts: List[dict], batch: dict, context: dict) -> List[dict]:
-        """Streaming only (a clip batch has no past detections): the det boxes' velocities from
-        ``history_velocity``, written back to the context so the motion head extrapolates them, and
-        the tracked past centres (``context['det.track_past']``, ``['det.track_past_mask']``: per
-        sample (K, k, 2) and (K, k) over the kept boxes) that it observes as the agents' past, and the
-        tracker's runner-up velocities when it gives any (``['det.velocity_alternatives']`` (K, n, 2)
-        and its mask)."""
-        if name != 'det' or self.history_velocity is None or 'hist_img' in batch:
+        """Streaming only (a clip batch has no past detections): the boxes of a head whose
+        ``tracker_context`` is a prefix P go through ``history_velocity``; their velocities are written
+        back to ``context[P.boxes]`` (at ``P.keep``), and the tracked past centres (``P.track_past``,
+        ``P.track_past_mask``: per sample (K, k, 2) and (K, k) over the kept boxes) and the runner-up
+        velocities (``P.velocity_alternatives`` (K, n, 2) and its mask) join the context."""
+        prefix = getattr(self.heads[name], 'tracker_context', None)
+        if prefix is None or self.history_velocity is None or 'hist_img' in batch:
             return parts
         parts = self.history_velocity(parts, batch['metas'])
         for keys in (('track_past', 'track_past_mask'), ('velocity_alternatives', 'velocity_alternatives_mask')):
             found = {k: [part.pop(k, None) for part in parts] for k in keys}  # out of the outputs
             if all(v is not None for vals in found.values() for v in vals):
-                context.update({f'det.{k}': vals for k, vals in found.items()})
-        if 'det.boxes' in context and 'det.keep' in context:
-            boxes = context['det.boxes'].clone()  # (B, H*W, 9)
-            for i, (part, cells) in enumerate(zip(parts, context['det.keep'])):
+                context.update({f'{prefix}.{k}': vals for k, vals in found.items()})
+        if f'{prefix}.boxes' in context and f'{prefix}.keep' in context:
+            boxes = context[f'{prefix}.boxes'].clone()  # (B, H*W, 9)
+            for i, (part, cells) in enumerate(zip(parts, context[f'{prefix}.keep'])):
                 boxes[i, cells, 7:9] = part['boxes'][:, 7:9].to(boxes)
-            context['det.boxes'] = boxes
+            context[f'{prefix}.boxes'] = boxes
         return parts
 
     # the batch is copied so that ``batch['temporal']`` never leaks into the caller's dict
