@@ -94,6 +94,10 @@ def test_the_two_groups_train_as_their_own_winner_takes_all_terms():
     for bad in (0, 4, -1):
         with pytest.raises(ValueError, match='free_modes'):
             _head(num_modes=4, free_modes=bad)
+    with pytest.raises(TypeError, match="\\['free_past'\\] were options before"):
+        _head(free_past='here')
+    with pytest.raises(TypeError, match="unknown arguments \\['hiden_dims'\\]"):
+        _head(hiden_dims=3)
 
 
 def test_observed_steps_read_the_past_where_the_agent_was_and_where_it_is_now():

@@ -17,6 +17,7 @@ tracker's moving runner-up for a box held still) at test.
 """
 from __future__ import annotations
 
+import inspect
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
 import torch
@@ -31,12 +32,28 @@ from .observed_past import GTPast, TrackedPast
 
 __all__ = ['TemporalGRUMotionHead', 'ObservedSteps']
 
+# options of the head before it became one design: their measured setting is the behaviour now
+_REMOVED = ('train_past', 'velocity_prior', 'free_past', 'alternative_priors', 'gt_velocity_prob', 'path_features',
+            'share_gru')
+
 
 class ObservedSteps(NamedTuple):
     """The GRU's view of the k + 1 steps: y (A, S, Cq + C), mask (A, S) bool, offsets (A, S, 2) from now (m)."""
     y: torch.Tensor
     mask: torch.Tensor
     offsets: torch.Tensor
+
+
+def _check_cascade(cascade: dict) -> None:
+    """A TypeError naming the arguments neither the head nor ``GRUMotionHead`` takes."""
+    accepted = [k for k in inspect.signature(GRUMotionHead).parameters]
+    unknown = sorted(set(cascade) - set(accepted))
+    if unknown:
+        removed = [k for k in unknown if k in _REMOVED]
+        hint = (f'; {removed} were options before the head became one design (docs/temporal.md): delete them'
+                if removed else '')
+        raise TypeError(f'TemporalGRUMotionHead: unknown arguments {unknown}; it takes past_steps, step_seconds, '
+                        f'free_modes, past_noise, past_drop and the GRUMotionHead arguments {accepted}{hint}')
 
 
 def _offsets(centers: List[torch.Tensor], past: List[torch.Tensor]) -> torch.Tensor:
@@ -60,6 +77,7 @@ class TemporalGRUMotionHead(nn.Module):
     def __init__(self, past_steps: int = 4, step_seconds: float = 0.5, free_modes: int = 3,
                  past_noise: float = 0.3, past_drop: float = 0.1, **cascade):
         super().__init__()
+        _check_cascade(cascade)
         self.base = GRUMotionHead(**cascade)
         hidden = self.base.hidden_dims
         self.past_steps = int(past_steps)
