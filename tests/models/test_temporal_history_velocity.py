@@ -10,7 +10,7 @@ import test_temporal_model as tm  # the temporal area's tiny model and streamed 
 from bevstack import geometry
 from bevstack.constants import DETECTION_CLASSES
 from bevstack.models.temporal import HistoryVelocity
-from bevstack.registry import MODELS, TRACKERS
+from bevstack.registry import TRACKERS
 
 CAR, TRUCK, PED = (DETECTION_CLASSES.index(c) for c in ('car', 'truck', 'pedestrian'))
 HEAD_VEL = 9.9  # the "head's" velocity: must be replaced where the history supports it
@@ -52,7 +52,7 @@ def test_static_objects_stand_still_and_a_mover_is_recovered_under_ego_motion(au
     aug = geometry.make_transform([0.0, 0.0, 0.0], geometry.yaw_to_quat(aug_yaw))
     if flip:
         aug = np.diag([1.0, -1.0, 1.0, 1.0]) @ aug
-    hv = MODELS.build(dict(type='HistoryVelocity')).eval()
+    hv = TRACKERS.build(dict(type='HistoryVelocity')).eval()
     out = _stream(hv, [_frame(t, aug) for t in range(5)])
     assert torch.all(out[0][:, 7:9] == HEAD_VEL)  # no past: the head's velocity stays
     assert torch.all(out[1][:3, 7:9] == HEAD_VEL)  # one past frame < min_support
@@ -65,7 +65,7 @@ def test_static_objects_stand_still_and_a_mover_is_recovered_under_ego_motion(au
 
 
 def test_a_new_scene_or_time_going_back_clears_the_history():
-    hv = MODELS.build(dict(type='HistoryVelocity'))
+    hv = TRACKERS.build(dict(type='HistoryVelocity'))
     _stream(hv, [_frame(t) for t in range(4)])
     assert len(hv._frames) == 4
     new_scene = _stream(hv, [_frame(0, scene='scB', t0=10 ** 8)])[0]
@@ -77,21 +77,21 @@ def test_a_new_scene_or_time_going_back_clears_the_history():
 
 
 def test_only_the_configured_classes_and_confident_boxes_are_touched():
-    hv = MODELS.build(dict(type='HistoryVelocity', classes=('truck',), min_score=0.9))
+    hv = TRACKERS.build(dict(type='HistoryVelocity', classes=('truck',), min_score=0.9))
     out = _stream(hv, [_frame(t) for t in range(5)])[-1]
     assert torch.all(out[:, 7:9] == HEAD_VEL)  # every box scores 0.8 < 0.9
-    hv = MODELS.build(dict(type='HistoryVelocity', classes=('truck',)))
+    hv = TRACKERS.build(dict(type='HistoryVelocity', classes=('truck',)))
     out = _stream(hv, [_frame(t) for t in range(5)])[-1]
     assert torch.allclose(out[2, 7:9], torch.zeros(2))
     assert torch.all(out[[0, 1, 3], 7:9] == HEAD_VEL)
     # the mover (6.7 m/s) is faster than a 5 m/s car: no hypothesis explains it, the head's stays
-    hv = MODELS.build(dict(type='HistoryVelocity', class_max_speed={'car': 5.0}))
+    hv = TRACKERS.build(dict(type='HistoryVelocity', class_max_speed={'car': 5.0}))
     out = _stream(hv, [_frame(t) for t in range(5)])[-1]
     assert torch.all(out[1, 7:9] == HEAD_VEL) and torch.allclose(out[0, 7:9], torch.zeros(2))
 
 
 def test_bad_metas_and_options_fail_clearly():
-    hv = MODELS.build(dict(type='HistoryVelocity'))
+    hv = TRACKERS.build(dict(type='HistoryVelocity'))
     res, meta = _frame(0)
     with pytest.raises(KeyError, match="scA-0 has no .ego2global"):
         hv([res], [{k: v for k, v in meta.items() if k != 'ego2global'}])
@@ -173,7 +173,7 @@ def test_streaming_predict_with_the_history_velocity_runs_and_the_config_enables
 
 def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
     aug = geometry.make_transform([0.0, 0.0, 0.0], geometry.yaw_to_quat(0.3))
-    hv = MODELS.build(dict(type='HistoryVelocity')).eval()
+    hv = TRACKERS.build(dict(type='HistoryVelocity')).eval()
     outs = [hv(*map(lambda x: [x], _frame(t, aug))) for t in range(5)]
     assert not outs[1][0]['track_past_mask'].any()  # one past frame < min_support
     past, ok = outs[4][0]['track_past'], outs[4][0]['track_past_mask']  # (4 objects, 4 slots, 2)
@@ -183,7 +183,7 @@ def test_track_past_holds_the_supporting_past_centres_in_the_current_frame():
         g = np.array([*(np.array(OBJECTS[1][1]) + 0.5 * t * MOVER_V), 0.0, 1.0])
         assert torch.allclose(past[1, slot].double(), torch.tensor((to_cur @ g)[:2]), atol=1e-3)
     # a missed frame leaves its slot empty
-    hv = MODELS.build(dict(type='HistoryVelocity')).eval()
+    hv = TRACKERS.build(dict(type='HistoryVelocity')).eval()
     for t in range(5):
         res, meta = _frame(t)
         if t == 2:
