@@ -137,7 +137,6 @@ def _shortest_cycle(edges: Dict[str, Set[str]], comp: Set[str]) -> List[str]:
 # is gone ("delete it here"), so the list can only shrink and ends empty.
 PENDING_CYCLES = {
     frozenset({'bevstack.evaluation.gt_cache', 'bevstack.evaluation.submission'}),
-    frozenset({'bevstack.models.heads.temporal_gru_motion_head', 'bevstack.models.temporal'}),
 }
 
 
