@@ -143,6 +143,22 @@ class MultiTaskBEVDetector(nn.Module):
                 res.update({k: v.detach().cpu() if torch.is_tensor(v) else v for k, v in part.items()})
         return results
 
+    def decode_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
+        """Fixed-size batched outputs of every head's ``decode`` (boxes (B, K, 9), ..., ``valid`` (B, K),
+        map_probs, trajs): tensors only, the graph ``bevstack.deploy`` exports; ``predict`` is their
+        valid rows per sample."""
+        batch = dict(batch)
+        bev = self.extract_bev(batch)
+        context: dict = {}
+        out: Dict[str, torch.Tensor] = {}
+        for name in self.head_order:
+            head = self.heads[name]
+            if not hasattr(head, 'decode'):
+                raise NotImplementedError(f'heads.{name} ({type(head).__name__}) has no tensor-only decode(bev, '
+                                          f'batch, context), so the model cannot be exported (docs/deployment.md)')
+            out.update(head.decode(bev, batch, context))
+        return out
+
     def refine_predictions(self, name: str, parts: List[dict], batch: dict, context: dict) -> List[dict]:
         """Hook between heads at inference (the temporal detector's history velocity); identity here."""
         return parts

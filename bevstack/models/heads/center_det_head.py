@@ -17,7 +17,8 @@ import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS
-from ..utils.det_common import attribute_loss, attribute_tables, family_attributes, keep_boxes
+from ..utils.det_common import (attribute_loss, attribute_tables, family_attributes, gather_rows, keep_boxes,
+                                split_valid)
 from ..utils.precision import PRECISIONS, conv_autocast
 from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
 from .det_head import DEFAULT_CODE_WEIGHTS
@@ -201,24 +202,30 @@ class CenterDetHead(nn.Module):
         return attribute_loss(logits, batch, assign, self.loss_weights['attr'], attr_logits)
 
     # ------------------------------------------------------------------ predict
-    @torch.no_grad()
-    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
-                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
-        """Top ``max_num`` heatmap peaks -> per sample boxes (K, 9), scores, labels, attrs."""
+    def decode(self, bev: torch.Tensor, batch: Optional[dict] = None,
+               context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """Fixed size, tensors only (the exported graph's outputs): the top ``max_num`` heatmap peaks'
+        ``boxes`` (B, K, 9), ``scores``, ``labels``, ``attrs`` (B, K) and ``valid`` (B, K) (above the
+        threshold, inside ``post_center_range``); writes ``det.index`` (B, K), the peaks' cells."""
         out = self._outputs(bev, batch)
         scores, labels, cells = top_peaks(out['heat_logits'].sigmoid(), self.max_num, self.nms_kernel)  # (B, K)
         boxes_all = self.decode_cells(out['reg'])  # (B, H*W, 9)
-        results, keeps = [], []
-        for i in range(bev.shape[0]):  # per sample (B is small); everything inside is vectorised
-            boxes = boxes_all[i, cells[i]]
-            keep = keep_boxes(boxes, scores[i], self.score_threshold, self.post_center_range)
-            cell, lab = cells[i][keep], labels[i][keep]
-            logits = out['attr_logits'][i].flatten(1)[:, cell].T if out['attr_logits'] is not None else None
-            results.append(dict(boxes=boxes[keep].float(), scores=scores[i][keep].float(), labels=lab,
-                                attrs=family_attributes(logits, lab, self.attr_mask, self.default_attr)))
-            keeps.append(cell)
+        boxes = gather_rows(boxes_all, cells)
+        logits = out['attr_logits']
+        logits = gather_rows(logits.flatten(2).transpose(1, 2), cells) if logits is not None else None
         if context is not None:
             context['det.queries'] = out['feats'].flatten(2).transpose(1, 2)
             context['det.boxes'] = boxes_all
-            context['det.keep'] = keeps
-        return results
+            context['det.index'] = cells
+        return dict(boxes=boxes.float(), scores=scores.float(), labels=labels,
+                    attrs=family_attributes(logits, labels, self.attr_mask, self.default_attr),
+                    valid=keep_boxes(boxes, scores, self.score_threshold, self.post_center_range))
+
+    @torch.no_grad()
+    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
+                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
+        """``decode``'s valid rows -> per sample boxes (K, 9), scores, labels, attrs."""
+        ctx = {} if context is None else context
+        decoded = self.decode(bev, batch, ctx)
+        ctx['det.keep'] = [cells[ok] for cells, ok in zip(ctx['det.index'], decoded['valid'])]
+        return split_valid(decoded, ('boxes', 'scores', 'labels', 'attrs'))

@@ -17,7 +17,8 @@ import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS, LOSSES, MODELS
-from ..utils.det_common import attribute_loss, attribute_tables, family_attributes, keep_boxes
+from ..utils.det_common import (attribute_loss, attribute_tables, family_attributes, gather_rows, keep_boxes,
+                                split_valid)
 from ..utils.box_coder import CENTER_IDX, CODE_SIZE, decode_boxes, denormalize_centers, encode_boxes
 from ..utils.hungarian import HungarianAssigner3D
 from .decoder import QueryDecoderLayer
@@ -199,29 +200,33 @@ class QuantifyDetHead(nn.Module):
         return attribute_loss(logits, batch, assign, self.loss_attr_weight, attr_logits)
 
     # ------------------------------------------------------------------ predict
-    @torch.no_grad()
-    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
-                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
-        """Top-k (query, class) pairs of the last layer -> per sample boxes (K, 9), scores, labels, attrs."""
+    def decode(self, bev: torch.Tensor, batch: Optional[dict] = None,
+               context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """Fixed size, tensors only (the exported graph's outputs): the top ``max_num`` (query, class)
+        pairs of the last layer, ``boxes`` (B, K, 9), ``scores``, ``labels``, ``attrs`` (B, K) and
+        ``valid`` (B, K); writes ``det.index`` (B, K), the pairs' query indices."""
         out = self(bev)
         scores_all = out['cls_scores'][-1].sigmoid()  # (B, Nq, n_cls)
         if out['init'] is not None:  # TransFusion: decoder score x the query's heatmap peak score
             scores_all = scores_all * out['init']['peak_scores'][..., None]
-        scores_all = scores_all.flatten(1)  # (B, Nq*n_cls)
         boxes_all = decode_boxes(out['bbox_preds'][-1])  # (B, Nq, 9)
-        scores, flat_idx = scores_all.topk(self.max_num, dim=1)
+        scores, flat_idx = scores_all.flatten(1).topk(self.max_num, dim=1)
         labels, query_idx = flat_idx % self.num_classes, flat_idx // self.num_classes
-        results, keeps = [], []
-        for i in range(bev.shape[0]):  # per sample (B is small); everything inside is vectorised
-            boxes = boxes_all[i, query_idx[i]]
-            keep = keep_boxes(boxes, scores[i], self.score_threshold, self.post_center_range)
-            q, lab = query_idx[i][keep], labels[i][keep]
-            logits = out['attr_logits'][i, q] if out['attr_logits'] is not None else None
-            results.append(dict(boxes=boxes[keep].float(), scores=scores[i][keep].float(), labels=lab,
-                                attrs=family_attributes(logits, lab, self.attr_mask, self.default_attr)))
-            keeps.append(q)
+        boxes = gather_rows(boxes_all, query_idx)
+        logits = gather_rows(out['attr_logits'], query_idx) if out['attr_logits'] is not None else None
         if context is not None:
             context['det.queries'] = out['queries']
             context['det.boxes'] = boxes_all
-            context['det.keep'] = keeps
-        return results
+            context['det.index'] = query_idx
+        return dict(boxes=boxes.float(), scores=scores.float(), labels=labels,
+                    attrs=family_attributes(logits, labels, self.attr_mask, self.default_attr),
+                    valid=keep_boxes(boxes, scores, self.score_threshold, self.post_center_range))
+
+    @torch.no_grad()
+    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
+                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
+        """``decode``'s valid rows -> per sample boxes (K, 9), scores, labels, attrs."""
+        ctx = {} if context is None else context
+        decoded = self.decode(bev, batch, ctx)
+        ctx['det.keep'] = [q[ok] for q, ok in zip(ctx['det.index'], decoded['valid'])]
+        return split_valid(decoded, ('boxes', 'scores', 'labels', 'attrs'))

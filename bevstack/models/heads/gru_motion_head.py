@@ -15,6 +15,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...registry import HEADS
+from ..utils.det_common import gather_rows
 from .bev_sampling import sample_bev
 
 __all__ = ['GRUMotionHead']
@@ -133,3 +134,16 @@ class GRUMotionHead(nn.Module):
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), probs.split(sizes))]
+
+    def decode(self, bev: torch.Tensor, batch: Optional[dict] = None,
+               context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """Fixed size, tensors only (the exported graph's outputs): ``trajs`` (B, K, n_modes, T, 2) and
+        ``traj_scores`` (B, K, n_modes) of every decoded box (``det.index``, (B, K)), valid or not."""
+        ctx = self._need(context, ('det.queries', 'det.boxes', 'det.index'))
+        index = ctx['det.index']
+        centers = gather_rows(ctx['det.boxes'], index)[..., :2]  # (B, K, 2)
+        y = torch.cat([gather_rows(ctx['det.queries'], index), sample_bev(bev, centers, self._bev_range())], -1)
+        trajs, logits = self(y.flatten(0, 1))
+        b, k = index.shape
+        return dict(trajs=trajs.view(b, k, *trajs.shape[1:]).float(),
+                    traj_scores=logits.softmax(-1).view(b, k, -1).float())

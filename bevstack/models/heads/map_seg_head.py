@@ -83,9 +83,13 @@ class BEVMapSegHead(nn.Module):
         target = self._target(batch, logits).float()
         return dict(loss_bce=self.loss_bce(logits, target), loss_dice=self.loss_dice(logits, target))
 
+    def decode(self, bev: torch.Tensor, batch: Optional[dict] = None,
+               context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """``map_probs`` (B, N_map, Hm, Wm) float32 in [0, 1] (tensors only: the exported graph's output)."""
+        return dict(map_probs=self(bev).sigmoid().float())
+
     @torch.no_grad()
     def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
                 context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
         """Per sample ``map_probs`` (N_map, Hm, Wm) float32 in [0, 1]."""
-        probs = self(bev).sigmoid().float()
-        return [dict(map_probs=p) for p in probs]
+        return [dict(map_probs=p) for p in self.decode(bev, batch, context)['map_probs']]

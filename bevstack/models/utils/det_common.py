@@ -8,7 +8,8 @@ import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE
 
-__all__ = ['attribute_tables', 'attribute_loss', 'keep_boxes', 'family_attributes']
+__all__ = ['attribute_tables', 'attribute_loss', 'keep_boxes', 'family_attributes', 'gather_rows',
+           'split_valid']
 
 
 def attribute_tables(classes: Sequence[str]) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -40,21 +41,34 @@ def attribute_loss(logits: torch.Tensor, batch: dict, assign, weight: float, anc
 
 def keep_boxes(boxes: torch.Tensor, scores: torch.Tensor, score_threshold: float,
                post_center_range: Optional[Sequence[float]]) -> torch.Tensor:
-    """(K, 9) boxes, (K,) scores -> (K,) bool: above the threshold, centre inside the range."""
+    """(..., K, 9) boxes, (..., K) scores -> (..., K) bool: above the threshold, centre inside the range."""
     keep = scores > score_threshold
     if post_center_range is not None:
         lo = boxes.new_tensor(post_center_range[:3])
         hi = boxes.new_tensor(post_center_range[3:6])
-        keep &= ((boxes[:, :3] >= lo) & (boxes[:, :3] <= hi)).all(-1)
+        keep = keep & ((boxes[..., :3] >= lo) & (boxes[..., :3] <= hi)).all(-1)
     return keep
 
 
 def family_attributes(logits: Optional[torch.Tensor], labels: torch.Tensor, attr_mask: torch.Tensor,
                       default_attr: torch.Tensor) -> torch.Tensor:
-    """(K, n_attr) logits or None, (K,) labels -> the best attribute allowed for each box's class
+    """(..., K, n_attr) logits or None, (..., K) labels -> the best attribute allowed for each box's class
     family (``attr_mask``), -1 for classes without attributes; None: the class defaults."""
     if logits is None:  # documented class defaults (constants.DEFAULT_ATTRIBUTE)
         return default_attr[labels]
     mask = attr_mask[labels]  # (K, n_attr)
     attrs = logits.masked_fill(~mask, float('-inf')).argmax(-1)
     return torch.where(mask.any(-1), attrs, torch.full_like(attrs, -1))
+
+
+def gather_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """x (B, N, ...) and index (B, K) -> x[b, index[b]] (B, K, ...); a ``gather`` (exports to ONNX)."""
+    idx = index.view(*index.shape, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
+    return torch.gather(x, 1, idx)
+
+
+def split_valid(decoded: dict, keys: Sequence[str]) -> list:
+    """Fixed-size ``decoded[key]`` (B, K, ...) and ``decoded['valid']`` (B, K) -> per sample dicts
+    of the valid rows (the variable-length predictions of the output contract)."""
+    valid = decoded['valid']
+    return [{key: decoded[key][i][valid[i]] for key in keys} for i in range(valid.shape[0])]
