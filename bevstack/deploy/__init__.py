@@ -1,0 +1,14 @@
+"""Deployment: ONNX export of the models and an onnxruntime predictor with the eager ``predict`` output.
+
+``export_model`` writes ``model.onnx`` + ``export.json`` (manifest.py); ``OnnxPredictor`` runs it with
+the eager model's per-sample prediction dicts (docs/deployment.md). onnx / onnxruntime are the
+``deploy`` extra: ``pip install -e .[deploy]``.
+"""
+from .manifest import ExportManifest, check_inputs, file_sha256, load_manifest
+from .prepare import prepare_for_export
+from .onnx_export import ExportError, ExportWrapper, export_model
+from .predictor import OnnxPredictor, split_outputs
+from .runtime import require
+
+__all__ = ['ExportManifest', 'check_inputs', 'file_sha256', 'load_manifest', 'prepare_for_export', 'ExportError',
+           'ExportWrapper', 'export_model', 'OnnxPredictor', 'split_outputs', 'require']

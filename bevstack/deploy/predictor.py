@@ -1,0 +1,63 @@
+"""OnnxPredictor: an exported model under onnxruntime with the eager ``predict(batch)`` output."""
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from .manifest import ExportManifest, check_inputs, load_manifest
+from .onnx_export import ort_session
+
+__all__ = ['OnnxPredictor', 'split_outputs', 'ROW_KEYS']
+
+# per-box outputs (B, K, ...) that keep only their ``valid`` rows; the rest are per sample (B, ...)
+ROW_KEYS = ('boxes', 'scores', 'labels', 'attrs', 'trajs', 'traj_scores')
+
+
+def split_outputs(outputs: Dict[str, torch.Tensor], metas: Optional[Sequence[dict]] = None) -> List[dict]:
+    """Fixed-size batched outputs (``decode_tensors`` / the ONNX graph) -> the eager per-sample dicts:
+    ``sample_token`` and the contract's keys (docs/architecture.md), boxes cut to their ``valid`` rows."""
+    valid = outputs['valid']
+    results = []
+    for i in range(valid.shape[0]):
+        res = dict(sample_token=(metas[i] if metas else {}).get('sample_token'))
+        for key, value in outputs.items():
+            if key != 'valid':
+                res[key] = value[i][valid[i]] if key in ROW_KEYS else value[i]
+        results.append(res)
+    return results
+
+
+class OnnxPredictor(nn.Module):
+    """``model.onnx`` + its ``export.json``; ``predict(batch)`` / ``forward(batch, mode='predict')`` as the
+    eager model (drop-in for ``engine.run_inference``). Inputs are checked against export.json first."""
+
+    def __init__(self, onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None,
+                 manifest: Optional[ExportManifest] = None):
+        super().__init__()
+        self.path = onnx_path
+        self.manifest = manifest or load_manifest(onnx_path)
+        if self.manifest.kind != 'single_frame':
+            raise ValueError(f'{onnx_path} is a {self.manifest.kind!r} export; OnnxPredictor runs single-frame '
+                             f'models (streaming: bevstack.deploy.StreamingOnnxPredictor)')
+        self.session = ort_session(onnx_path, threads, providers)
+
+    def run(self, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+        """Raw graph outputs (numpy) of the checked inputs."""
+        check_inputs(self.manifest, arrays, self.path)
+        names = self.manifest.output_names()
+        return dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+
+    def predict_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
+        arrays = {n: batch[n].detach().cpu().float().numpy() for n in self.manifest.inputs}
+        return {k: torch.from_numpy(v) for k, v in self.run(arrays).items()}
+
+    def predict(self, batch: dict) -> List[dict]:
+        return split_outputs(self.predict_tensors(batch), batch.get('metas'))
+
+    def forward(self, batch: dict, mode: str = 'predict'):
+        if mode != 'predict':
+            raise ValueError(f"OnnxPredictor runs inference only: mode must be 'predict', got {mode!r}")
+        return self.predict(batch)
