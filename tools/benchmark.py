@@ -60,6 +60,8 @@ def parse_args(argv=None):
                         'warm (default for a streaming model: its history length + --samples)')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='config overrides, e.g. model.bev_encoder.bev_h=100')
+    from bevstack.deploy.backend import add_backend_args
+    add_backend_args(p)  # --backend onnxruntime --onnx DIR/model.onnx: time the exported model
     return p.parse_args(argv)
 
 
@@ -270,10 +272,16 @@ def measure(args) -> dict:
     if args.device == 'cuda':
         torch.cuda.reset_peak_memory_stats()
     if stream:
+        if args.backend != 'torch':
+            raise SystemExit('benchmark: --backend onnxruntime times single-frame exports; streaming is eager only '
+                             '(docs/deployment.md)')
         times = time_stream(model, frames, args.device, stream['warmup_frames'])
         result['stream'] = stream
     else:
-        times = time_predict(model, batch, args.device, args.samples, args.warmup)
+        from bevstack.deploy.backend import select_backend
+        predictor = select_backend(args.backend, model, args.onnx, args.threads)
+        result['backend'] = args.backend if args.backend == 'torch' else f'{args.backend} ({args.onnx})'
+        times = time_predict(predictor, batch, args.device, args.samples, args.warmup)
     median = statistics.median(times)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if args.device == 'cuda'
             else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)

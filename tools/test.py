@@ -26,6 +26,7 @@ from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa
 from bevstack.engine.evaluator import metric_task  # noqa: E402
 from bevstack.engine.logger import RunLogger  # noqa: E402
 from bevstack.evaluation import PredictionRecorder, format_leaderboard, save_predictions  # noqa: E402
+from bevstack.deploy.backend import add_backend_args, select_backend  # noqa: E402
 
 TASKS = ('det', 'map', 'motion')
 
@@ -43,6 +44,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--split', default='test', help="which data.<split> to run (default: 'test')")
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
     p.add_argument('--launcher', choices=['none', 'pytorch'], default='none')
+    add_backend_args(p)
     return p.parse_args(argv)
 
 
@@ -118,7 +120,8 @@ def main(argv=None) -> int:
         recorder = PredictionRecorder()
         sinks = [recorder] + ([det_metric] if format_only_det else [])
         log.info(f'inference on data.{args.split}: {len(dataset)} samples, checkpoint {args.checkpoint}')
-        results = run_inference(model, loader, metrics, device, sinks=sinks, log=log)
+        predictor = select_backend(args.backend, model, args.onnx)  # the eager model or onnxruntime
+        results = run_inference(predictor, loader, metrics, device, sinks=sinks, log=log)
         if is_main_process():
             if not args.format_only:
                 write_metrics(results, os.path.join(work_dir, 'metrics.json'))
@@ -128,7 +131,7 @@ def main(argv=None) -> int:
                          os.path.abspath(args.out or os.path.join(work_dir, 'results_nusc.json')), log)
         log.close()
         return 0
-    except (CheckpointError, FileNotFoundError, KeyError) as err:
+    except (CheckpointError, FileNotFoundError, KeyError, ImportError, ValueError) as err:
         print(f'error: {err}', file=sys.stderr)
         return 2
     except BuildError as err:

@@ -41,7 +41,7 @@ class OnnxPredictor(nn.Module):
         self.manifest = manifest or load_manifest(onnx_path)
         if self.manifest.kind != 'single_frame':
             raise ValueError(f'{onnx_path} is a {self.manifest.kind!r} export; OnnxPredictor runs single-frame '
-                             f'models (streaming: bevstack.deploy.StreamingOnnxPredictor)')
+                             f'models only (docs/deployment.md)')
         self.session = ort_session(onnx_path, threads, providers)
 
     def run(self, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
