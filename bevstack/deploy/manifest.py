@@ -50,7 +50,7 @@ class ExportManifest:
     def save(self, path: str) -> None:
         tmp = f'{path}.tmp'
         with open(tmp, 'w') as f:
-            json.dump(dataclasses.asdict(self), f, indent=2, sort_keys=True)
+            json.dump(dataclasses.asdict(self), f, indent=2)  # key order = the graph's input / output order
         os.replace(tmp, path)
 
     @classmethod

@@ -65,8 +65,14 @@ def locate_operator(module: nn.Module, inputs: Sequence[torch.Tensor], op: str) 
     """``'path (Type) calls torch.name'`` for every call of an operator named like ``op`` in a forward."""
     names = {m: n for n, m in module.named_modules()}
     stack: List[str] = []
-    hooks = [m.register_forward_pre_hook(lambda m, a: stack.append(names[m])) for m in names]
-    hooks += [m.register_forward_hook(lambda m, a, o: stack.pop()) for m in names]
+
+    def enter(mod, args) -> None:
+        stack.append(names[mod])
+
+    def leave(mod, args, out) -> None:  # returns None: the module's output stays as it is
+        stack.pop()
+
+    hooks = [m.register_forward_pre_hook(enter) for m in names] + [m.register_forward_hook(leave) for m in names]
     finder = _OperatorFinder(op.lower().replace('_', ''), stack)
     try:
         with torch.no_grad(), finder:
