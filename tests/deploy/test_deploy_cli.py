@@ -1,0 +1,60 @@
+"""tools/export.py + tools/test.py --backend onnxruntime on the fixture world: the eager metrics;
+a checkpoint of another config is refused with its keys."""
+import json
+
+import pytest
+import torch
+
+from deploy_helpers import IMG_HW, SMALL, TINY, load_tool, small_model
+
+METRICS = "[{'type': 'NuScenesDetectionMetric'}, {'type': 'BEVMapSegMetric'}, {'type': 'MotionMetric'}]"
+
+
+def _data_options(root, info):
+    opts = [f'evaluation.metrics={METRICS}', 'data.samples_per_gpu=1']
+    for split in ('val', 'test'):
+        opts += [f'data.{split}.data_root={root}', f'data.{split}.info_path={info}',
+                 f'data.{split}.pipeline.1.final_size=({IMG_HW[0]},{IMG_HW[1]})']
+    return opts
+
+
+def test_test_py_onnxruntime_backend_gives_the_eager_metrics(synthetic_root, synthetic_info_path, tmp_path, capsys):
+    ckpt = tmp_path / 'random.pth'
+    torch.save(dict(state_dict=small_model(seed=3).state_dict()), ckpt)
+    export, test = load_tool('export'), load_tool('test')
+    out = tmp_path / 'onnx'
+    assert export.main([TINY, str(ckpt), '--out', str(out), '--img-size', *map(str, IMG_HW),
+                        '--cfg-options', *SMALL]) == 0
+    opts = SMALL + _data_options(synthetic_root, synthetic_info_path)
+    metrics = {}
+    for backend in ('torch', 'onnxruntime'):
+        wd = tmp_path / backend
+        assert test.main([TINY, str(ckpt), '--work-dir', str(wd), '--backend', backend, '--onnx',
+                          str(out / 'model.onnx'), '--cfg-options', *opts]) == 0
+        metrics[backend] = json.loads((wd / 'metrics.json').read_text())
+    eager, ort = metrics['torch'], metrics['onnxruntime']
+    assert set(eager) == set(ort) and {'det/NDS', 'map/mIoU', 'motion/minADE'} <= set(eager)
+    for key, value in eager.items():
+        assert (value is None and ort[key] is None) or abs(ort[key] - value) <= 1e-4, key
+    capsys.readouterr()
+    assert test.main([TINY, str(ckpt), '--work-dir', str(tmp_path / 'x'), '--backend', 'onnxruntime',
+                      '--cfg-options', *opts]) == 2
+    assert '--onnx DIR/model.onnx' in capsys.readouterr().err
+
+
+def test_export_refuses_a_checkpoint_of_another_config(tmp_path, capsys):
+    ckpt = tmp_path / 'other.pth'
+    state = small_model().state_dict()
+    state.pop('heads.map.classifier.bias')
+    state['extra.weight'] = torch.zeros(1)
+    torch.save(dict(state_dict=state), ckpt)
+    export = load_tool('export')
+    assert export.main([TINY, str(ckpt), '--out', str(tmp_path / 'o'), '--cfg-options', *SMALL]) == 2
+    err = capsys.readouterr().err
+    assert 'heads.map.classifier.bias' in err and 'extra.weight' in err
+
+
+@pytest.mark.parametrize('argv', [[], ['x.pth', '--random-weights', '0']])
+def test_export_needs_exactly_one_weight_source(argv, tmp_path, capsys):
+    assert load_tool('export').main([TINY, *argv, '--out', str(tmp_path)]) == 2
+    assert 'exactly one' in capsys.readouterr().err
