@@ -13,7 +13,7 @@ STAMP := $(VENV)/.bevstack-installed
 $(STAMP): setup.cfg pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH)"
-	$(PY) -m pip install -q -e ".[tests]"
+	$(PY) -m pip install -q -e ".[tests,deploy]"
 	@touch $(STAMP)
 
 setup: $(STAMP)
