@@ -25,6 +25,16 @@ DEFAULT_OPSET = 17
 INPUT_NAMES = ('img', 'ego2img')
 
 
+# what stops the temporal model today (issue 27's streaming form is not built; docs/deployment.md)
+STREAMING_BLOCKERS = (
+    '{name} is not exportable yet (issue 27, streaming form not built): (1) bev_encoder '
+    '(TemporalBEVEncoder.stream_history) keeps the history in a Python cache keyed by meta scene_token / '
+    'timestamp, so the history BEVs, value maps, poses and valid flags are not graph inputs; (2) '
+    'history_velocity (HistoryVelocity) associates detections across frames in Python; (3) heads.motion '
+    '(TemporalGRUMotionHead) has no tensor-only decode and reads that tracker\'s det.track_past. Export a '
+    'single-frame config, or use the eager model for streaming')
+
+
 class ExportError(RuntimeError):
     """The model cannot be exported (names the operator and the module path) or does not match eager."""
 
@@ -37,6 +47,8 @@ class ExportWrapper(nn.Module):
         if not hasattr(model, 'decode_tensors'):
             raise ExportError(f'{type(model).__name__} has no decode_tensors(batch): only MultiTaskBEVDetector '
                               f'models export (docs/deployment.md)')
+        if hasattr(getattr(model, 'bev_encoder', None), 'stream_history'):
+            raise ExportError(STREAMING_BLOCKERS.format(name=type(model).__name__))
         self.model = model
         self.output_names: List[str] = []
 

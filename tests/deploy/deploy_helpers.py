@@ -19,14 +19,14 @@ QUERY_HEAD = dict(type='QuantifyDetHead', pc_range=PC, embed_dims=64, num_query=
                   ffn_dims=64, max_num=20, post_center_range=(-61.2, -61.2, -10.0, 61.2, 61.2, 10.0))
 
 
-def small_model(config: str = TINY, det: dict = None, seed: int = 0):
-    """The config's model with the SMALL overrides (and ``det`` as its detection head), random weights."""
+def small_model(config: str = TINY, det: dict = None, seed: int = 0, options=SMALL):
+    """The config's model with ``options`` (and ``det`` as its detection head), random weights."""
     from bevstack.config import Config, parse_cfg_options
     from bevstack.engine import build_model
     from bevstack.engine.build import register_builtins
     register_builtins()
     cfg = Config.fromfile(config)
-    cfg.merge_from_dict(parse_cfg_options(SMALL))
+    cfg.merge_from_dict(parse_cfg_options(list(options)))
     model_cfg = cfg.to_dict()['model']
     if det is not None:
         model_cfg['heads']['det'] = copy.deepcopy(det)

@@ -113,3 +113,11 @@ def test_missing_extra_says_how_to_install(monkeypatch, tiny_export):
     monkeypatch.setitem(sys.modules, 'onnxruntime', None)  # what `import onnxruntime` sees without the extra
     with pytest.raises(ImportError, match=r"pip install -e '\.\[deploy\]'"):
         OnnxPredictor(tiny_export[2])
+
+
+def test_temporal_model_says_what_stops_its_export():
+    from deploy_helpers import ROOT, small_model
+    model = small_model(os.path.join(ROOT, 'configs', 'quantify', 'quantify_r18_synthetic_tiny_temporal.py'),
+                        options=['model.bev_encoder.spatial.bev_h=25', 'model.bev_encoder.spatial.bev_w=25'])
+    with pytest.raises(ExportError, match=r'stream_history.*HistoryVelocity.*TemporalGRUMotionHead'):
+        export_model(model, dict(img=torch.zeros(1, 6, 3, *IMG_HW), ego2img=torch.eye(4).repeat(1, 6, 1, 1)), 'unused')

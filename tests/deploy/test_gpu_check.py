@@ -22,9 +22,10 @@ def test_gpu_check_dry_run_prints_one_json_line():
 
 
 def test_gpu_check_without_a_gpu_says_to_dry_run():
+    import pytest
     import torch
-    if torch.cuda.is_available():  # on a GPU host the full check would start: nothing to refuse
-        return
+    if torch.cuda.is_available():
+        pytest.skip('a CUDA device is present: the full GPU check would start instead of refusing')
     proc = subprocess.run([sys.executable, os.path.join(ROOT, 'tools', 'gpu_check.py')], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and '--dry-run' in proc.stderr

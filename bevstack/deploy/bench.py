@@ -1,0 +1,69 @@
+"""Side-by-side measurements of an exported model against eager: parity, metrics, latency, graph size."""
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from typing import Callable, Dict, List, Sequence
+
+import torch
+import torch.nn as nn
+
+from .runtime import require
+
+__all__ = ['graph_stats', 'tensor_parity', 'metric_parity', 'interleaved_latency']
+
+
+def graph_stats(path: str) -> dict:
+    """Node count of the graph and the file size."""
+    model = require('onnx').load(path)
+    ops: Dict[str, int] = {}
+    for node in model.graph.node:
+        ops[node.op_type] = ops.get(node.op_type, 0) + 1
+    top = dict(sorted(ops.items(), key=lambda kv: -kv[1])[:8])
+    return dict(nodes=len(model.graph.node), file_mb=round(os.path.getsize(path) / 2 ** 20, 2), top_ops=top)
+
+
+def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
+    """Over ``batches``: max |ORT - eager| of every decoded float output, the integer / mask outputs'
+    mismatching elements, and whether every sample keeps the same boxes (valid mask and labels)."""
+    worst: Dict[str, float] = {}
+    same_kept = True
+    for batch in batches:
+        with torch.no_grad():
+            eager = model.decode_tensors(batch)
+        got = predictor.predict_tensors(batch)
+        for key, value in eager.items():
+            if value.dtype in (torch.bool, torch.int64):
+                diff = float((got[key] != value).sum())
+            else:
+                diff = float((got[key].double() - value.double()).abs().max()) if value.numel() else 0.0
+            worst[key] = max(worst.get(key, 0.0), diff)
+        same_kept &= bool(torch.equal(got['valid'], eager['valid']) and torch.equal(got['labels'], eager['labels']))
+    return dict(max_abs=worst, same_kept_boxes=same_kept, batches=len(batches))
+
+
+def metric_parity(eager: Dict[str, float], ort: Dict[str, float]) -> dict:
+    """Max |ORT - eager| over the metric keys both report (NaN / None pairs count as equal)."""
+    diffs = {}
+    for key in sorted(set(eager) & set(ort)):
+        a, b = eager[key], ort[key]
+        if a is None or b is None or a != a or b != b:
+            diffs[key] = 0.0 if (a is None or a != a) and (b is None or b != b) else float('inf')
+        else:
+            diffs[key] = abs(a - b)
+    return dict(max_abs=max(diffs.values()) if diffs else None, keys=len(diffs),
+                worst_key=max(diffs, key=diffs.get) if diffs else None)
+
+
+def interleaved_latency(runners: Dict[str, Callable[[], object]], warmup: int = 1, samples: int = 10) -> dict:
+    """Median ms of each runner, called in turn every round (all see the same machine load)."""
+    times: Dict[str, List[float]] = {name: [] for name in runners}
+    for i in range(warmup + samples):
+        for name, fn in runners.items():
+            start = time.perf_counter()
+            fn()
+            if i >= warmup:
+                times[name].append((time.perf_counter() - start) * 1000)
+    return {name: dict(median_ms=round(statistics.median(t), 2), all_ms=[round(x, 1) for x in t])
+            for name, t in times.items()}

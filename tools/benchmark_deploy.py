@@ -1,0 +1,95 @@
+"""Exported (onnxruntime) vs eager, side by side: parity, metrics, latency, graph size (docs/deployment.md).
+
+    python tools/benchmark_deploy.py [--configs C ...] [--checkpoint CKPT] [--world data/synthetic]
+                                     [--threads 2] [--samples 10] [--work-dir work_dirs/deploy_bench]
+
+Per config: random weights (seed 0) or ``--checkpoint``; exported with tools/export.py's code; over every
+sample of the world's val split: decoded tensors within 1e-4, the same kept boxes, and the project's
+metrics (det / map / motion) of eager fp32 and onnxruntime; latency: onnxruntime (CPU provider,
+``--threads``) against eager torch as configured and eager fp32, interleaved rounds, medians; the
+graph's node count and file size. The last line is JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import torch  # noqa: E402
+
+from bevstack.config import Config  # noqa: E402
+from bevstack.deploy import OnnxPredictor, export_model, prepare_for_export  # noqa: E402
+from bevstack.deploy.bench import graph_stats, interleaved_latency, metric_parity, tensor_parity  # noqa: E402
+from bevstack.engine import (build_dataset, build_eval_dataloader, build_metrics, build_model,  # noqa: E402
+                             load_checkpoint, load_model_weights, run_inference)
+from bevstack.engine.build import register_builtins  # noqa: E402
+
+CONFIGS = ['configs/quantify/quantify_r18_synthetic_tiny.py', 'configs/quantify/quantify_r18_synthetic_tiny_std_attn.py']
+METRICS = [dict(type='NuScenesDetectionMetric'), dict(type='BEVMapSegMetric'), dict(type='MotionMetric')]
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--configs', nargs='+', default=CONFIGS)
+    p.add_argument('--checkpoint', help='weights for the first config (default: random, seed 0)')
+    p.add_argument('--world', default='data/synthetic', help='synthetic world root (with its info cache)')
+    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--samples', type=int, default=10, help='timed rounds per runner')
+    p.add_argument('--work-dir', default='work_dirs/deploy_bench')
+    return p.parse_args(argv)
+
+
+def one_config(path: str, args, ckpt) -> dict:
+    cfg = Config.fromfile(path).to_dict()
+    for split in ('val', 'test'):
+        cfg['data'][split]['data_root'] = args.world
+    torch.manual_seed(0)
+    configured = build_model(cfg['model']).eval()
+    if ckpt:
+        load_model_weights(configured, load_checkpoint(ckpt, 'cpu'), strict=True, source=ckpt)
+    eager = prepare_for_export(copy.deepcopy(configured))
+    dataset = build_dataset(cfg['data'], 'val')
+    loader = build_eval_dataloader(eager, dataset, 1, 0)
+    batches = list(loader)
+    out_dir = os.path.join(args.work_dir, os.path.splitext(os.path.basename(path))[0])
+    manifest = export_model(eager, batches[0], out_dir)
+    onnx_path = os.path.join(out_dir, 'model.onnx')
+    predictor = OnnxPredictor(onnx_path, threads=args.threads)
+    metrics = {}
+    for name, runner in (('eager_fp32', eager), ('onnxruntime', predictor)):
+        metrics[name] = run_inference(runner, loader, build_metrics(METRICS, dataset), torch.device('cpu'))
+    batch = batches[0]
+    with torch.inference_mode():
+        latency = interleaved_latency(dict(eager_configured=lambda: configured.predict(batch),
+                                           eager_fp32=lambda: eager.predict(batch),
+                                           onnxruntime=lambda: predictor.predict(batch)), samples=args.samples)
+    ratio = {k: round(latency['onnxruntime']['median_ms'] / latency[k]['median_ms'], 3)
+             for k in ('eager_configured', 'eager_fp32')}
+    keys = ('det/mAP', 'det/NDS', 'map/mIoU', 'motion/minADE')
+    return dict(config=path, weights=ckpt or 'random (seed 0)', samples=len(dataset),
+                tensor_parity=tensor_parity(eager, predictor, batches),
+                metric_parity=metric_parity(metrics['eager_fp32'], metrics['onnxruntime']),
+                metrics={n: {k: m.get(k) for k in keys} for n, m in metrics.items()},
+                latency=latency, onnx_over_eager=ratio, graph=graph_stats(onnx_path), export_parity=manifest.parity)
+
+
+def main(argv=None) -> int:
+    register_builtins()
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    results = [one_config(path, args, args.checkpoint if i == 0 else None) for i, path in enumerate(args.configs)]
+    for res in results:
+        print(f"{res['config']}: ORT/eager {res['onnx_over_eager']}, parity {res['tensor_parity']['max_abs']}, "
+              f"metrics max diff {res['metric_parity']['max_abs']}, graph {res['graph']['nodes']} nodes "
+              f"{res['graph']['file_mb']} MB")
+    print(json.dumps(dict(threads=args.threads, results=results)))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
