@@ -14,9 +14,9 @@ from deploy_helpers import IMG_HW, QUERY_HEAD, STD, fixture_batches, small_model
 ATOL = 1e-4
 
 
-def _export(model, batch, out_dir):
+def _export(model, batch, out_dir, **kwargs):
     prepare_for_export(model)
-    return export_model(model, dict(img=batch['img'], ego2img=batch['ego2img']), str(out_dir))
+    return export_model(model, dict(img=batch['img'], ego2img=batch['ego2img']), str(out_dir), **kwargs)
 
 
 @pytest.fixture(scope='module')
@@ -70,10 +70,13 @@ def test_eager_predict_is_the_valid_rows_of_decode(batches):
         assert torch.equal(split[0][key], value) if torch.is_tensor(value) else split[0][key] == value, key
 
 
-def test_std_attention_twin_exports(batches, tmp_path):
+def test_std_attention_twin_exports_with_a_dynamic_batch(batches, tmp_path):
     model = small_model(STD)
-    _export(model, batches[0], tmp_path)
-    _assert_parity(model, str(tmp_path / 'model.onnx'), batches)
+    manifest = _export(model, batches[0], tmp_path, dynamic_batch=True)
+    assert manifest.inputs['img']['shape'][0] == 'B'
+    pair = dict(img=torch.cat([b['img'] for b in batches]), ego2img=torch.cat([b['ego2img'] for b in batches]),
+                metas=[b['metas'][0] for b in batches])  # B = 2 through a graph traced with B = 1
+    _assert_parity(model, str(tmp_path / 'model.onnx'), batches + [pair])
 
 
 def test_query_head_exports(batches, tmp_path):

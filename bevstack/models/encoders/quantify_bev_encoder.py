@@ -30,6 +30,8 @@ def pillar_reference_points(pc_range: Sequence[float], bev_h: int, bev_w: int,
 def _channel_first(query: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """(B, N, C) queries -> contiguous (B, C, h, w): the heads, the fusion and the streaming cache
     read it channel-first, and one batched transpose copy is ~5x slower on CPU than 2-D ones."""
+    if torch.jit.is_tracing():  # ONNX export: one batched transpose keeps the batch axis dynamic
+        return query.transpose(1, 2).reshape(query.shape[0], -1, h, w)
     planes = [q.t().contiguous() for q in query]  # B x (C, N)
     out = planes[0][None] if len(planes) == 1 else torch.stack(planes)
     return out.view(len(planes), -1, h, w)
