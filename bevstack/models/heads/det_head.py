@@ -17,8 +17,8 @@ import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS, LOSSES, MODELS
-from ..utils.det_common import (attribute_loss, attribute_tables, family_attributes, gather_rows, keep_boxes,
-                                split_valid)
+from ..utils.det_common import (attribute_loss, attribute_tables, family_attributes, fixed_detections,
+                                gather_rows, kept_detections)
 from ..utils.box_coder import CENTER_IDX, CODE_SIZE, decode_boxes, denormalize_centers, encode_boxes
 from ..utils.hungarian import HungarianAssigner3D
 from .decoder import QueryDecoderLayer
@@ -218,15 +218,11 @@ class QuantifyDetHead(nn.Module):
             context['det.queries'] = out['queries']
             context['det.boxes'] = boxes_all
             context['det.index'] = query_idx
-        return dict(boxes=boxes.float(), scores=scores.float(), labels=labels,
-                    attrs=family_attributes(logits, labels, self.attr_mask, self.default_attr),
-                    valid=keep_boxes(boxes, scores, self.score_threshold, self.post_center_range))
+        return fixed_detections(self, boxes, scores, labels, logits)
 
     @torch.no_grad()
     def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
                 context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
         """``decode``'s valid rows -> per sample boxes (K, 9), scores, labels, attrs."""
         ctx = {} if context is None else context
-        decoded = self.decode(bev, batch, ctx)
-        ctx['det.keep'] = [q[ok] for q, ok in zip(ctx['det.index'], decoded['valid'])]
-        return split_valid(decoded, ('boxes', 'scores', 'labels', 'attrs'))
+        return kept_detections(self.decode(bev, batch, ctx), ctx)

@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE
 
 __all__ = ['attribute_tables', 'attribute_loss', 'keep_boxes', 'family_attributes', 'gather_rows',
-           'split_valid']
+           'split_valid', 'fixed_detections', 'kept_detections']
 
 
 def attribute_tables(classes: Sequence[str]) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -72,3 +72,19 @@ def split_valid(decoded: dict, keys: Sequence[str]) -> list:
     of the valid rows (the variable-length predictions of the output contract)."""
     valid = decoded['valid']
     return [{key: decoded[key][i][valid[i]] for key in keys} for i in range(valid.shape[0])]
+
+
+def fixed_detections(head, boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
+                     attr_logits: Optional[torch.Tensor]) -> dict:
+    """A detection head's ``decode`` outputs from its top-k (B, K, ...) picks: the attributes and the
+    ``valid`` mask from the head's ``attr_mask``, ``default_attr``, ``score_threshold``, ``post_center_range``."""
+    return dict(boxes=boxes.float(), scores=scores.float(), labels=labels,
+                attrs=family_attributes(attr_logits, labels, head.attr_mask, head.default_attr),
+                valid=keep_boxes(boxes, scores, head.score_threshold, head.post_center_range))
+
+
+def kept_detections(decoded: dict, context: dict) -> list:
+    """A detection head's ``predict`` from its ``decode``: per sample the valid boxes (K, 9), scores,
+    labels, attrs; writes ``context['det.keep']``, the kept rows of ``det.index``."""
+    context['det.keep'] = [index[ok] for index, ok in zip(context['det.index'], decoded['valid'])]
+    return split_valid(decoded, ('boxes', 'scores', 'labels', 'attrs'))
