@@ -279,7 +279,10 @@ def measure(args) -> dict:
         result['stream'] = stream
     else:
         from bevstack.deploy.backend import select_backend
-        predictor = select_backend(args.backend, model, args.onnx, args.threads)
+        try:
+            predictor = select_backend(args.backend, model, args.onnx, args.threads)
+        except (ValueError, ImportError, FileNotFoundError) as err:
+            raise SystemExit(f'benchmark: {err}')
         result['backend'] = args.backend if args.backend == 'torch' else f'{args.backend} ({args.onnx})'
         times = time_predict(predictor, batch, args.device, args.samples, args.warmup)
     median = statistics.median(times)

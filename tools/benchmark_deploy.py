@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import torch  # noqa: E402
 
 from bevstack.config import Config  # noqa: E402
-from bevstack.deploy import OnnxPredictor, export_model, prepare_for_export  # noqa: E402
+from bevstack.deploy import ExportError, OnnxPredictor, export_model, prepare_for_export  # noqa: E402
 from bevstack.deploy.bench import graph_stats, interleaved_latency, metric_parity, tensor_parity  # noqa: E402
 from bevstack.engine import (build_dataset, build_eval_dataloader, build_metrics, build_model,  # noqa: E402
                              load_checkpoint, load_model_weights, run_inference)
@@ -57,7 +57,10 @@ def one_config(path: str, args, ckpt) -> dict:
     loader = build_eval_dataloader(eager, dataset, 1, 0)
     batches = list(loader)
     out_dir = os.path.join(args.work_dir, os.path.splitext(os.path.basename(path))[0])
-    manifest = export_model(eager, batches[0], out_dir)
+    try:
+        manifest = export_model(eager, batches[0], out_dir)
+    except ExportError as err:  # recorded: the other configs still run
+        return dict(config=path, weights=ckpt or 'random (seed 0)', export_error=str(err))
     onnx_path = os.path.join(out_dir, 'model.onnx')
     predictor = OnnxPredictor(onnx_path, threads=args.threads)
     metrics = {}
@@ -83,7 +86,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     results = [one_config(path, args, args.checkpoint if i == 0 else None) for i, path in enumerate(args.configs)]
-    for res in results:
+    for res in (r for r in results if 'export_error' not in r):
         print(f"{res['config']}: ORT/eager {res['onnx_over_eager']}, parity {res['tensor_parity']['max_abs']}, "
               f"metrics max diff {res['metric_parity']['max_abs']}, graph {res['graph']['nodes']} nodes "
               f"{res['graph']['file_mb']} MB")

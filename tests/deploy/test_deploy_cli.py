@@ -37,6 +37,11 @@ def test_test_py_onnxruntime_backend_gives_the_eager_metrics(synthetic_root, syn
     for key, value in eager.items():
         assert (value is None and ort[key] is None) or abs(ort[key] - value) <= 1e-4, key
     capsys.readouterr()
+    load_tool('benchmark').main([TINY, '--checkpoint', str(ckpt), '--img-size', *map(str, IMG_HW), '--samples', '1',
+                                 '--warmup', '0', '--backend', 'onnxruntime', '--onnx', str(out / 'model.onnx'),
+                                 '--cfg-options', *SMALL])
+    timed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])  # the eager run's JSON keys, timed by ORT
+    assert timed['backend'].startswith('onnxruntime') and timed['latency_ms_median'] > 0 and timed['gflops'] > 0
     assert test.main([TINY, str(ckpt), '--work-dir', str(tmp_path / 'x'), '--backend', 'onnxruntime',
                       '--cfg-options', *opts]) == 2
     assert '--onnx DIR/model.onnx' in capsys.readouterr().err
