@@ -9,6 +9,7 @@ from typing import Callable, Dict, List, Sequence
 import torch
 import torch.nn as nn
 
+from .predictor import align_near_ties
 from .runtime import require
 
 __all__ = ['graph_stats', 'tensor_parity', 'metric_parity', 'interleaved_latency']
@@ -26,13 +27,15 @@ def graph_stats(path: str) -> dict:
 
 def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
     """Over ``batches``: max |ORT - eager| of every decoded float output, the integer / mask outputs'
-    mismatching elements, and whether every sample keeps the same boxes (valid mask and labels)."""
+    mismatching elements, and whether every sample keeps the same boxes (valid mask and labels), after
+    reordering the rows of near-equal scores that top-k ranked the other way (counted)."""
     worst: Dict[str, float] = {}
-    same_kept = True
+    same_kept, swapped = True, 0
     for batch in batches:
         with torch.no_grad():
             eager = model.decode_tensors(batch)
-        got = predictor.predict_tensors(batch)
+        got, moved = align_near_ties(eager, predictor.predict_tensors(batch))
+        swapped += moved
         for key, value in eager.items():
             if value.dtype in (torch.bool, torch.int64):
                 diff = float((got[key] != value).sum())
@@ -40,7 +43,7 @@ def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
                 diff = float((got[key].double() - value.double()).abs().max()) if value.numel() else 0.0
             worst[key] = max(worst.get(key, 0.0), diff)
         same_kept &= bool(torch.equal(got['valid'], eager['valid']) and torch.equal(got['labels'], eager['labels']))
-    return dict(max_abs=worst, same_kept_boxes=same_kept, batches=len(batches))
+    return dict(max_abs=worst, same_kept_boxes=same_kept, batches=len(batches), near_tie_rows_reordered=swapped)
 
 
 def metric_parity(eager: Dict[str, float], ort: Dict[str, float]) -> dict:

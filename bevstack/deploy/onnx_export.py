@@ -149,10 +149,14 @@ def check_parity(path: str, wrapper: nn.Module, inputs: Tuple[torch.Tensor, ...]
                  output_names, atol: float = 1e-4) -> Dict[str, float]:
     """Run the file with onnxruntime on ``inputs``; max |ORT - eager| per output; ExportError above ``atol``
     (a shape or branch the trace froze: the graph does not compute what the model does)."""
+    from .predictor import align_near_ties
     with torch.no_grad():
-        eager = [t.numpy() for t in wrapper(*inputs)]
+        eager = dict(zip(output_names, wrapper(*inputs)))
     got = ort_session(path).run(list(output_names), {n: t.numpy() for n, t in zip(input_names, inputs)})
-    diffs = {n: max_abs_diff(g, e) for n, g, e in zip(output_names, got, eager)}
+    got = dict(zip(output_names, (torch.from_numpy(g) for g in got)))
+    if {'scores', 'labels', 'boxes'} <= set(got):  # two near-equal scores may rank either way
+        got, _ = align_near_ties(eager, got)
+    diffs = {n: max_abs_diff(got[n].numpy(), eager[n].numpy()) for n in output_names}
     bad = {n: d for n, d in diffs.items() if d > atol}
     if bad:
         raise ExportError(f'{path}: onnxruntime differs from eager on the export sample beyond {atol}: {bad} '

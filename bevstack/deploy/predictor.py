@@ -61,3 +61,22 @@ class OnnxPredictor(nn.Module):
         if mode != 'predict':
             raise ValueError(f"OnnxPredictor runs inference only: mode must be 'predict', got {mode!r}")
         return self.predict(batch)
+
+
+def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,
+                    atol: float = 1e-4):
+    """``got``'s per-box rows reordered where top-k ranked two near-equal scores (within ``score_tol``) the
+    other way round: row i takes the row j whose score, label and box match reference row i (itself
+    when it does). Returns (aligned outputs, rows moved); other rows and outputs are left as they are."""
+    ref_s, got_s = reference['scores'], got['scores']  # (B, K)
+    close = (ref_s[..., :, None] - got_s[..., None, :]).abs() <= score_tol
+    close &= reference['labels'][..., :, None] == got['labels'][..., None, :]
+    close &= ((reference['boxes'][..., :, None, :] - got['boxes'][..., None, :, :]).abs() <= atol).all(-1)
+    k = ref_s.shape[-1]
+    eye = torch.eye(k, dtype=torch.bool).expand_as(close)
+    own = (close & eye).any(-1)  # the row already matches itself
+    first = torch.where(close, torch.arange(k).expand_as(close), k).amin(-1)  # first matching row, k: none
+    perm = torch.where(own | (first == k), torch.arange(k).expand_as(own), first)
+    aligned = {key: (torch.gather(v, 1, perm.view(*perm.shape, *([1] * (v.dim() - 2))).expand_as(v))
+                     if key in ROW_KEYS + ('valid',) else v) for key, v in got.items()}
+    return aligned, int((perm != torch.arange(k)).sum())

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from bevstack.deploy.predictor import align_near_ties
 from bevstack.deploy import (ExportError, OnnxPredictor, check_inputs, export_model, load_manifest,
                              prepare_for_export, split_outputs)
 from deploy_helpers import IMG_HW, QUERY_HEAD, STD, fixture_batches, small_model
@@ -37,7 +38,7 @@ def _assert_parity(model, path, batches):
     for batch in batches:
         with torch.no_grad():
             eager = model.decode_tensors(batch)
-        got = predictor.predict_tensors(batch)
+        got, _ = align_near_ties(eager, predictor.predict_tensors(batch))  # near-equal scores may swap rows
         assert list(got) == list(eager)
         for key, value in eager.items():
             if value.dtype in (torch.bool, torch.int64):
@@ -124,3 +125,15 @@ def test_temporal_model_says_what_stops_its_export():
                         options=['model.bev_encoder.spatial.bev_h=25', 'model.bev_encoder.spatial.bev_w=25'])
     with pytest.raises(ExportError, match=r'stream_history.*HistoryVelocity.*TemporalGRUMotionHead'):
         export_model(model, dict(img=torch.zeros(1, 6, 3, *IMG_HW), ego2img=torch.eye(4).repeat(1, 6, 1, 1)), 'unused')
+
+
+def test_near_tie_alignment_reorders_only_swapped_rows():
+    scores = torch.tensor([[0.9, 0.5, 0.5 + 1e-7, 0.1]])
+    boxes = torch.arange(36.0).view(1, 4, 9)
+    ref = dict(scores=scores, labels=torch.tensor([[1, 2, 2, 3]]), boxes=boxes, valid=torch.ones(1, 4, dtype=torch.bool))
+    swapped = {k: v[:, [0, 2, 1, 3]] for k, v in ref.items()}
+    aligned, moved = align_near_ties(ref, swapped)
+    assert moved == 2 and all(torch.equal(aligned[k], ref[k]) for k in ref)
+    wrong = dict(swapped, boxes=swapped['boxes'] + 1.0)  # a real difference stays a difference
+    aligned, moved = align_near_ties(ref, wrong)
+    assert moved == 0 and torch.equal(aligned['boxes'], wrong['boxes'])
