@@ -31,6 +31,8 @@ def _channel_first(query: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """(B, N, C) queries -> contiguous (B, C, h, w): the heads, the fusion and the streaming cache
     read it channel-first; 2-D transpose copies per sample use the fast CPU copy kernel, a batched
     3-D one does not."""
+    if torch.jit.is_tracing():  # ONNX export: one batched transpose keeps the batch axis dynamic
+        return query.transpose(1, 2).reshape(query.shape[0], -1, h, w)
     planes = [q.t().contiguous() for q in query]  # B x (C, N)
     out = planes[0][None] if len(planes) == 1 else torch.stack(planes)
     return out.view(len(planes), -1, h, w)
