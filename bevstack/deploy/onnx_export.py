@@ -17,9 +17,9 @@ import torch.nn as nn
 from torch.overrides import TorchFunctionMode
 
 from .manifest import MANIFEST_NAME, ExportManifest
-from .runtime import require
+from .runtime import ort_session, require
 
-__all__ = ['ExportError', 'ExportWrapper', 'export_model', 'locate_operator', 'ort_session', 'max_abs_diff']
+__all__ = ['ExportError', 'ExportWrapper', 'export_model', 'locate_operator', 'max_abs_diff']
 
 DEFAULT_OPSET = 17
 INPUT_NAMES = ('img', 'ego2img')
@@ -112,16 +112,6 @@ def max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
     if a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer):
         return float((a != b).sum())  # integer outputs: the count of differing elements
     return float(np.abs(a.astype(np.float64) - b.astype(np.float64)).max()) if a.size else 0.0
-
-
-def ort_session(path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None):
-    """An onnxruntime InferenceSession (CPU provider unless ``providers``; ``threads`` intra-op threads)."""
-    ort = require('onnxruntime')
-    opts = ort.SessionOptions()
-    if threads:
-        opts.intra_op_num_threads = int(threads)
-        opts.inter_op_num_threads = 1
-    return ort.InferenceSession(path, opts, providers=list(providers or ['CPUExecutionProvider']))
 
 
 def _spec(t: torch.Tensor, dynamic: bool) -> dict:

@@ -8,7 +8,7 @@ import torch
 import torch.nn as nn
 
 from .manifest import ExportManifest, check_inputs, load_manifest
-from .onnx_export import ort_session
+from .runtime import ort_session
 
 __all__ = ['OnnxPredictor', 'split_outputs', 'ROW_KEYS']
 

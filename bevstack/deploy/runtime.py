@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import importlib
+from typing import Optional, Sequence
 
-__all__ = ['require', 'INSTALL_HINT']
+__all__ = ['require', 'ort_session', 'INSTALL_HINT']
 
 INSTALL_HINT = "pip install -e '.[deploy]'  (installs onnx and onnxruntime; `make test` does it)"
 
@@ -15,3 +16,13 @@ def require(name: str):
     except ImportError as err:
         raise ImportError(f'bevstack.deploy needs the {name!r} package, which is not installed ({err}); '
                           f'install the deploy extra: {INSTALL_HINT}') from err
+
+
+def ort_session(path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None):
+    """An onnxruntime InferenceSession (CPU provider unless ``providers``; ``threads`` intra-op threads)."""
+    ort = require('onnxruntime')
+    opts = ort.SessionOptions()
+    if threads:
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+    return ort.InferenceSession(path, opts, providers=list(providers or ['CPUExecutionProvider']))
