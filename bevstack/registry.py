@@ -11,13 +11,23 @@ import difflib
 import inspect
 from typing import Any, Callable, Dict, Iterator, List, Optional
 
+from .errors import BevstackError, ConfigKeyError, UnknownTypeError
+
 __all__ = ['Registry', 'BuildError', 'build_from_cfg', 'MODELS', 'BACKBONES', 'NECKS', 'ATTENTION',
            'ENCODERS', 'HEADS', 'TRACKERS', 'LOSSES', 'DETECTORS', 'DATASETS', 'TRANSFORMS',
            'METRICS', 'POSTPROCESSORS', 'HOOKS', 'OPTIMIZERS', 'LR_SCHEDULERS']
 
 
-class BuildError(RuntimeError):
-    """A constructor failed while building from a config; the message names the config path."""
+class BuildError(BevstackError, RuntimeError):
+    """A constructor failed while building from a config; the message names the config path.
+
+    ``bad_arguments`` is True when the config's keys do not fit the constructor's signature;
+    otherwise ``__cause__`` is what the constructor raised (bevstack.cli tells bad input from bugs).
+    """
+
+    def __init__(self, message: str, bad_arguments: bool = False):
+        super().__init__(message)
+        self.bad_arguments = bad_arguments
 
 
 class Registry:
@@ -91,7 +101,7 @@ class Registry:
         """Return the class registered as ``name`` in this family, else a ``KeyError`` with hints."""
         owner = self._owner_of(name)
         if owner is None:
-            raise KeyError(self._unknown_message(name))
+            raise UnknownTypeError(self._unknown_message(name))
         return owner._modules[name]
 
     def __contains__(self, name: str) -> bool:
@@ -139,13 +149,13 @@ def build_from_cfg(cfg: Any, registry: Registry, default_args: Optional[dict] = 
     for k, v in (default_args or {}).items():
         args.setdefault(k, v)
     if 'type' not in args:
-        raise KeyError(f"{registry.name}: config at '{path}' has no 'type' key; keys: {sorted(args)}")
+        raise ConfigKeyError(f"{registry.name}: config at '{path}' has no 'type' key; keys: {sorted(args)}")
     obj_type = args.pop('type')
     if isinstance(obj_type, str):
         try:
             obj_cls = registry.get(obj_type)
         except KeyError as err:
-            raise KeyError(f"{err.args[0]} (config path: '{path}')") from None
+            raise UnknownTypeError(f"{err.args[0]} (config path: '{path}')") from None
     elif callable(obj_type):
         obj_cls = obj_type
     else:
@@ -157,14 +167,25 @@ def build_from_cfg(cfg: Any, registry: Registry, default_args: Optional[dict] = 
         raise  # an inner node already named its own path
     except Exception as err:  # re-raise with the failing node's config path
         name = getattr(obj_cls, '__name__', repr(obj_cls))
-        sig = ''
+        sig, bad_args = '', False
         if isinstance(err, TypeError):
             try:
-                sig = f' Signature: {name}{inspect.signature(obj_cls)}.'
+                signature = inspect.signature(obj_cls)
+                sig = f' Signature: {name}{signature}.'
+                bad_args = not _binds(signature, args)
             except (TypeError, ValueError):
                 pass
         raise BuildError(f"registry '{registry.name}' failed to build type '{name}' at config "
-                         f"path '{path}': {type(err).__name__}: {err}.{sig}") from err
+                         f"path '{path}': {type(err).__name__}: {err}.{sig}", bad_args) from err
+
+
+def _binds(signature: inspect.Signature, args: Dict[str, Any]) -> bool:
+    """Whether ``args`` fit ``signature`` (False: the config's keys are wrong, not the code)."""
+    try:
+        signature.bind(**args)
+    except TypeError:
+        return False
+    return True
 
 
 # ----------------------------------------------------------------------------- the registries

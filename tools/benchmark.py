@@ -36,7 +36,9 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bevstack.models  # noqa: E402,F401  (registers every model component)
 from bevstack.config import Config, ConfigError, _exec_file, merge_dicts, parse_cfg_options  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
 from bevstack.constants import CAMERAS  # noqa: E402
+from bevstack.errors import UsageError  # noqa: E402
 from bevstack.registry import MODELS  # noqa: E402
 
 MODEL_KEYS = ('model', 'img_size')
@@ -44,12 +46,14 @@ NON_MODEL_BASES = ('/datasets/', '/schedules/', 'default_runtime')
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('config')
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=epilog('python tools/benchmark.py configs/quantify/quantify_r18_synthetic_tiny.py '
+                                              '--samples 3 --threads 1'))
+    p.add_argument('config', help='config file (.py) of the model to measure')
     p.add_argument('--checkpoint', help='a state dict (.pth) to load into the model')
     p.add_argument('--samples', type=int, default=5, help='timed forward passes (median reported)')
-    p.add_argument('--warmup', type=int, default=1)
-    p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
+    p.add_argument('--warmup', type=int, default=1, help='untimed forward passes first (1)')
+    p.add_argument('--device', choices=('cpu', 'cuda'), default='cpu', help='where to run (cpu)')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='override img_size')
     p.add_argument('--flops-only', action='store_true', help='count params and FLOPs, skip timing')
     p.add_argument('--compare', help='a second config (e.g. the std-attn twin) measured alternately')
@@ -60,6 +64,7 @@ def parse_args(argv=None):
                         'warm (default for a streaming model: its history length + --samples)')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='config overrides, e.g. model.bev_encoder.bev_h=100')
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
@@ -231,7 +236,7 @@ def load_checkpoint(model, path: str) -> str:
 def measure(args) -> dict:
     cfg, note = load_config(args.config, args.cfg_options)
     if args.device == 'cuda' and not torch.cuda.is_available():
-        raise SystemExit('benchmark: --device cuda asked but torch sees no CUDA device')
+        raise UsageError('benchmark: --device cuda asked but torch sees no CUDA device')
     if args.threads:
         torch.set_num_threads(args.threads)
     model = MODELS.build(cfg['model'])
@@ -240,7 +245,7 @@ def measure(args) -> dict:
     if batch is None:
         hw = tuple(args.img_size or cfg.get('img_size') or ())
         if len(hw) != 2:
-            raise SystemExit(f'benchmark: {args.config} has no img_size and no usable dataset; pass --img-size H W')
+            raise UsageError(f'benchmark: {args.config} has no img_size and no usable dataset; pass --img-size H W')
         batch, source = random_batch(hw), f'random input {hw[0]}x{hw[1]} x {len(CAMERAS)} cams ({source})'
     from bevstack.models.temporal.streaming import is_streaming_model
     stream = None
@@ -248,7 +253,7 @@ def measure(args) -> dict:
         warm = stream_warmup(model, args.warmup)
         n = args.stream if args.stream is not None else warm + args.samples
         if n <= warm:
-            raise SystemExit(f'benchmark: --stream {n} leaves no timed frame: {args.config} is warm after {warm} '
+            raise UsageError(f'benchmark: --stream {n} leaves no timed frame: {args.config} is warm after {warm} '
                              f'frames (its history); pass --stream > {warm}')
         frames = stream_batches(batch, n, noise=source.startswith('random input'))
         batch, source = frames[0], source + f'; streamed: {n} frames of one scene'
@@ -333,6 +338,7 @@ def compare(args, argv) -> dict:
     return dict(main, compare=other, ratios=ratios, ratio_definition=f'{args.config} / {args.compare}')
 
 
+@tool_main
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
@@ -342,7 +348,8 @@ def main(argv=None):
     if 'ratios' in result:
         print(f'{"ratios":>18}: {result["ratios"]}')
     print(json.dumps(result))
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    run(main)

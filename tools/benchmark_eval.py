@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
 
 from bevstack.evaluation.detection import DetBoxes, DetectionProtocol, evaluate_detection  # noqa: E402
 from bevstack.evaluation.detection.filters import filter_mask  # noqa: E402
@@ -121,15 +122,18 @@ def max_diff(ours, theirs):
     return worst
 
 
+@tool_main
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter,
+                                 epilog=epilog('python tools/benchmark_eval.py --scale 0.1 --repeats 1 --out bench.json'))
     ap.add_argument('--scale', type=float, default=1.0, help='fraction of the 150 val scenes')
-    ap.add_argument('--cache-dir', default='/tmp/bevstack_bench_eval')
-    ap.add_argument('--samples-per-scene', type=int, default=40)
-    ap.add_argument('--agents-per-scene', type=int, default=230)
-    ap.add_argument('--repeats', type=int, default=3)
-    ap.add_argument('--skip-devkit', action='store_true')
+    ap.add_argument('--cache-dir', default='/tmp/bevstack_bench_eval', help='where the generated world is kept')
+    ap.add_argument('--samples-per-scene', type=int, default=40, help='key frames per generated scene')
+    ap.add_argument('--agents-per-scene', type=int, default=230, help='agents per generated scene')
+    ap.add_argument('--repeats', type=int, default=3, help='timed repetitions (median reported)')
+    ap.add_argument('--skip-devkit', action='store_true', help='time bevstack only, not the devkit')
     ap.add_argument('--out', default=None, help='write the numbers as JSON here')
+    add_debug_flag(ap)
     args = ap.parse_args(argv)
     root = os.path.join(args.cache_dir, f'world_s{args.scale:g}_a{args.agents_per_scene}_n{args.samples_per_scene}')
     result_path = os.path.join(root, 'results.json')
@@ -195,4 +199,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run(main)

@@ -23,28 +23,29 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bevstack.datasets  # noqa: E402,F401
 import bevstack.models  # noqa: E402,F401
-from bevstack.config import Config, parse_cfg_options  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
 from bevstack.datasets.collate import collate  # noqa: E402
 from bevstack.engine.optim import build_optimizer  # noqa: E402
 from bevstack.registry import DATASETS, MODELS  # noqa: E402
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('config')
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=epilog('python tools/benchmark_train_step.py configs/quantify/quantify_r18_synthetic_tiny.py '
+                                              '--variant model.img_precision=fp32 --threads 1'))
+    p.add_argument('config', help='config file (.py) whose train set and model are timed')
     p.add_argument('--variant', nargs='+', default=[], metavar='KEY=VALUE',
                    help='overrides that make the compared variant, e.g. model.img_precision=fp32')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE', help='overrides of both')
     p.add_argument('--iters', type=int, default=6, help='timed iterations per round (after one warm-up)')
-    p.add_argument('--rounds', type=int, default=2)
-    p.add_argument('--threads', type=int, default=None)
+    p.add_argument('--rounds', type=int, default=2, help='alternating rounds of base and variant')
+    p.add_argument('--threads', type=int, default=None, help='torch.set_num_threads (default: torch\'s)')
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
 def _full_cfg(path: str, options) -> dict:
-    cfg = Config.fromfile(path)
-    cfg.merge_from_dict(parse_cfg_options(options))
-    return cfg.to_dict()
+    return load_config(path, options).to_dict()
 
 
 def time_iters(model, batch: dict, iters: int, optimizer_cfg: dict | None = None) -> list:
@@ -64,6 +65,7 @@ def time_iters(model, batch: dict, iters: int, optimizer_cfg: dict | None = None
     return times[1:]
 
 
+@tool_main
 def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.threads:
@@ -88,4 +90,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == '__main__':
-    main()
+    run(main)

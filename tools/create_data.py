@@ -11,6 +11,8 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
+
 
 def _image_size(text: str):
     try:
@@ -23,15 +25,21 @@ def _image_size(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=epilog('python tools/create_data.py synthetic --out data/synthetic --scenes 4',
+                                                   'python tools/create_data.py nuscenes --dataroot data/nuscenes '
+                                                   '--version v1.0-mini'))
+    add_debug_flag(parser)
     sub = parser.add_subparsers(dest='command', required=True)
-    syn = sub.add_parser('synthetic', help='write a synthetic world in the nuScenes layout')
+    syn = sub.add_parser('synthetic', help='write a synthetic world in the nuScenes layout',
+                         epilog=epilog('python tools/create_data.py synthetic --out data/synthetic --scenes 4'),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     syn.add_argument('--out', required=True, help='output dataroot')
     syn.add_argument('--version', default='v1.0-mini', help='v1.0-mini, v1.0-trainval or v1.0-test')
     syn.add_argument('--scenes', type=int, default=10, help='number of scenes (split in proportion)')
     syn.add_argument('--samples-per-scene', type=int, default=40, help='2 Hz key frames per scene')
     syn.add_argument('--image-size', type=_image_size, default=(800, 450), help='WIDTHxHEIGHT')
-    syn.add_argument('--seed', type=int, default=0)
+    syn.add_argument('--seed', type=int, default=0, help='seed of the towns, agents and rendering')
     syn.add_argument('--split', choices=('all', 'train', 'val'), default='all',
                      help="only that split's scene names (e.g. a larger held-out val world)")
     syn.add_argument('--scene-offset', type=int, default=0,
@@ -43,13 +51,19 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument('--workers', type=int, default=None, help='rendering processes (default: all cores)')
     syn.add_argument('--preview', action='store_true',
                      help='write DIR/preview.png: the cameras of the first key frame with GT boxes and a BEV map')
-    nus = sub.add_parser('nuscenes', help='build the info cache of a nuScenes-format root')
-    nus.add_argument('--dataroot', required=True)
-    nus.add_argument('--version', required=True)
+    nus = sub.add_parser('nuscenes', help='build the info cache of a nuScenes-format root',
+                         epilog=epilog('python tools/create_data.py nuscenes --dataroot data/nuscenes '
+                                       '--version v1.0-trainval'),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    nus.add_argument('--dataroot', required=True, help='folder holding VERSION/*.json, samples/, sweeps/, maps/')
+    nus.add_argument('--version', required=True, help='v1.0-mini, v1.0-trainval or v1.0-test')
     nus.add_argument('--out', default=None, help='cache directory (default: the dataroot)')
+    for p in (syn, nus):
+        add_debug_flag(p)
     return parser
 
 
+@tool_main
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == 'synthetic':
@@ -75,4 +89,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

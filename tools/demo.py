@@ -20,6 +20,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from bevstack import cli  # noqa: E402
+
 CONFIG = 'configs/quantify/quantify_r18_synthetic_tiny.py'
 DATA_ROOT = 'data/synthetic'
 VERSION = 'v1.0-mini'
@@ -121,11 +123,16 @@ def check_targets(metrics):
     return lines, ok
 
 
+@cli.tool_main
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument('--work-dir', default='work_dirs/demo')
-    p.add_argument('--data-root', default=DATA_ROOT)
-    p.add_argument('--cfg-options', nargs='+', default=[])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=cli.epilog('python tools/demo.py --work-dir work_dirs/demo')
+                                + '; 1 also when a bar (mAP, mIoU, minADE, time, memory) is missed')
+    p.add_argument('--work-dir', default='work_dirs/demo', help='output folder (default work_dirs/demo)')
+    p.add_argument('--data-root', default=DATA_ROOT, help=f'the synthetic world, made if absent (default {DATA_ROOT})')
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='overrides passed to tools/train.py, e.g. runner.max_iters=50')
+    cli.add_debug_flag(p)
     args = p.parse_args(argv)
     missing = missing_parts()
     if missing:
@@ -177,4 +184,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    cli.run(main)

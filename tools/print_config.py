@@ -5,25 +5,25 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
 
 
+@tool_main
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=epilog('python tools/print_config.py configs/quantify/quantify_r18_synthetic_tiny.py '
+                      '--cfg-options optimizer.lr=1e-4'))
     parser.add_argument('config', help='path to a Python config file')
     parser.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                         help="override keys, e.g. model.img_backbone.depth=18 'a.b.0.c=[1,2]'")
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
-    try:
-        cfg = Config.fromfile(args.config, import_custom=False)
-        cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
-    except (ConfigError, ImportError) as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
+    cfg = load_config(args.config, args.cfg_options, import_custom=False)
     print(f'# config: {cfg.filename}')
     print(cfg.pretty_text, end='')
     return 0
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

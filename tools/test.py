@@ -16,10 +16,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import torch  # noqa: E402
 
-from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
-from bevstack.engine.build import is_data_error, register_builtins  # noqa: E402
-from bevstack.registry import BuildError  # noqa: E402
-from bevstack.engine import (CheckpointError, build_dataset, build_eval_dataloader,  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
+from bevstack.engine.build import register_builtins  # noqa: E402
+from bevstack.engine import (build_dataset, build_eval_dataloader,  # noqa: E402
                              build_metrics, build_model, default_device, init_dist,
                              load_checkpoint, load_model_weights, run_inference, setup_env)
 from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa: E402
@@ -31,9 +30,14 @@ TASKS = ('det', 'map', 'motion')
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description='Run inference with a checkpoint and score it.')
-    p.add_argument('config')
-    p.add_argument('checkpoint')
+    p = argparse.ArgumentParser(
+        description='Run inference with a checkpoint and score it (docs/training.md).',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=epilog('python tools/test.py configs/quantify/quantify_r18_synthetic_tiny.py '
+                      'work_dirs/quantify_r18_synthetic_tiny/latest.pth --split val --eval det map'))
+    p.add_argument('config', help='the config the checkpoint was trained with (.py; a work dir\'s '
+                                  'config.py works)')
+    p.add_argument('checkpoint', help='checkpoint file (.pth), e.g. WORK_DIR/latest.pth')
     p.add_argument('--work-dir', help='output folder (default: work_dirs/<config name>/test)')
     p.add_argument('--eval', nargs='+', choices=TASKS, default=None,
                    help='tasks to score (default: every metric in evaluation.metrics)')
@@ -41,8 +45,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help='write the submission files without scoring (e.g. the test split)')
     p.add_argument('--out', help='path of the nuScenes submission (default: WORK_DIR/results_nusc.json)')
     p.add_argument('--split', default='test', help="which data.<split> to run (default: 'test')")
-    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
-    p.add_argument('--launcher', choices=['none', 'pytorch'], default='none')
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='override config keys, e.g. data.test.data_root=data/nuscenes '
+                        'data.samples_per_gpu=2')
+    p.add_argument('--launcher', choices=['none', 'pytorch'], default='none',
+                   help="'pytorch' under torchrun to split the split over processes")
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
@@ -88,15 +96,11 @@ def write_metrics(results, path: str) -> None:
     os.replace(tmp, path)
 
 
+@tool_main
 def main(argv=None) -> int:
     register_builtins()
     args = parse_args(argv)
-    try:
-        cfg = Config.fromfile(args.config)
-        cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
-    except (ConfigError, FileNotFoundError, ImportError) as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
+    cfg = load_config(args.config, args.cfg_options)
     init_dist(args.launcher)
     try:
         name = os.path.splitext(os.path.basename(args.config))[0]
@@ -128,17 +132,9 @@ def main(argv=None) -> int:
                          os.path.abspath(args.out or os.path.join(work_dir, 'results_nusc.json')), log)
         log.close()
         return 0
-    except (CheckpointError, FileNotFoundError, KeyError) as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
-    except BuildError as err:
-        if not is_data_error(err):
-            raise
-        print(f'error: {err}', file=sys.stderr)
-        return 2
     finally:
         destroy_dist()
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

@@ -7,17 +7,20 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
-from bevstack.engine.build import is_data_error, register_builtins  # noqa: E402
-from bevstack.registry import BuildError  # noqa: E402
-from bevstack.engine import (CheckpointError, NonFiniteLossError, Runner,  # noqa: E402
-                             TrainingInterrupted, init_dist, setup_env)
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
+from bevstack.engine.build import register_builtins  # noqa: E402
+from bevstack.engine import CheckpointError, Runner, init_dist, setup_env  # noqa: E402
 from bevstack.engine.dist import destroy_dist, get_rank, is_main_process  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description='Train a bevstack model from a config file.')
-    p.add_argument('config', help='config file (.py)')
+    p = argparse.ArgumentParser(
+        description='Train a bevstack model from a config file (docs/training.md).',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=epilog('python tools/train.py configs/quantify/quantify_r18_synthetic_tiny.py --resume auto '
+                      '--cfg-options runner.max_iters=100')
+        + ', 3 non-finite loss, 130 interrupted (state saved; continue with --resume auto)')
+    p.add_argument('config', help='config file (.py), e.g. configs/quantify/quantify_r18_synthetic_tiny.py')
     p.add_argument('--work-dir', help='output folder (default: work_dirs/<config name>)')
     p.add_argument('--resume', nargs='?', const='auto', default=None, metavar='auto|PATH',
                    help="continue from a checkpoint; 'auto' (or no value) picks WORK_DIR/latest.pth")
@@ -29,13 +32,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--amp', action='store_true', help='float16 mixed precision (CUDA only)')
     p.add_argument('--launcher', choices=['none', 'pytorch'], default='none',
                    help="'pytorch' under torchrun for distributed training")
+    add_debug_flag(p)
     return p.parse_args(argv)
-
-
-def load_config(args) -> Config:
-    cfg = Config.fromfile(args.config)
-    cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
-    return cfg
 
 
 def resolve_work_dir(args, cfg) -> str:
@@ -57,14 +55,11 @@ def resume_path(arg: str | None, work_dir: str, log) -> str | None:
     return arg
 
 
+@tool_main
 def main(argv=None) -> int:
     register_builtins()
     args = parse_args(argv)
-    try:
-        cfg = load_config(args)
-    except (ConfigError, FileNotFoundError, ImportError) as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
+    cfg = load_config(args.config, args.cfg_options)
     init_dist(args.launcher)
     try:
         work_dir = resolve_work_dir(args, cfg)
@@ -80,23 +75,9 @@ def main(argv=None) -> int:
             runner.resume(path)
         runner.train()
         return 0
-    except NonFiniteLossError as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 3
-    except TrainingInterrupted as err:
-        print(f'interrupted: {err}', file=sys.stderr)
-        return 130
-    except (CheckpointError, FileNotFoundError) as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
-    except BuildError as err:
-        if not is_data_error(err):
-            raise
-        print(f'error: {err}', file=sys.stderr)
-        return 2
     finally:
         destroy_dist()
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

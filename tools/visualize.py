@@ -20,8 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bevstack.config import Config, parse_cfg_options  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
 from bevstack.constants import CAMERAS, MAP_CLASSES  # noqa: E402
+from bevstack.errors import ConfigValueError  # noqa: E402
 from bevstack.engine import (build_dataset, build_model, default_device,  # noqa: E402
                              load_checkpoint, load_model_weights)
 from bevstack.engine.build import _collate_for, register_builtins  # noqa: E402
@@ -158,19 +159,23 @@ def map_range_of(cfg):
     return tuple((heads.get('map') or {}).get('map_range', (-30.0, -15.0, 30.0, 15.0)))
 
 
+@tool_main
 def main(argv=None) -> int:
     register_builtins()
-    p = argparse.ArgumentParser(description='Draw predictions vs GT as PNG files.')
-    p.add_argument('config')
-    p.add_argument('checkpoint')
+    p = argparse.ArgumentParser(
+        description='Draw predictions vs GT as PNG files.', formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=epilog('python tools/visualize.py work_dirs/x/config.py work_dirs/x/latest.pth --samples 0 5 --split val'))
+    p.add_argument('config', help='the config the checkpoint was trained with (.py)')
+    p.add_argument('checkpoint', help='checkpoint file (.pth), e.g. WORK_DIR/latest.pth')
     p.add_argument('--samples', type=int, nargs='+', default=[0], help='dataset indices')
-    p.add_argument('--split', default='val')
+    p.add_argument('--split', default='val', help="which data.<split> to draw (default: 'val')")
     p.add_argument('--out-dir', default=None, help='default: work_dirs/<config name>/vis')
-    p.add_argument('--score-thr', type=float, default=0.3)
-    p.add_argument('--cfg-options', nargs='+', default=[])
+    p.add_argument('--score-thr', type=float, default=0.3, help='draw predicted boxes above this score (0.3)')
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='override config keys, e.g. data.val.data_root=data/synthetic')
+    add_debug_flag(p)
     args = p.parse_args(argv)
-    cfg = Config.fromfile(args.config)
-    cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
+    cfg = load_config(args.config, args.cfg_options)
     name = os.path.splitext(os.path.basename(args.config))[0]
     out_dir = args.out_dir or os.path.join('work_dirs', name, 'vis')
     os.makedirs(out_dir, exist_ok=True)
@@ -181,7 +186,7 @@ def main(argv=None) -> int:
     collate = _collate_for(dataset)
     for idx in args.samples:
         if not 0 <= idx < len(dataset):
-            raise IndexError(f'--samples {idx}: data.{args.split} has {len(dataset)} samples')
+            raise ConfigValueError(f'--samples {idx}: data.{args.split} has {len(dataset)} samples')
         sample = dataset[idx]
         with torch.no_grad():
             pred = to_cpu(model(to_device(collate([sample]), device), mode='predict'))[0]
@@ -195,4 +200,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

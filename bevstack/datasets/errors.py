@@ -1,7 +1,8 @@
 """Exceptions of the dataset pipeline: each names the file, key or value and what to do."""
+from bevstack.errors import BevstackError
 
 
-class DataError(RuntimeError):
+class DataError(BevstackError, RuntimeError):
     """Bad input data (tables, cache, config values); the message says what to do."""
 
 

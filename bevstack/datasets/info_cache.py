@@ -19,6 +19,7 @@ from bevstack.geometry import (boxes_transform, camera_ego2img, invert_transform
                                make_transform, quat_to_yaw, transform_points)
 
 from .errors import DataError
+from .file_io import corrupt_json_error
 
 FORMAT_VERSION = 2  # 2: matrices as arrays, header as UTF-8 bytes
 FUT_STEPS, PAST_STEPS = 12, 4  # 6 s and 2 s at the 2 Hz key-frame rate
@@ -52,6 +53,21 @@ def check_tables(dataroot: str, version: str) -> None:
     missing = [f'{t}.json' for t in TABLES if not os.path.isfile(os.path.join(table_dir, f'{t}.json'))]
     if missing:
         raise DataError(f'{table_dir} lacks the nuScenes table(s) {missing}: {HOW_TO_CREATE}')
+
+
+def open_devkit(dataroot: str, version: str, verbose: bool = False):
+    """``NuScenes(version, dataroot)``; a table that is not valid JSON is named (DataError)."""
+    from nuscenes.nuscenes import NuScenes
+    try:
+        return NuScenes(version=version, dataroot=dataroot, verbose=verbose)
+    except ValueError as err:  # json.JSONDecodeError of one of the tables, which the devkit does not name
+        bad = corrupt_json_error([os.path.join(dataroot, version, f'{t}.json') for t in TABLES],
+                                 f'regenerate the world (`python tools/create_data.py synthetic --out '
+                                 f'{dataroot} --version {version}`) or re-download {version} from '
+                                 f'https://www.nuscenes.org/download')
+        if bad is None:
+            raise
+        raise bad from err
 
 
 def table_fingerprint(dataroot: str, version: str) -> Dict[str, List[int]]:
@@ -296,8 +312,7 @@ def create_info_cache(dataroot: str, version: str, out_dir: Optional[str] = None
     (``<out_dir or dataroot>/bevstack_infos_<version>.npz``)."""
     check_tables(dataroot, version)
     if nusc is None:
-        from nuscenes.nuscenes import NuScenes
-        nusc = NuScenes(version=version, dataroot=dataroot, verbose=verbose)
+        nusc = open_devkit(dataroot, version, verbose)
     fingerprint = table_fingerprint(dataroot, version)
     infos = build_infos(nusc, verbose=verbose)
     path = save_info_cache(default_info_path(dataroot, version, out_dir), infos, dataroot,

@@ -10,6 +10,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from bevstack.constants import CAMERAS, DETECTION_CLASSES
+from bevstack.errors import ConfigValueError
 from bevstack.registry import DATASETS
 
 from .errors import DataError, SampleLoadError
@@ -35,7 +36,11 @@ def split_scenes(data_root: str, version: str, split: str) -> List[str]:
     custom_splits = {}
     if os.path.isfile(custom):
         with open(custom) as f:
-            custom_splits = json.load(f)
+            try:
+                custom_splits = json.load(f)
+            except ValueError as err:
+                raise DataError(f'{custom} is not valid JSON ({err}); fix it or delete it to use the '
+                                f'predefined splits') from err
     if split not in custom_splits:
         raise DataError(f'unknown split {split!r}; valid: {sorted(PREDEFINED_SPLITS)} or a key '
                         f'of {custom} ({sorted(custom_splits) or "file absent"})')
@@ -60,7 +65,7 @@ class NuScenesDataset(Dataset):
         self.classes = check_classes(classes, 'NuScenesDataset')
         self.test_mode, self.skip_bad_samples = test_mode, skip_bad_samples
         if test_mode and skip_bad_samples:
-            raise ValueError('NuScenesDataset: skip_bad_samples=True is refused in test_mode '
+            raise ConfigValueError('NuScenesDataset: skip_bad_samples=True is refused in test_mode '
                              '(a skipped sample would silently change the metrics)')
         check_tables(self.data_root, version)
         scenes = set(split_scenes(self.data_root, version, split))

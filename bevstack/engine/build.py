@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from ..errors import ConfigKeyError
 from ..registry import DATASETS, MODELS, BuildError
 from .dist import barrier, get_rank, get_world_size
 from .sampler import EpochSeededDataset, ResumableSampler
@@ -57,7 +58,7 @@ def setup_env(seed: int, deterministic: bool = False, rank: int = 0) -> None:
 
 def build_model(model_cfg: Dict[str, Any]) -> torch.nn.Module:
     if model_cfg is None:
-        raise KeyError("the config has no 'model' (e.g. model = dict(type='MultiTaskBEVDetector', ...))")
+        raise ConfigKeyError("the config has no 'model' (e.g. model = dict(type='MultiTaskBEVDetector', ...))")
     return MODELS.build(model_cfg)
 
 
@@ -85,7 +86,7 @@ def build_dataset(data_cfg: Dict[str, Any], split: str):
     Distributed: rank 0 builds first (it may write a cache file), then the other ranks.
     """
     if data_cfg is None or split not in data_cfg:
-        raise KeyError(f"the config has no 'data.{split}' dataset (data=dict({split}=dict(type=...)))")
+        raise ConfigKeyError(f"the config has no 'data.{split}' dataset (data=dict({split}=dict(type=...)))")
     if get_rank() == 0:
         dataset = _build_dataset(data_cfg, split)
         barrier()

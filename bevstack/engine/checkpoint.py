@@ -13,11 +13,13 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ['CheckpointError', 'save_checkpoint', 'load_checkpoint', 'load_model_weights',
+from ..errors import BevstackError
+
+__all__ = ['CheckpointError', 'save_checkpoint', 'remove_stale_temp_files', 'load_checkpoint', 'load_model_weights',
            'compare_state_dicts', 'get_rng_state', 'set_rng_state', 'unwrap_model']
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(BevstackError, RuntimeError):
     """A checkpoint is missing, unreadable or does not fit the model; the message says which."""
 
 
@@ -40,6 +42,37 @@ def save_checkpoint(state: Dict[str, Any], path: str) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def remove_stale_temp_files(work_dir: str) -> List[str]:
+    """Delete the ``*.tmp.<pid>`` files :func:`save_checkpoint` left in ``work_dir`` (and below)
+    when killed mid-write; only those whose pid no longer runs, so a live writer (another run
+    in the same folder) keeps its file.  Returns the removed paths."""
+    removed = []
+    for folder, _, files in os.walk(work_dir):
+        for name in files:
+            stem, sep, pid = name.rpartition('.tmp.')
+            if not sep or not stem or not pid.isdigit() or _pid_alive(int(pid)):
+                continue
+            path = os.path.join(folder, name)
+            try:
+                os.remove(path)
+            except FileNotFoundError:
+                continue
+            removed.append(path)
+    return removed
 
 
 def load_checkpoint(path: str, map_location: str | torch.device = 'cpu') -> Dict[str, Any]:

@@ -33,6 +33,18 @@ def _json_value(v: Any) -> Any:
     return v
 
 
+def _keep_record(line: str, last_iter: int) -> bool:
+    """A whole JSON line whose ``iter`` (if any) is at most ``last_iter``."""
+    if not line.endswith('\n'):
+        return False  # the write a kill interrupted
+    try:
+        rec = json.loads(line)
+    except ValueError:
+        return False
+    it = rec.get('iter') if isinstance(rec, dict) else None
+    return not isinstance(it, int) or it <= last_iter
+
+
 class RunLogger:
     """Writes on rank 0 only; other ranks get a silent logger."""
 
@@ -88,6 +100,24 @@ class RunLogger:
             for k, v in clean.items():
                 if isinstance(v, (int, float)) and k not in ('iter', 'epoch'):
                     self._tb.add_scalar(k, v, step)
+
+    def truncate_records(self, last_iter: int) -> int:
+        """Drop the metrics.jsonl records past ``last_iter`` and a torn last line, so that after a
+        resume the file describes one run; returns how many lines were dropped."""
+        if not self.enabled:
+            return 0
+        path = os.path.join(self.work_dir, 'metrics.jsonl')
+        self._jsonl.close()
+        with open(path, encoding='utf-8') as f:
+            lines = f.readlines()
+        kept = [line for line in lines if _keep_record(line, last_iter)]
+        if len(kept) != len(lines):
+            tmp = f'{path}.tmp.{os.getpid()}'
+            with open(tmp, 'w', encoding='utf-8') as f:
+                f.writelines(kept)
+            os.replace(tmp, path)
+        self._jsonl = open(path, 'a', encoding='utf-8')
+        return len(lines) - len(kept)
 
     # ------------------------------------------------------------------ bar
     def start_bar(self, initial: int) -> None:

@@ -13,10 +13,11 @@ import torch
 from torch import nn
 
 from .. import __version__
+from ..errors import BevstackError, ConfigValueError
 from .build import (build_dataloader, build_dataset, build_eval_dataloader, build_model,
                     default_device)
-from .checkpoint import (get_rng_state, load_checkpoint, load_model_weights, save_checkpoint,
-                         set_rng_state, unwrap_model)
+from .checkpoint import (get_rng_state, load_checkpoint, load_model_weights, remove_stale_temp_files,
+                         save_checkpoint, set_rng_state, unwrap_model)
 from .dist import (all_gather_object, all_reduce_dict, any_across_ranks, barrier, get_rank,
                    get_world_size, is_dist, is_main_process)
 from .evaluator import build_metrics, run_inference, to_device
@@ -27,12 +28,16 @@ from .schedulers import build_scheduler
 __all__ = ['Runner', 'NonFiniteLossError', 'TrainingInterrupted', 'parse_losses', 'lower_is_better']
 
 
-class NonFiniteLossError(RuntimeError):
+class NonFiniteLossError(BevstackError, RuntimeError):
     """A loss term became NaN/inf; the message names the iteration, the term and the checkpoint."""
 
+    exit_code = 3
 
-class TrainingInterrupted(RuntimeError):
+
+class TrainingInterrupted(BevstackError, RuntimeError):
     """Ctrl-C / SIGTERM: the state was saved to ``latest.pth``."""
+
+    exit_code, label = 130, 'interrupted'
 
 
 def parse_losses(losses: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, torch.Tensor]]:
@@ -84,7 +89,7 @@ class Runner:
         micro_per_epoch = len(self.train_loader)
         self.iters_per_epoch = micro_per_epoch // self.accumulate_steps
         if self.iters_per_epoch == 0:
-            raise ValueError(f'an epoch has {micro_per_epoch} batches of {self.samples_per_gpu} per '
+            raise ConfigValueError(f'an epoch has {micro_per_epoch} batches of {self.samples_per_gpu} per '
                              f'GPU on {self.world_size} GPU(s), fewer than accumulate_steps='
                              f'{self.accumulate_steps}: use a bigger data.train or a smaller batch')
         self.total_iters = self.iters_per_epoch * self.max_epochs
@@ -157,6 +162,10 @@ class Runner:
         meta = ckpt['meta']
         self.epoch, self.iter, self.inner_iter = meta['epoch'], meta['iter'], meta['inner_iter']
         self.best = dict(meta.get('best') or {})
+        dropped = self.log.truncate_records(self.iter)
+        if dropped:
+            self.log.info(f'metrics.jsonl: dropped {dropped} record(s) past iteration {self.iter} '
+                          f'(the timeline lost with the interrupted run)')
         same_layout = (meta['world_size'], meta['samples_per_gpu'], meta['accumulate_steps']) == \
             (self.world_size, self.samples_per_gpu, self.accumulate_steps)
         if same_layout:
@@ -173,8 +182,9 @@ class Runner:
             if self._stop_signal is not None:  # second Ctrl-C: stop now
                 raise KeyboardInterrupt
             self._stop_signal = signal.Signals(signum).name
-            self.log.info(f'{self._stop_signal} received: saving after this iteration '
-                          f'(press Ctrl-C again to abort without saving)')
+            self.log.info(f'{self._stop_signal} received: finishing this iteration, then saving '
+                          f'latest.pth and exiting with code 130 (continue with --resume auto); a '
+                          f'second SIGINT / SIGTERM stops at once without saving')
         previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
         return previous
 
@@ -187,6 +197,9 @@ class Runner:
     # ------------------------------------------------------------- training
     def train(self) -> Dict[str, Any]:
         previous = self._install_signal_handlers()
+        if is_main_process():
+            for path in remove_stale_temp_files(self.work_dir):
+                self.log.info(f'removed {path}: a checkpoint write of a process that no longer runs')
         self.log.info(f'training {type(self.model).__name__}: {self.max_epochs} epochs x '
                       f'{self.iters_per_epoch} iterations, {self.world_size} process(es), '
                       f'batch {self.samples_per_gpu}/GPU x accumulate {self.accumulate_steps}, '
@@ -195,8 +208,11 @@ class Runner:
         try:
             while self.epoch < self.max_epochs and self.iter < self.total_iters:
                 self._train_epoch()
-                self._end_epoch(final=self.epoch + 1 == self.max_epochs or
-                                self.iter >= self.total_iters)
+                if self.inner_iter < self.iters_per_epoch:  # max_iters reached inside the epoch
+                    self._end_mid_epoch()
+                else:
+                    self._end_epoch(final=self.epoch + 1 == self.max_epochs or
+                                    self.iter >= self.total_iters)
         finally:
             self.log.close_bar()
             for sig, old in previous.items():
@@ -315,6 +331,15 @@ class Runner:
         interval = int(self.eval_cfg.get('interval', self.cfg.get('val_interval', 1)))
         if self.eval_cfg.get('metrics') and interval > 0 and \
                 (self.epoch % interval == 0 or final):
+            self.evaluate()
+
+    def _end_mid_epoch(self) -> None:
+        """The run's last iteration is inside an epoch: ``checkpoints/iter_<n>.pth`` (the epoch is
+        not done; ``latest.pth`` keeps the position, so a longer ``max_iters`` resumes exactly)."""
+        path = self.save(os.path.join('checkpoints', f'iter_{self.iter}.pth'))
+        self._link_or_save(path, 'latest.pth')
+        interval = int(self.eval_cfg.get('interval', self.cfg.get('val_interval', 1)))
+        if self.eval_cfg.get('metrics') and interval > 0:
             self.evaluate()
 
     def evaluate(self) -> Dict[str, float]:

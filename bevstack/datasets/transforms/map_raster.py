@@ -19,6 +19,7 @@ from bevstack.geometry import invert_transform
 from bevstack.registry import TRANSFORMS
 
 from ..errors import DataError
+from ..file_io import corrupt_json_error
 from .bev_aug import bev_pixel_affine
 
 POLYGON_LAYERS = ('drivable_area', 'road_segment', 'road_block', 'lane', 'ped_crossing',
@@ -77,8 +78,15 @@ def load_location_geometry(data_root: str, location: str, layers: Sequence[str])
                         f'synthetic world with `python tools/create_data.py synthetic --out DIR`')
     from nuscenes.map_expansion.map_api import NuScenesMap
     wanted = sorted(set(layers) | set(cached.geoms if cached is not None else ()))
-    geom = LocationGeometry.from_nusc_map(NuScenesMap(dataroot=data_root, map_name=location),
-                                          wanted)
+    try:
+        nusc_map = NuScenesMap(dataroot=data_root, map_name=location)
+    except ValueError as err:  # a cut map file: json.JSONDecodeError without the file's name
+        bad = corrupt_json_error([path], 're-download the nuScenes map expansion (v1.3) or '
+                                         'regenerate the synthetic world')
+        if bad is None:
+            raise
+        raise bad from err
+    geom = LocationGeometry.from_nusc_map(nusc_map, wanted)
     _LOCATION_CACHE[key] = geom
     return geom
 

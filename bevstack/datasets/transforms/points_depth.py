@@ -14,21 +14,14 @@ import numpy as np
 
 from bevstack.registry import TRANSFORMS
 
-from ..errors import SampleLoadError
+from ..file_io import read_points
 
 __all__ = ['PointsToDepth', 'load_lidar_points', 'project_depth']
 
 
 def load_lidar_points(path: str, sample_token: str) -> np.ndarray:
     """(N, 3) xyz in the LiDAR frame of a nuScenes ``.pcd.bin`` (x, y, z, intensity, ring)."""
-    if not os.path.isfile(path):
-        raise SampleLoadError(f'LiDAR file {path} of sample {sample_token} does not exist; check the '
-                              f'dataroot or rebuild the data', sample_token, path)
-    raw = np.fromfile(path, dtype=np.float32)
-    if raw.size % 5:
-        raise SampleLoadError(f'LiDAR file {path} of sample {sample_token} holds {raw.size} floats, not a '
-                              f'multiple of 5 (x, y, z, intensity, ring); the file is corrupt', sample_token, path)
-    return raw.reshape(-1, 5)[:, :3]
+    return read_points(path, sample_token, stride=5)[:, :3]
 
 
 def project_depth(points_ego: np.ndarray, ego2img: np.ndarray, img_hw, downsample: int,
