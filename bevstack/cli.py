@@ -11,14 +11,15 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import re
 import sys
 import traceback
 from typing import Any, Callable, Optional, Sequence
 
 from .errors import BevstackError, ConfigImportError
 
-__all__ = ['tool_main', 'run', 'load_config', 'is_user_error', 'exit_code_of', 'add_debug_flag', 'epilog',
-           'DEBUG_ENV']
+__all__ = ['tool_main', 'run', 'load_config', 'is_user_error', 'exit_code_of', 'message_of',
+           'add_debug_flag', 'epilog', 'DEBUG_ENV']
 
 DEBUG_ENV = 'BEVSTACK_DEBUG'
 DEBUG_HELP = f'on bad input also print the traceback (or set {DEBUG_ENV}=1)'
@@ -56,6 +57,17 @@ def exit_code_of(err: BaseException) -> int:
     return int(getattr(err, 'exit_code', 2))
 
 
+def message_of(err: BaseException) -> str:
+    """``str(err)``; for an error a DataLoader worker raised, only the original message (torch puts
+    the worker's traceback text into the re-raised error's message)."""
+    text = str(err)
+    if text.startswith('Caught ') and '\nOriginal Traceback' in text:
+        found = list(re.finditer(rf'^(?:[\w.]+\.)?{type(err).__name__}: ', text, re.M))
+        if found:
+            return text[found[-1].end():].rstrip()
+    return text
+
+
 def _debug(argv: Optional[Sequence[str]]) -> bool:
     args = sys.argv[1:] if argv is None else [str(a) for a in argv]
     return '--debug' in args or os.environ.get(DEBUG_ENV, '') not in ('', '0')
@@ -72,7 +84,7 @@ def tool_main(main: Callable[..., Any]) -> Callable[..., Any]:
                 raise
             if _debug(argv):
                 traceback.print_exc()
-            print(f'{getattr(err, "label", "error")}: {err}', file=sys.stderr, flush=True)
+            print(f'{getattr(err, "label", "error")}: {message_of(err)}', file=sys.stderr, flush=True)
             return exit_code_of(err)
     return wrapper
 

@@ -35,7 +35,7 @@ def main(rounds: int = 5, reps: int = 100) -> None:
             plain, checked = [], []
             for _ in range(rounds):
                 _time_ms(lambda: cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2RGB), reps, plain)
-                _time_ms(lambda: read_image(path, "bench", (h, w)), reps, checked)
+                _time_ms(lambda: read_image(path, 'bench', (h, w)), reps, checked)
             p, c = statistics.median(plain), statistics.median(checked)
             print(f'{w}x{h} ({os.path.getsize(path)} B): cv2.imread {p:.3f} ms, read_image {c:.3f} ms, '
                   f'ratio {c / p:.3f}')

@@ -70,16 +70,6 @@ def _file_missing(err: BaseException) -> bool:
     return False
 
 
-def is_data_error(err: BaseException) -> bool:
-    """True when ``err`` (or its cause) is a missing file or a dataset's own ``DataError``:
-    the message says what to do, a traceback would only hide it."""
-    while err is not None:
-        if isinstance(err, FileNotFoundError) or type(err).__name__ in ('DataError', 'InfoCacheMismatch'):
-            return True
-        err = err.__cause__ or err.__context__
-    return False
-
-
 def build_dataset(data_cfg: Dict[str, Any], split: str):
     """Build ``data.<split>``; a missing data root points to ``tools/create_data.py``.
 

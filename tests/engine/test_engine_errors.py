@@ -130,3 +130,17 @@ def test_every_tool_help_describes_each_argument_with_an_example(monkeypatch, ca
                 elif not isinstance(action, argparse._HelpAction):
                     assert action.help, f'{tool}: {action.option_strings or action.dest} has no help'
     torch.set_num_threads(int(os.environ.get('OMP_NUM_THREADS', '2')))
+
+
+def test_an_error_from_a_dataloader_worker_prints_only_its_message():
+    from torch._utils import ExceptionWrapper
+    from bevstack.cli import message_of
+    from bevstack.datasets import SampleLoadError
+    text = 'image file samples/CAM_FRONT/a.jpg of sample tok-3 is a truncated JPEG'
+    try:
+        raise SampleLoadError(text, 'tok-3', 'samples/CAM_FRONT/a.jpg')
+    except SampleLoadError:
+        wrapped = ExceptionWrapper(where='in DataLoader worker process 0')  # what a worker sends back
+    with pytest.raises(SampleLoadError) as info:
+        wrapped.reraise()
+    assert 'Original Traceback' in str(info.value) and message_of(info.value) == text
