@@ -17,6 +17,7 @@ import traceback
 from typing import Any, Callable, Optional, Sequence
 
 from .errors import BevstackError, ConfigImportError
+from .registry import BuildError
 
 __all__ = ['tool_main', 'run', 'load_config', 'is_user_error', 'exit_code_of', 'message_of',
            'add_debug_flag', 'epilog', 'DEBUG_ENV']
@@ -46,7 +47,7 @@ def is_user_error(err: BaseException) -> bool:
     signature, or when what the constructor raised is: bad input itself, or a ``ValueError`` /
     ``KeyError`` (the types components use to refuse a config value).
     """
-    if hasattr(err, 'bad_arguments'):  # bevstack.registry.BuildError
+    if isinstance(err, BuildError):
         cause = err.__cause__
         return bool(err.bad_arguments) or cause is None or is_user_error(cause) or \
             isinstance(cause, (ValueError, KeyError))
