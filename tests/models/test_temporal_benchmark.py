@@ -63,6 +63,7 @@ def test_single_frame_config_streams_on_request_for_a_side_by_side(capsys):
     assert result['stream']['timed_frames'] == 2 and len(result['latency_ms_all']) == 2
 
 
-def test_too_short_a_stream_is_refused():
-    with pytest.raises(SystemExit, match='--stream 4 leaves no timed frame'):
-        bench.main([TEMPORAL, '--stream', '4', '--flops-only', '--img-size', '32', '64', '--cfg-options', *SMALL_T])
+def test_too_short_a_stream_is_refused(capsys):
+    assert bench.main([TEMPORAL, '--stream', '4', '--flops-only', '--img-size', '32', '64',
+                       '--cfg-options', *SMALL_T]) == 2  # bad options: rc 2 (bevstack.cli)
+    assert '--stream 4 leaves no timed frame' in capsys.readouterr().err
