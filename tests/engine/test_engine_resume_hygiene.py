@@ -35,9 +35,11 @@ def test_resume_removes_dead_writers_temp_files_and_keeps_live_ones(tmp_path):
 
 
 def test_resume_truncates_metrics_past_the_resumed_iteration(tmp_path):
-    cfg = write_config(tmp_path, n_train=8, batch=2, epochs=2, iter_interval=2)
+    kw = dict(n_train=8, batch=2, epochs=2, iter_interval=2)
+    short = write_config(tmp_path, name='short.py', extra="runner['max_iters'] = 2\n", **kw)
+    cfg = write_config(tmp_path, **kw)
     wd = tmp_path / 'wd'
-    assert call_tool('train', cfg, '--work-dir', wd, '--cfg-options', 'runner.max_iters=2') == 0
+    assert call_tool('train', short, '--work-dir', wd) == 0
     with open(wd / 'metrics.jsonl', 'a') as f:  # the lost timeline of a run killed after iteration 2
         f.write(json.dumps(dict(mode='train', iter=3, loss=1.0)) + '\n')
         f.write('{"mode": "train", "iter": 4, "lo')  # torn by the kill
@@ -46,9 +48,11 @@ def test_resume_truncates_metrics_past_the_resumed_iteration(tmp_path):
 
 
 def test_max_iters_inside_an_epoch_writes_iter_n_not_epoch_n_and_resumes_exactly(tmp_path):
-    cfg = write_config(tmp_path, n_train=8, batch=2)  # 4 iterations per epoch
+    short = write_config(tmp_path, name='short.py', n_train=8, batch=2,  # 4 iterations per epoch
+                         extra="runner['max_iters'] = 3\n")
+    cfg = write_config(tmp_path, n_train=8, batch=2)
     wd = tmp_path / 'wd'
-    assert call_tool('train', cfg, '--work-dir', wd, '--cfg-options', 'runner.max_iters=3') == 0
+    assert call_tool('train', short, '--work-dir', wd) == 0
     assert sorted(os.listdir(wd / 'checkpoints')) == ['iter_3.pth']
     meta = torch.load(wd / 'latest.pth', weights_only=True)['meta']
     assert (meta['epoch'], meta['iter'], meta['inner_iter']) == (0, 3, 3)
