@@ -9,6 +9,7 @@ from typing import Any, Dict
 import numpy as np
 import torch
 
+from ..errors import ConfigKeyError
 from ..registry import DATASETS, MODELS, BuildError
 from .data import build_dataloader, build_eval_dataloader  # noqa: F401  (the runner imports them from here)
 from .dist import barrier, get_rank
@@ -56,7 +57,7 @@ def setup_env(seed: int, deterministic: bool = False, rank: int = 0) -> None:
 
 def build_model(model_cfg: Dict[str, Any]) -> torch.nn.Module:
     if model_cfg is None:
-        raise KeyError("the config has no 'model' (e.g. model = dict(type='MultiTaskBEVDetector', ...))")
+        raise ConfigKeyError("the config has no 'model' (e.g. model = dict(type='MultiTaskBEVDetector', ...))")
     return MODELS.build(model_cfg)
 
 
@@ -68,23 +69,13 @@ def _file_missing(err: BaseException) -> bool:
     return False
 
 
-def is_data_error(err: BaseException) -> bool:
-    """True when ``err`` (or its cause) is a missing file or a dataset's own ``DataError``:
-    the message says what to do, a traceback would only hide it."""
-    while err is not None:
-        if isinstance(err, FileNotFoundError) or type(err).__name__ in ('DataError', 'InfoCacheMismatch'):
-            return True
-        err = err.__cause__ or err.__context__
-    return False
-
-
 def build_dataset(data_cfg: Dict[str, Any], split: str):
     """Build ``data.<split>``; a missing data root points to ``tools/create_data.py``.
 
     Distributed: rank 0 builds first (it may write a cache file), then the other ranks.
     """
     if data_cfg is None or split not in data_cfg:
-        raise KeyError(f"the config has no 'data.{split}' dataset (data=dict({split}=dict(type=...)))")
+        raise ConfigKeyError(f"the config has no 'data.{split}' dataset (data=dict({split}=dict(type=...)))")
     if get_rank() == 0:
         dataset = _build_dataset(data_cfg, split)
         barrier()
