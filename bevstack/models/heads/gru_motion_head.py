@@ -163,10 +163,10 @@ class GRUMotionHead(nn.Module):
                context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
         """Fixed size, tensors only (the exported graph's outputs): ``trajs`` (B, K, n_modes, T, 2) and
         ``traj_scores`` (B, K, n_modes) of every decoded box (``det.index``, (B, K)), valid or not."""
-        ctx = self._need(context, ('det.queries', 'det.boxes', 'det.index'))
+        ctx = require_context(context, ('det.queries', 'det.boxes', 'det.index'), 'GRUMotionHead')
         index = ctx['det.index']
         centers = gather_rows(ctx['det.boxes'], index)[..., :2]  # (B, K, 2)
-        y = torch.cat([gather_rows(ctx['det.queries'], index), sample_bev(bev, centers, self._bev_range())], -1)
+        y = torch.cat([gather_rows(ctx['det.queries'], index), sample_bev(bev, centers, self.bev_range)], -1)
         trajs, logits = self(y.flatten(0, 1))
         b, k = index.shape
         return dict(trajs=trajs.view(b, k, *trajs.shape[1:]).float(),
