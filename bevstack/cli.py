@@ -26,8 +26,7 @@ DEBUG_ENV = 'BEVSTACK_DEBUG'
 DEBUG_HELP = f'on bad input also print the traceback (or set {DEBUG_ENV}=1)'
 # Error types of modules that do not derive from BevstackError yet, looked up only when the module
 # is loaded (importing them here would pull torch into every tool): (module, class name).
-FOREIGN_USER_ERRORS = (('bevstack.config', 'ConfigError'),
-                       ('bevstack.evaluation.submission', 'SubmissionError'),
+FOREIGN_USER_ERRORS = (('bevstack.evaluation.submission', 'SubmissionError'),
                        ('bevstack.evaluation.predictions_io', 'SavedPredictionError'))
 
 

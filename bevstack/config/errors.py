@@ -4,10 +4,12 @@ from __future__ import annotations
 import difflib
 from typing import Iterable
 
+from ..errors import BevstackError
+
 __all__ = ['ConfigError', 'ConfigWarning', 'closest_hint']
 
 
-class ConfigError(ValueError):
+class ConfigError(BevstackError, ValueError):
     """A config file, reference or override is wrong; the message names the file or key."""
 
 

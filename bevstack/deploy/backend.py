@@ -5,6 +5,8 @@ from typing import Optional
 
 import torch.nn as nn
 
+from ..errors import UsageError
+
 __all__ = ['BACKENDS', 'add_backend_args', 'select_backend']
 
 BACKENDS = ('torch', 'onnxruntime')
@@ -22,9 +24,9 @@ def select_backend(backend: str, model: nn.Module, onnx_path: Optional[str] = No
     if backend == 'torch':
         return model
     if backend != 'onnxruntime':
-        raise ValueError(f'--backend must be one of {BACKENDS}, got {backend!r}')
+        raise UsageError(f'--backend must be one of {BACKENDS}, got {backend!r}')
     if not onnx_path:
-        raise ValueError('--backend onnxruntime needs --onnx DIR/model.onnx (write it with tools/export.py CONFIG CKPT '
+        raise UsageError('--backend onnxruntime needs --onnx DIR/model.onnx (write it with tools/export.py CONFIG CKPT '
                          '--out DIR)')
     from .predictor import OnnxPredictor
     return OnnxPredictor(onnx_path, threads=threads)

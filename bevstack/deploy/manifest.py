@@ -9,7 +9,13 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-__all__ = ['ExportManifest', 'file_sha256', 'text_sha256', 'load_manifest', 'check_inputs', 'MANIFEST_NAME']
+from ..errors import BevstackError
+
+__all__ = ['ManifestError', 'ExportManifest', 'file_sha256', 'text_sha256', 'load_manifest', 'check_inputs', 'MANIFEST_NAME']
+
+
+class ManifestError(BevstackError, ValueError):
+    """An export.json that is not one, or inputs unlike what it records (names both shapes)."""
 
 MANIFEST_NAME = 'export.json'
 
@@ -61,7 +67,7 @@ class ExportManifest:
                          if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
                          and f.name not in data)
         if unknown or missing:
-            raise ValueError(f'{source}: not an export.json of bevstack.deploy (missing keys {missing}, '
+            raise ManifestError(f'{source}: not an export.json of bevstack.deploy (missing keys {missing}, '
                              f'unknown keys {unknown}); re-export with tools/export.py')
         return cls(**data)
 
@@ -94,8 +100,8 @@ def check_inputs(manifest: ExportManifest, arrays: Dict[str, np.ndarray], source
     for name, spec in manifest.inputs.items():
         arr = arrays[name]
         if not _shape_ok(spec['shape'], arr.shape):
-            raise ValueError(f"{source} was exported for {name} of shape {tuple(spec['shape'])} (export.json) but "
+            raise ManifestError(f"{source} was exported for {name} of shape {tuple(spec['shape'])} (export.json) but "
                              f'got {tuple(arr.shape)}: resize the images / use the exported camera count, or '
                              f'export again for this shape (tools/export.py, --dynamic-batch for any batch)')
         if str(arr.dtype) != spec['dtype']:
-            raise ValueError(f"{source}: {name} must be {spec['dtype']} (export.json), got {arr.dtype}")
+            raise ManifestError(f"{source}: {name} must be {spec['dtype']} (export.json), got {arr.dtype}")

@@ -16,6 +16,7 @@ import torch
 import torch.nn as nn
 from torch.overrides import TorchFunctionMode
 
+from ..errors import BevstackError
 from .manifest import MANIFEST_NAME, ExportManifest
 from .runtime import ort_session, require
 
@@ -35,7 +36,7 @@ STREAMING_BLOCKERS = (
     'single-frame config, or use the eager model for streaming')
 
 
-class ExportError(RuntimeError):
+class ExportError(BevstackError, RuntimeError):
     """The model cannot be exported (names the operator and the module path) or does not match eager."""
 
 

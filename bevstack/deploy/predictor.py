@@ -7,7 +7,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from .manifest import ExportManifest, check_inputs, load_manifest
+from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
 from .runtime import ort_session
 
 __all__ = ['OnnxPredictor', 'split_outputs', 'ROW_KEYS']
@@ -40,7 +40,7 @@ class OnnxPredictor(nn.Module):
         self.path = onnx_path
         self.manifest = manifest or load_manifest(onnx_path)
         if self.manifest.kind != 'single_frame':
-            raise ValueError(f'{onnx_path} is a {self.manifest.kind!r} export; OnnxPredictor runs single-frame '
+            raise ManifestError(f'{onnx_path} is a {self.manifest.kind!r} export; OnnxPredictor runs single-frame '
                              f'models only (docs/deployment.md)')
         self.session = ort_session(onnx_path, threads, providers)
 

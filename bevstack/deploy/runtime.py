@@ -4,7 +4,14 @@ from __future__ import annotations
 import importlib
 from typing import Optional, Sequence
 
-__all__ = ['require', 'ort_session', 'INSTALL_HINT']
+from ..errors import BevstackError
+
+__all__ = ['MissingExtraError', 'require', 'ort_session', 'INSTALL_HINT']
+
+
+class MissingExtraError(BevstackError, ImportError):
+    """The deploy extra (onnx / onnxruntime) is not installed; the message gives the install line."""
+
 
 INSTALL_HINT = "pip install -e '.[deploy]'  (installs onnx and onnxruntime; `make test` does it)"
 
@@ -14,8 +21,8 @@ def require(name: str):
     try:
         return importlib.import_module(name)
     except ImportError as err:
-        raise ImportError(f'bevstack.deploy needs the {name!r} package, which is not installed ({err}); '
-                          f'install the deploy extra: {INSTALL_HINT}') from err
+        raise MissingExtraError(f'bevstack.deploy needs the {name!r} package, which is not installed ({err}); '
+                                f'install the deploy extra: {INSTALL_HINT}') from err
 
 
 def ort_session(path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None):
