@@ -28,7 +28,8 @@ from bevstack.evaluation.detection import DetBoxes, DetectionProtocol, evaluate_
 from bevstack.evaluation.detection.filters import filter_mask  # noqa: E402
 from bevstack.evaluation.gt_cache import build_ground_truth, cache_path, load_ground_truth, predefined_splits  # noqa: E402
 from bevstack.evaluation.nuscenes_eval import run_eval  # noqa: E402
-from bevstack.evaluation.submission import (boxes_to_results, default_meta, gc_paused,  # noqa: E402
+from bevstack.evaluation.json_io import gc_paused  # noqa: E402
+from bevstack.evaluation.submission import (boxes_to_results, default_meta,  # noqa: E402
                                             load_submission, write_submission)
 
 VERSION, SPLIT = 'v1.0-trainval', 'val'

@@ -23,6 +23,7 @@ import numpy as np
 
 from bevstack.constants import CATEGORY_TO_DETECTION, LIDAR
 
+from . import json_io
 from .detection.boxes import ATTR_INDEX, CLASS_INDEX, DetBoxes, RackBoxes
 from .detection.filters import filter_mask
 from .detection.protocol import DetectionProtocol
@@ -124,14 +125,12 @@ def cache_path(dataroot: str, version: str, split: str, cache_dir: Optional[str]
 
 # ----------------------------------------------------------------------------- table loader
 def _load_table(dataroot: str, version: str, name: str) -> list:
-    with open(osp.join(dataroot, version, f'{name}.json')) as f:
-        return json.load(f)
+    return json_io.load_json(osp.join(dataroot, version, f'{name}.json'))
 
 
 def build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
     """Read the tables and build the split's GT (slow path; see load_ground_truth)."""
-    from .submission import gc_paused  # the tables are millions of acyclic objects
-    with gc_paused():
+    with json_io.gc_paused():  # the tables are millions of acyclic objects
         return _build_ground_truth(dataroot, version, split)
 
 

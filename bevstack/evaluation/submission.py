@@ -3,16 +3,21 @@
 Format (https://www.nuscenes.org/object-detection): ``{"meta": {use_camera, use_lidar, use_radar,
 use_map, use_external: bool}, "results": {sample_token: [box, ...]}}``, a box holding
 ``sample_token, translation (3), size (3, wlh > 0), rotation (4, w x y z), velocity (2),
-detection_name, detection_score, attribute_name`` in the global frame.  Every value must be
-finite except velocity, which may be NaN (the devkit then leaves that box out of AVE).
+detection_name, detection_score, attribute_name`` in the global frame.
+
+What the devkit rejects (NaN translation/size/rotation/score, a wrong-length vector, a missing
+key, > 500 boxes, unknown names or tokens) is refused with a message naming the file, sample and
+field; what it scores but the format forbids (a zero quaternion: yaw 0 as pyquaternion gives;
+an infinite translation: dropped by the range filter; a non-bool or missing meta value) is
+scored with a warning.  Infinite size/rotation/score/velocity and size <= 0 are refused: the
+devkit's metrics for them are NaN/inf or its scale_iou asserts.
 """
 from __future__ import annotations
 
-import contextlib
-import gc
 import json
 import math
 import warnings
+from itertools import chain, repeat
 from operator import itemgetter
 from typing import List, Optional, Tuple
 
@@ -21,6 +26,7 @@ import numpy as np
 from bevstack.constants import ATTRIBUTES, DETECTION_CLASSES
 from bevstack.geometry import yaw_to_quat
 
+from . import json_io
 from .detection.boxes import ATTR_INDEX, CLASS_INDEX, DetBoxes
 from .gt_cache import GroundTruth
 
@@ -34,15 +40,25 @@ class SubmissionError(ValueError):
     """A results file that cannot be scored; the message names the file, sample token and field."""
 
 
+class SubmissionWarning(UserWarning):
+    """A results file the devkit scores although the format forbids part of it."""
+
+
 def validate_meta(meta, path: str) -> dict:
+    """A non-object meta is refused; missing or non-bool values are warned about (the devkit
+    passes meta through unread)."""
     if not isinstance(meta, dict):
         raise SubmissionError(f"{path}: 'meta' must be an object with {list(META_KEYS)}, "
                               f'got {type(meta).__name__}')
+    missing = [k for k in META_KEYS if k not in meta]
+    if missing:
+        warnings.warn(f"{path}: meta.{missing[0]} is missing (meta needs {list(META_KEYS)}; "
+                      f'missing: {missing}); scored anyway, as the devkit does', SubmissionWarning,
+                      stacklevel=4)
     for key in META_KEYS:
-        if key not in meta:
-            raise SubmissionError(f"{path}: meta.{key} is missing (meta needs {list(META_KEYS)})")
-        if not isinstance(meta[key], bool):
-            raise SubmissionError(f'{path}: meta.{key} must be true/false, got {meta[key]!r}')
+        if key in meta and not isinstance(meta[key], bool):
+            warnings.warn(f'{path}: meta.{key} must be true/false, got {meta[key]!r}; scored '
+                          'anyway, as the devkit does', SubmissionWarning, stacklevel=4)
     return meta
 
 
@@ -61,14 +77,13 @@ def _explain_box(path: str, token: str, k: int, box) -> Optional[str]:
         if not isinstance(v, (list, tuple)) or len(v) != n or \
                 not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
             return f'{where}.{key} must be {n} numbers, got {v!r}'
-        bad = [x for x in v if not math.isfinite(x) and not (key == 'velocity' and math.isnan(x))]
+        bad = [x for x in v if (math.isinf(x) if key == 'velocity' else
+                                math.isnan(x) if key == 'translation' else not math.isfinite(x))]
         if bad:
             return f'{where}.{key} holds a non-finite value {v!r}' + \
                 (' (velocity may be NaN, never inf)' if key == 'velocity' else '')
     if any(x <= 0 for x in box['size']):
         return f"{where}.size must be > 0, got {box['size']!r}"
-    if sum(x * x for x in box['rotation']) == 0:
-        return f'{where}.rotation is the zero quaternion'
     s = box['detection_score']
     if not isinstance(s, (int, float)) or isinstance(s, bool) or not math.isfinite(s):
         return f'{where}.detection_score must be a finite number, got {s!r}'
@@ -115,75 +130,115 @@ def check_tokens(path: str, results: dict, gt: GroundTruth) -> List[str]:
     return list(gt.sample_tokens)
 
 
-def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: int,
-                  path: str = '<results>') -> DetBoxes:
-    """Validated column arrays of the boxes of ``tokens`` (in that order)."""
-    counts = []
-    for tok in tokens:
-        boxes = results[tok]
-        if not isinstance(boxes, list):
-            raise SubmissionError(f'{path}: results[{tok!r}] must be a list of boxes')
-        if len(boxes) > max_boxes:
-            raise SubmissionError(f'{path}: sample {tok!r} has {len(boxes)} boxes; the protocol '
-                                  f'allows at most {max_boxes} per sample')
-        counts.append(len(boxes))
-    flat = [b for tok in tokens for b in results[tok]]
+def _check_counts(path, results, tokens, max_boxes) -> List[int]:
+    entries = list(map(results.__getitem__, tokens))
+    if set(map(type, entries)) - {list}:
+        tok = next(t for t, e in zip(tokens, entries) if not isinstance(e, list))
+        raise SubmissionError(f'{path}: results[{tok!r}] must be a list of boxes')
+    counts = list(map(len, entries))
+    if counts and max(counts) > max_boxes:
+        tok, n = next((t, c) for t, c in zip(tokens, counts) if c > max_boxes)
+        raise SubmissionError(f'{path}: sample {tok!r} has {n} boxes; the protocol '
+                              f'allows at most {max_boxes} per sample')
+    return counts
+
+
+def _floats(flat: list, key: str, nan_lists: bool = False) -> np.ndarray:
+    """(N, len) float64 column of a vector field; ValueError/TypeError when malformed.
+    ``nan_lists``: ``[]`` stands for NaN (json_io.load_json_fast's reading of a NaN literal)."""
+    n = _LENGTHS[key]
+    vals = list(map(itemgetter(key), flat))
+    if set(map(len, vals)) - {n}:
+        raise ValueError(key)
+    types = set(map(type, chain.from_iterable(vals)))
+    if types <= {float, int}:
+        return np.fromiter(chain.from_iterable(vals), np.float64, n * len(flat)).reshape(-1, n)
+    if not (nan_lists and types <= {float, int, list}):
+        raise TypeError(key)
+    obj = np.array(list(chain.from_iterable(vals)) + [None], dtype=object)[:-1]  # 1-D, no nesting
+    is_list = np.fromiter(map(isinstance, obj, repeat(list)), bool, len(obj))
+    if any(map(len, obj[is_list])):
+        raise TypeError(key)
+    obj[is_list] = np.nan
+    return obj.astype(np.float64).reshape(-1, n)
+
+
+def _columns(flat: list, tokens: List[str], counts: List[int], exact: bool):
+    """Column arrays of every box (C-level iteration over the parsed dicts); None if malformed."""
     try:
-        cols = {k: [b[k] for b in flat] for k in ('sample_token', 'detection_name',
-                                                  'detection_score', 'attribute_name')}
-        # Exact lengths of three fields; the (N, 12) concatenation then fixes the fourth.
-        for k in ('translation', 'size', 'rotation'):
-            if set(map(len, map(itemgetter(k), flat))) - {_LENGTHS[k]}:
-                raise ValueError(k)
-        vec = np.array([b['translation'] + b['size'] + b['rotation'] + b['velocity'] for b in flat],
-                       dtype=np.float64).reshape(len(flat), 12)
-        num = dict(zip(_LENGTHS, np.split(vec, [3, 6, 10], axis=1)))
-        scores = np.array(cols['detection_score'], dtype=np.float64)
-        labels = np.array([CLASS_INDEX[n] for n in cols['detection_name']], dtype=np.int64)
-        attrs = np.array([ATTR_INDEX[n] for n in cols['attribute_name']], dtype=np.int64)
-        own = np.repeat(np.array(tokens, dtype=object), counts)
-        ok = bool(len(flat) == 0 or np.all(np.array(cols['sample_token'], dtype=object) == own))
+        num = {k: _floats(flat, k, nan_lists=not exact and k == 'velocity') for k in _LENGTHS}
+        scores = list(map(itemgetter('detection_score'), flat))
+        if set(map(type, scores)) - {float, int}:
+            return None
+        num['scores'] = np.fromiter(scores, np.float64, len(flat))
+        num['labels'] = np.fromiter(map(CLASS_INDEX.__getitem__, map(itemgetter('detection_name'), flat)),
+                                    np.int64, len(flat))
+        num['attrs'] = np.fromiter(map(ATTR_INDEX.__getitem__, map(itemgetter('attribute_name'), flat)),
+                                   np.int64, len(flat))
+        if list(map(itemgetter('sample_token'), flat)) != list(chain.from_iterable(map(repeat, tokens, counts))):
+            return None
     except (KeyError, TypeError, ValueError):
-        ok = False
-    if ok:
-        finite = [np.isfinite(num[k]).all() for k in ('translation', 'size', 'rotation')]
-        ok = (all(finite) and np.isfinite(scores).all() and not np.isinf(num['velocity']).any()
-              and (num['size'] > 0).all() and (np.abs(num['rotation']).sum(1) > 0).all())
-        ok = ok and not any(type(s) is bool for s in cols['detection_score'])
-    if not ok:
+        return None
+    return num
+
+
+def _values_ok(num: dict) -> bool:
+    return bool(not np.isnan(num['translation']).any() and np.isfinite(num['size']).all()
+                and np.isfinite(num['rotation']).all() and np.isfinite(num['scores']).all()
+                and not np.isinf(num['velocity']).any() and (num['size'] > 0).all())
+
+
+def _warn_scored(path: str, num: dict, flat_tokens) -> None:
+    """Warn about what the devkit scores although the format forbids it (tokens named)."""
+    for what, bad in (('the zero quaternion (scored as yaw 0, as the devkit does)',
+                       np.einsum('ij,ij->i', num['rotation'], num['rotation']) == 0),
+                      ('an infinite translation (dropped by the range filter, as the devkit does)',
+                       np.isinf(num['translation']).any(1))):
+        if bad.any():
+            toks = sorted(set(flat_tokens(np.flatnonzero(bad))))
+            warnings.warn(f'{path}: {int(bad.sum())} boxes have {what}, in samples '
+                          f'{toks[:5]}' + (f' and {len(toks) - 5} more' if len(toks) > 5 else ''),
+                          SubmissionWarning, stacklevel=4)
+
+
+def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: int,
+                  path: str = '<results>', exact: bool = True) -> DetBoxes:
+    """Validated column arrays of the boxes of ``tokens`` (in that order); ``exact=False``:
+    ``[]`` in a velocity stands for NaN (see json_io.load_json_fast)."""
+    counts = _check_counts(path, results, tokens, max_boxes)
+    flat = list(chain.from_iterable(map(results.__getitem__, tokens)))
+    num = _columns(flat, tokens, counts, exact)
+    if num is None or not _values_ok(num):
         raise _first_error(path, tokens, results, 'malformed boxes')
-    num_pts = np.array([b.get('num_pts', -1) for b in flat], dtype=np.int64) \
-        if any('num_pts' in b for b in flat) else None  # optional; the devkit drops num_pts == 0
     sample_idx = np.repeat(np.array([gt.token_index[t] for t in tokens], dtype=np.int64), counts)
-    return DetBoxes.from_quaternions(sample_idx, labels, num['translation'], num['size'],
-                                     num['rotation'], num['velocity'], attrs, scores, num_pts)
-
-
-@contextlib.contextmanager
-def gc_paused():
-    """Pause the cyclic garbage collector: JSON parsing makes millions of objects, none cyclic,
-    and each collection would traverse all of them (about half of json.load's time)."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
+    _warn_scored(path, num, lambda rows: [gt.sample_tokens[i] for i in sample_idx[rows]])
+    num_pts = None  # optional; the devkit drops predictions with num_pts == 0
+    if sum(map(len, flat)) != len(BOX_KEYS) * len(flat):
+        num_pts = np.fromiter(map(lambda b: b.get('num_pts', -1), flat), np.int64, len(flat))
+    return DetBoxes.from_quaternions(sample_idx, num['labels'], num['translation'], num['size'],
+                                     num['rotation'], num['velocity'], num['attrs'], num['scores'],
+                                     num_pts)
 
 
 def load_submission(path: str, gt: GroundTruth, max_boxes: int = 500) -> Tuple[DetBoxes, dict]:
     """Read and validate a results JSON against the split -> (predictions, meta)."""
-    with gc_paused():
-        return _load_submission(path, gt, max_boxes)
-
-
-def _load_submission(path, gt, max_boxes):
     try:
-        with open(path) as f:
-            data = json.load(f)
-    except json.JSONDecodeError as err:
+        data, exact = json_io.load_json_fast(path)
+    except json_io.JSONDecodeError as err:
         raise SubmissionError(f'{path}: not valid JSON ({err})') from None
+    try:
+        with json_io.gc_paused():
+            return _validate(path, data, gt, max_boxes, exact)
+    except SubmissionError:
+        if exact:
+            raise
+    # NaN literals were read as []: explain the error on the stdlib's exact reading
+    data = json_io.load_json(path, fast=False)
+    with json_io.gc_paused():
+        return _validate(path, data, gt, max_boxes, True)
+
+
+def _validate(path, data, gt, max_boxes, exact):
     if not isinstance(data, dict) or 'results' not in data:
         raise SubmissionError(f"{path}: no 'results' field (the nuScenes detection format is "
                               "{'meta': {...}, 'results': {sample_token: [boxes]}})")
@@ -191,7 +246,7 @@ def _load_submission(path, gt, max_boxes):
         raise SubmissionError(f"{path}: no 'meta' field (needs {list(META_KEYS)})")
     meta = validate_meta(data['meta'], path)
     tokens = check_tokens(path, data['results'], gt)
-    return parse_results(data['results'], tokens, gt, max_boxes, path), meta
+    return parse_results(data['results'], tokens, gt, max_boxes, path, exact), meta
 
 
 # ----------------------------------------------------------------------------- writing

@@ -8,7 +8,7 @@ import pytest
 
 from eval_tiny_world import noisy_submission, write_tiny_world
 from bevstack.evaluation.gt_cache import load_ground_truth
-from bevstack.evaluation.submission import SubmissionError, load_submission
+from bevstack.evaluation.submission import SubmissionError, SubmissionWarning, load_submission
 
 
 @pytest.fixture(scope='module')
@@ -97,20 +97,27 @@ def test_missing_key_and_too_many_boxes(world, tmp_path):
         _load(tmp_path, bad, gt)
 
 
+def test_no_meta_is_refused(world, tmp_path):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    del bad['meta']
+    with pytest.raises(SubmissionError, match=r"no 'meta' field"):  # the devkit: KeyError
+        _load(tmp_path, bad, gt)
+
+
 @pytest.mark.parametrize('meta,pattern', [
-    (None, r"no 'meta' field"), ({'use_camera': True}, r'meta.use_lidar is missing'),
+    ({'use_camera': True}, r'meta.use_lidar is missing'),
     ({'use_camera': 'yes', 'use_lidar': False, 'use_radar': False, 'use_map': False,
       'use_external': False}, r'meta.use_camera must be true/false'),
 ])
-def test_bad_meta(world, tmp_path, meta, pattern):
+def test_bad_meta_values_are_scored_with_a_warning(world, tmp_path, meta, pattern):
+    """The devkit passes meta through unread: such a file is scored, with a warning."""
     gt, sub, _ = world
     bad = copy.deepcopy(sub)
-    if meta is None:
-        del bad['meta']
-    else:
-        bad['meta'] = meta
-    with pytest.raises(SubmissionError, match=pattern):
-        _load(tmp_path, bad, gt)
+    bad['meta'] = meta
+    with pytest.warns(SubmissionWarning, match=pattern):
+        pred, got = _load(tmp_path, bad, gt)
+    assert got == meta and len(pred) == sum(len(v) for v in sub['results'].values())
 
 
 def test_eval_nuscenes_cli(world, tmp_path):

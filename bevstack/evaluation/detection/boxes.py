@@ -75,11 +75,23 @@ class DetBoxes:
         return DetBoxes(np.asarray(sample_idx, dtype=np.int64), np.asarray(labels, dtype=np.int64),
                         np.asarray(translation, dtype=np.float64).reshape(-1, 3),
                         np.asarray(size, dtype=np.float64).reshape(-1, 3),
-                        quat_to_yaw(rotation) if len(rotation) else np.zeros(0),
+                        quaternion_yaw(rotation),
                         np.asarray(velocity, dtype=np.float64).reshape(-1, 2),
                         np.asarray(attrs, dtype=np.int64),
                         None if scores is None else np.asarray(scores, dtype=np.float64),
                         None if num_pts is None else np.asarray(num_pts, dtype=np.int64))
+
+
+def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
+    """(N, 4) -> (N,) yaw as the devkit's ``quaternion_yaw(Quaternion(q))``: pyquaternion leaves a
+    zero quaternion unnormalised, its rotation matrix is zero and ``arctan2(0, 0)`` gives yaw 0."""
+    if not len(rotation):
+        return np.zeros(0)
+    zero = np.einsum('ij,ij->i', rotation, rotation) == 0
+    with np.errstate(invalid='ignore', divide='ignore'):
+        yaw = quat_to_yaw(np.where(zero[:, None], 1.0, rotation))
+    yaw[zero] = 0.0
+    return yaw
 
 
 @dataclass
