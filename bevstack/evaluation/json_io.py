@@ -67,13 +67,13 @@ def load_json_fast(path: str) -> Tuple[Any, bool]:
     :func:`load_json`."""
     data = _read(path)
     with gc_paused():
-        try:
-            return orjson.loads(data), True
-        except orjson.JSONDecodeError:
-            pass
-        if b'Infinity' not in data and _nan_to_empty_list(data):
+        if b'NaN' in data and b'Infinity' not in data:
+            _nan_to_empty_list(data)
             try:
                 return orjson.loads(data), False
             except orjson.JSONDecodeError:
-                pass
-        return json.loads(_read(path)), True
+                data = _read(path)
+        try:
+            return orjson.loads(data), True
+        except orjson.JSONDecodeError:
+            return json.loads(data), True

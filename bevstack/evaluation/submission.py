@@ -144,23 +144,29 @@ def _check_counts(path, results, tokens, max_boxes) -> List[int]:
 
 
 def _floats(flat: list, key: str, nan_lists: bool = False) -> np.ndarray:
-    """(N, len) float64 column of a vector field; ValueError/TypeError when malformed.
-    ``nan_lists``: ``[]`` stands for NaN (json_io.load_json_fast's reading of a NaN literal)."""
+    """(N, len) float64 column of a vector field, converted as ``np.array(..., float64)`` does;
+    ValueError/TypeError when malformed.  ``nan_lists``: ``[]`` stands for NaN (the reading of
+    a NaN literal by json_io.load_json_fast)."""
     n = _LENGTHS[key]
     vals = list(map(itemgetter(key), flat))
-    if set(map(len, vals)) - {n}:
+    try:
+        out = np.array(vals, dtype=np.float64)  # a ragged or nested list raises ValueError
+    except ValueError:
+        if not nan_lists:
+            raise
+        if set(map(len, vals)) - {n}:
+            raise
+        values = list(chain.from_iterable(vals))
+        is_list = np.fromiter(map(isinstance, values, repeat(list)), bool, len(values))
+        obj = np.empty(len(values), dtype=object)
+        obj[:] = values
+        if any(map(len, obj[is_list])):
+            raise
+        obj[is_list] = np.nan
+        out = obj.astype(np.float64).reshape(-1, n)
+    if out.shape != (len(flat), n) and len(flat):
         raise ValueError(key)
-    types = set(map(type, chain.from_iterable(vals)))
-    if types <= {float, int}:
-        return np.fromiter(chain.from_iterable(vals), np.float64, n * len(flat)).reshape(-1, n)
-    if not (nan_lists and types <= {float, int, list}):
-        raise TypeError(key)
-    obj = np.array(list(chain.from_iterable(vals)) + [None], dtype=object)[:-1]  # 1-D, no nesting
-    is_list = np.fromiter(map(isinstance, obj, repeat(list)), bool, len(obj))
-    if any(map(len, obj[is_list])):
-        raise TypeError(key)
-    obj[is_list] = np.nan
-    return obj.astype(np.float64).reshape(-1, n)
+    return out.reshape(-1, n)
 
 
 def _columns(flat: list, tokens: List[str], counts: List[int], exact: bool):
@@ -221,21 +227,25 @@ def parse_results(results: dict, tokens: List[str], gt: GroundTruth, max_boxes: 
 
 
 def load_submission(path: str, gt: GroundTruth, max_boxes: int = 500) -> Tuple[DetBoxes, dict]:
-    """Read and validate a results JSON against the split -> (predictions, meta)."""
-    try:
-        data, exact = json_io.load_json_fast(path)
-    except json_io.JSONDecodeError as err:
-        raise SubmissionError(f'{path}: not valid JSON ({err})') from None
-    try:
-        with json_io.gc_paused():
-            return _validate(path, data, gt, max_boxes, exact)
-    except SubmissionError:
-        if exact:
-            raise
-    # NaN literals were read as []: explain the error on the stdlib's exact reading
-    data = json_io.load_json(path, fast=False)
+    """Read and validate a results JSON against the split -> (predictions, meta).
+
+    The GC stays paused until the parsed file is freed: re-enabled while it is alive, the next
+    collection would traverse its millions of objects."""
     with json_io.gc_paused():
-        return _validate(path, data, gt, max_boxes, True)
+        try:
+            data, exact = json_io.load_json_fast(path)
+        except json_io.JSONDecodeError as err:
+            raise SubmissionError(f'{path}: not valid JSON ({err})') from None
+        try:
+            out = _validate(path, data, gt, max_boxes, exact)
+        except SubmissionError:
+            if exact:
+                raise
+            out = None
+        del data
+        if out is None:  # NaN literals were read as []: explain on the stdlib's exact reading
+            out = _validate(path, json_io.load_json(path, fast=False), gt, max_boxes, True)
+    return out
 
 
 def _validate(path, data, gt, max_boxes, exact):
