@@ -95,3 +95,27 @@ def test_split_lists_equal_devkit():
     from nuscenes.utils.splits import create_splits_scenes
     from bevstack.evaluation.gt_cache import predefined_splits
     assert predefined_splits() == create_splits_scenes()
+
+
+def test_what_the_devkit_scores_is_scored_with_warnings(tiny_world, tmp_path):
+    """A zero quaternion (yaw 0), an infinite translation (range-filtered) and a non-bool meta
+    value: the devkit scores such a file; so does bevstack, equal to it, warning by sample."""
+    from bevstack.evaluation.submission import SubmissionWarning
+    root, path, _, _ = tiny_world
+    with open(path) as f:
+        sub = json.load(f)
+    toks = [t for t, v in sub['results'].items() if len(v) >= 2]
+    sub['results'][toks[0]][0]['rotation'] = [0, 0, 0, 0]
+    sub['results'][toks[0]][1]['rotation'] = [0.0, 0.0, 0.0, 0.0]
+    sub['results'][toks[1]][0]['translation'] = [float('inf'), 0.0, 0.0]
+    sub['meta']['use_map'] = 0
+    odd = str(tmp_path / 'odd.json')
+    with open(odd, 'w') as f:
+        json.dump(sub, f)
+    theirs, _ = _devkit_summary(root, 'v1.0-mini', 'mini_val', odd, str(tmp_path / 'devkit'))
+    with pytest.warns(SubmissionWarning) as record:
+        ours = run_eval(odd, root, 'v1.0-mini', 'mini_val', str(tmp_path / 'ours'), verbose=False)
+    text = ' '.join(str(w.message) for w in record)
+    assert '2 boxes have the zero quaternion' in text and toks[0] in text
+    assert 'infinite translation' in text and toks[1] in text and 'meta.use_map' in text
+    assert_summaries_equal(ours, theirs, tol=1e-12)

@@ -104,6 +104,9 @@ def class_curve(is_tp: np.ndarray, scores: np.ndarray, npos: int,
 
 def calc_ap(curve: ClassCurve, min_recall: float, min_precision: float) -> float:
     """AP over the recall grid above min_recall, precision clipped at min_precision."""
+    if not (0 <= min_precision < 1 and 0 <= min_recall <= 1):
+        raise ValueError(f'min_precision must be in [0, 1) and min_recall in [0, 1], got '
+                         f'min_precision={min_precision}, min_recall={min_recall}')
     prec = curve.precision[round(100 * min_recall) + 1:] - min_precision
     prec[prec < 0] = 0
     return float(np.mean(prec)) / (1.0 - min_precision)
