@@ -67,7 +67,8 @@ def main(argv=None):
     if 'map' in tasks:
         metrics.update(rescore_map(saved['map'], args.map_threshold, args.map_protocol, args.map_sweep))
     if 'motion' in tasks:
-        metrics.update(rescore_motion(saved['motion'], score_thresh=args.motion_score_thresh))
+        metrics.update(rescore_motion(saved['motion'], score_thresh=args.motion_score_thresh,
+                                      map_root=args.dataroot or saved.get('det', (0, {}))[1].get('data_root')))
     out = args.out or os.path.join(args.work_dir or '.', 'metrics.json')
     with open(out, 'w') as f:
         json.dump(metrics, f, indent=2)

@@ -34,11 +34,12 @@ def format_leaderboard(metrics: Dict[str, float]) -> str:
         row = [_fmt(metrics.get(f'map/IoU/{c}')) for c in MAP_CLASSES] + [_fmt(metrics['map/mIoU'])]
         out.append(_table('Table II: BEV map segmentation IoU', head, [row]))
     if 'motion/minADE' in metrics:
-        head = ['group', 'minADE', 'minFDE', 'MR', 'EPA', 'ADE(0-motion)']
+        head = ['group', 'minADE', 'minFDE', 'MR', 'EPA', 'ADE(0-motion)', 'off-road']
         rows = []
         for g in ('car', 'pedestrian'):
             if f'motion/{g}/minADE' in metrics:
                 rows.append([g] + [_fmt(metrics.get(f'motion/{g}/{k}'))
-                                   for k in ('minADE', 'minFDE', 'MR', 'EPA', 'minADE_zero_motion')])
+                                   for k in ('minADE', 'minFDE', 'MR', 'EPA', 'minADE_zero_motion',
+                                             'off_road_rate')])
         out.append(_table('Table III: motion forecasting', head, rows))
     return '\n\n'.join(out) if out else '(no leaderboard metrics)'

@@ -19,7 +19,10 @@ top ``k`` (clamped to M) counts.  Without a mask they equal ``min_ade_k``, ``min
   ``miss_inclusive=True``);
 * EPA = (matched agents whose minFDE < 2 m  -  0.5 * unmatched predictions) / GT agents;
 * ``minADE_zero_motion`` / ``minFDE_zero_motion``: the same matched agents predicted to stand
-  still at their detected centers (what forecasting adds over no forecast).
+  still at their detected centers (what forecasting adds over no forecast);
+* ``off_road_rate``: over the same matched agents, the mean share of modes that leave the
+  drivable area (the devkit's OffRoadRate, see off_road.py), when the samples' ``meta`` give
+  ``location`` and ``ego2global`` and a map root is known (``map_root=`` or the dataset's).
 
 The reported ``motion/minADE`` etc. are the car group (as UniAD's tables); each group also has
 ``motion/<group>/...`` keys.
@@ -35,6 +38,7 @@ from bevstack.registry import METRICS
 
 from .detection.boxes import DetBoxes
 from .detection.matching import greedy_match
+from .off_road import OffRoad
 
 MOTION_GROUPS = {
     'car': ('car', 'truck', 'bus', 'trailer', 'construction_vehicle', 'motorcycle', 'bicycle'),
@@ -110,8 +114,11 @@ class MotionMetric:
 
     def __init__(self, dataset=None, k: int = 6, match_dist: float = 2.0, miss_dist: float = 2.0,
                  score_thresh: float = 0.0, miss_inclusive: bool = False,
-                 groups: Optional[Dict[str, Sequence[str]]] = None, prefix: str = 'motion'):
+                 groups: Optional[Dict[str, Sequence[str]]] = None, prefix: str = 'motion',
+                 map_root: Optional[str] = None, off_road: bool = True):
         self.k, self.match_dist, self.miss_dist = k, match_dist, miss_dist
+        root = (map_root or getattr(dataset, 'data_root', None)) if off_road else None
+        self.off_road = OffRoad(root) if root else None
         self.score_thresh, self.miss_inclusive, self.prefix = score_thresh, miss_inclusive, prefix
         self.groups = dict(groups or MOTION_GROUPS)
         self.group_of = np.full(len(DETECTION_CLASSES), -1, dtype=np.int64)
@@ -120,11 +127,15 @@ class MotionMetric:
         self.reset()
 
     def reset(self) -> None:
-        self._gt, self._pred = [], []
+        self._gt, self._pred, self._meta = [], [], []
 
-    def add(self, gt: dict, pred: dict) -> None:
+    def add(self, gt: dict, pred: dict, meta: Optional[dict] = None) -> None:
         """One sample. gt: boxes (M, 9), labels, traj (M, T, 2), traj_mask (M, T);
-        pred: boxes (K, 9), labels, scores, trajs (K, n_modes, T, 2), traj_scores (K, n_modes)."""
+        pred: boxes (K, 9), labels, scores, trajs (K, n_modes, T, 2), traj_scores (K, n_modes);
+        meta (for the off-road rate): location, ego2global (4, 4)."""
+        ok = meta is not None and 'location' in meta and 'ego2global' in meta
+        self._meta.append((str(meta['location']), np.asarray(meta['ego2global'], np.float64))
+                          if ok else None)
         s = len(self._gt)
         g_lab = self.group_of[_np(gt['labels']).astype(np.int64)]
         keep = g_lab >= 0
@@ -137,13 +148,34 @@ class MotionMetric:
         keep = (p_lab >= 0) & (scores >= self.score_thresh)
         self._pred.append(dict(sample=np.full(keep.sum(), s), group=p_lab[keep], score=scores[keep],
                                xy=_np(pred['boxes'])[keep, :2].astype(np.float64),
+                               z=_np(pred['boxes'])[keep, 2].astype(np.float64),
                                trajs=_np(pred['trajs'])[keep].astype(np.float64),
                                probs=_np(pred['traj_scores'])[keep].astype(np.float64)))
 
     def process(self, batch: dict, predictions) -> None:
+        metas = batch.get('metas') or [batch.get('meta')] * len(predictions)
         for i, pred in enumerate(predictions):
             self.add(dict(boxes=batch['gt_boxes'][i], labels=batch['gt_labels'][i],
-                          traj=batch['gt_traj'][i], traj_mask=batch['gt_traj_mask'][i]), pred)
+                          traj=batch['gt_traj'][i], traj_mask=batch['gt_traj_mask'][i]), pred,
+                     metas[i] if i < len(metas) else None)
+
+    def _off_road(self, p: dict, rows: np.ndarray, pr_abs: np.ndarray) -> Optional[np.ndarray]:
+        """(len(rows),) share of each agent's modes off road; None without maps or metas."""
+        if self.off_road is None or any(m is None for m in self._meta):
+            return None
+        samples = p['sample'][rows].astype(np.int64)
+        e2g = np.stack([m[1] for m in self._meta])[samples]                      # (A, 4, 4)
+        pts = np.concatenate([pr_abs, np.broadcast_to(p['z'][rows][:, None, None, None],
+                                                      pr_abs.shape[:3] + (1,))], axis=-1)
+        glob = np.einsum('aij,amtj->amti', e2g[:, :2, :3], pts) + e2g[:, None, None, :2, 3]
+        locs = np.array([m[0] for m in self._meta])[samples]
+        if not self.off_road.available(locs):
+            return None
+        share = np.zeros(len(rows))
+        for loc in np.unique(locs):  # one mask per map location
+            at = np.flatnonzero(locs == loc)
+            share[at] = self.off_road.modes_off_road(glob[at], loc).mean(1)
+        return share
 
     @staticmethod
     def _cat(rows, key):
@@ -153,7 +185,7 @@ class MotionMetric:
         if not self._gt:
             raise RuntimeError('MotionMetric.compute() before any process() call')
         g = {k: self._cat(self._gt, k) for k in ('sample', 'group', 'xy', 'traj', 'mask')}
-        p = {k: self._cat(self._pred, k) for k in ('sample', 'group', 'score', 'xy', 'trajs', 'probs')}
+        p = {k: self._cat(self._pred, k) for k in ('sample', 'group', 'score', 'xy', 'z', 'trajs', 'probs')}
         n_g, n_p = len(g['group']), len(p['group'])
 
         def boxes(d, scores=None):
@@ -170,6 +202,7 @@ class MotionMetric:
         gt_abs = g['traj'][gi] + g['xy'][gi][:, None] if len(hit) else np.zeros((0, 1, 2))
         pr_abs = p['trajs'][hit] + p['xy'][hit][:, None, None] if len(hit) else np.zeros((0, 1, 1, 2))
         probs = p['probs'][hit] if len(hit) else np.zeros((0, 1))
+        off_road = self._off_road(p, hit, pr_abs) if len(hit) else None
         out = {}
         for gidx, gname in enumerate(self.groups):
             sel = (p['group'][hit] == gidx) & valid if len(hit) else np.zeros(0, bool)
@@ -192,6 +225,8 @@ class MotionMetric:
                     'EPA': (n_traj_tp - 0.5 * n_fp) / n_gt if n_gt else float('nan'),
                     'minADE_zero_motion': mean(zero_ade), 'minFDE_zero_motion': mean(zero_fde),
                     'num_matched': float(sel.sum()), 'num_gt': float(n_gt)}
+            if off_road is not None:
+                vals['off_road_rate'] = mean(off_road[sel])
             out.update({f'{self.prefix}/{gname}/{k}': v for k, v in vals.items()})
             if gidx == 0:
                 out.update({f'{self.prefix}/{k}': v for k, v in vals.items()

@@ -10,7 +10,8 @@ Layout under ``<work_dir>/predictions/`` (documented in docs/evaluation.md):
 * ``motion.npz`` -- ragged per-sample arrays flattened with offsets: ``tokens`` (S,),
   ``pred_offsets``/``gt_offsets`` (S + 1,), ``pred_boxes`` (K, 9) ego, ``pred_labels``,
   ``pred_scores``, ``pred_trajs`` (K, n_modes, T, 2), ``pred_traj_scores`` (K, n_modes),
-  ``gt_boxes`` (M, 9), ``gt_labels``, ``gt_traj`` (M, T, 2), ``gt_traj_mask`` (M, T) bool.
+  ``gt_boxes`` (M, 9), ``gt_labels``, ``gt_traj`` (M, T, 2), ``gt_traj_mask`` (M, T) bool;
+  where the samples' meta gave them, ``locations`` (S,) and ``ego2global`` (S, 4, 4).
 """
 from __future__ import annotations
 
@@ -47,6 +48,9 @@ class PredictionRecorder:
         for i, pred in enumerate(predictions):
             self.predictions.append({k: _np(v) if k != 'sample_token' else v for k, v in pred.items()})
             gt = {'sample_token': pred.get('sample_token') or metas[i]['sample_token']}
+            meta = metas[i] if i < len(metas) and metas[i] else {}
+            if 'location' in meta and 'ego2global' in meta:  # for the off-road rate
+                gt['location'], gt['ego2global'] = str(meta['location']), np.asarray(meta['ego2global'])
             for key in ('gt_map',) + MOTION_GT:
                 if key in batch:
                     gt[key] = _np(batch[key][i])
@@ -77,6 +81,9 @@ def _save_motion(path, predictions, gts) -> Optional[str]:
         out[f'pred_{k}'] = np.concatenate([np.asarray(p[k]) for p, _ in rows])
     for k in MOTION_GT:
         out[k] = np.concatenate([np.asarray(g[k]) for _, g in rows])
+    if all('location' in g and 'ego2global' in g for _, g in rows):
+        out['locations'] = np.array([g['location'] for _, g in rows])
+        out['ego2global'] = np.stack([np.asarray(g['ego2global'], np.float64) for _, g in rows])
     np.savez_compressed(path, **out)
     return path
 
@@ -137,7 +144,7 @@ def load_motion_predictions(path: str):
     with np.load(path, allow_pickle=False) as z:
         keys = ['tokens', 'pred_offsets', 'gt_offsets'] + [f'pred_{k}' for k in MOTION_PRED] + list(MOTION_GT)
         _require(z, path, keys)
-        d = {k: z[k] for k in keys}
+        d = {k: z[k] for k in keys + [k for k in ('locations', 'ego2global') if k in z.files]}
     po, go = d['pred_offsets'], d['gt_offsets']
     n = len(d['tokens'])
     if len(po) != n + 1 or len(go) != n + 1 or po[-1] != len(d['pred_scores']) or go[-1] != len(d['gt_labels']):
@@ -147,6 +154,8 @@ def load_motion_predictions(path: str):
         p = {k: d[f'pred_{k}'][po[s]:po[s + 1]] for k in MOTION_PRED}
         g = {'boxes': d['gt_boxes'][go[s]:go[s + 1]], 'labels': d['gt_labels'][go[s]:go[s + 1]],
              'traj': d['gt_traj'][go[s]:go[s + 1]], 'traj_mask': d['gt_traj_mask'][go[s]:go[s + 1]]}
+        if 'locations' in d:
+            g['meta'] = {'location': str(d['locations'][s]), 'ego2global': d['ego2global'][s]}
         out.append((g, p))
     return out
 

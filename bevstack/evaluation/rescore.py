@@ -24,7 +24,8 @@ def rescore_map(saved, threshold: float = 0.5, protocol: str = 'threshold',
 
 
 def rescore_motion(saved, **kwargs) -> Dict[str, float]:
+    """``kwargs`` go to MotionMetric (``map_root=`` enables the off-road rate)."""
     metric = MotionMetric(**kwargs)
     for gt, pred in saved:
-        metric.add(gt, pred)
+        metric.add(gt, pred, gt.get('meta'))
     return metric.compute()
