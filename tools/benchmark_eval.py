@@ -21,6 +21,7 @@ import sys
 import time
 
 import numpy as np
+import orjson
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -28,7 +29,7 @@ from bevstack.evaluation.detection import DetBoxes, DetectionProtocol, evaluate_
 from bevstack.evaluation.detection.filters import filter_mask  # noqa: E402
 from bevstack.evaluation.gt_cache import build_ground_truth, cache_path, load_ground_truth, predefined_splits  # noqa: E402
 from bevstack.evaluation.nuscenes_eval import run_eval  # noqa: E402
-from bevstack.evaluation.json_io import gc_paused  # noqa: E402
+from bevstack.evaluation.json_io import gc_paused, overwrite_nan_literals  # noqa: E402
 from bevstack.evaluation.submission import (boxes_to_results, default_meta,  # noqa: E402
                                             load_submission, write_submission)
 
@@ -81,12 +82,15 @@ def make_predictions(root, path, seed=0):
 
 
 def timed(fn, repeats):
-    out, times = None, []
+    """-> (last result, median wall s, wall times, median CPU s of this process)."""
+    out, times, cpu = None, [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
-    return out, statistics.median(times), times
+        cpu.append(time.process_time() - c0)
+        out = None  # freeing the result is not part of the next measurement
+    return out, statistics.median(times), times, statistics.median(cpu)
 
 
 def run_devkit(root, result_path, out_dir):
@@ -122,6 +126,22 @@ def max_diff(ours, theirs):
     return worst
 
 
+TARGETS = (('speedup_core', '>=', 150), ('speedup_file_warm', '>=', 30), ('speedup_file_cold', '>=', 15),
+           ('warm_over_orjson', '<=', 1.3), ('warm_over_orjson_gc_paused', '<=', 1.3),
+           ('max_abs_diff', '<=', 1e-9))
+
+
+def report(stats: dict) -> str:
+    """The ratios and their targets, one line each."""
+    lines = []
+    for key, op, target in TARGETS:
+        if key in stats:
+            v = stats[key]
+            ok = v >= target if op == '>=' else v <= target
+            lines.append(f'{key:28s} {v:10.4g}   target {op} {target:g}   {"met" if ok else "NOT met"}')
+    return '\n'.join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument('--scale', type=float, default=1.0, help='fraction of the 150 val scenes')
@@ -141,16 +161,28 @@ def main(argv=None):
     protocol = DetectionProtocol()
     gt_cache = os.path.join(args.cache_dir, f'gtcache_s{args.scale:g}')
 
-    # JSON parse floor
+    # JSON parse floors: the stdlib, and orjson on the same bytes (NaN literals, which orjson
+    # refuses, overwritten beforehand as json_io does), plain and with the GC paused
     def parse():
         with open(result_path) as f:
             return json.load(f)
-    _, t_parse, _ = timed(parse, args.repeats)
+    _, t_parse, _, _ = timed(parse, args.repeats)
 
     def parse_gc_paused():
         with gc_paused():
             return parse()
-    _, t_parse_nogc, _ = timed(parse_gc_paused, args.repeats)
+    _, t_parse_nogc, _, _ = timed(parse_gc_paused, args.repeats)
+    with open(result_path, 'rb') as f:
+        raw = bytearray(f.read())
+    overwrite_nan_literals(raw)
+    raw = bytes(raw)
+    _, t_orjson, _, c_orjson = timed(lambda: orjson.loads(raw), args.repeats)
+
+    def orjson_gc_paused():
+        with gc_paused():
+            return orjson.loads(raw)
+    _, t_orjson_nogc, _, c_orjson_nogc = timed(orjson_gc_paused, args.repeats)
+    del raw
 
     # (b) cold: no GT cache
     shutil.rmtree(gt_cache, ignore_errors=True)
@@ -166,21 +198,29 @@ def main(argv=None):
         with contextlib.redirect_stdout(io.StringIO()):
             return run_eval(result_path, root, VERSION, SPLIT, os.path.join(args.cache_dir, 'out_ours'),
                             gt_cache, details=False)
-    _, t_warm, _ = timed(warm, args.repeats)
+    _, t_warm, _, c_warm = timed(warm, args.repeats)
 
     # (a) core on in-memory arrays
     gt = load_ground_truth(root, VERSION, SPLIT, gt_cache)
     pred, _ = load_submission(result_path, gt)
     gt_f = gt.filtered(protocol)
     pred_f = pred.take(filter_mask(pred, gt.ego_xyz, gt.racks, protocol))
-    _, t_core, _ = timed(lambda: evaluate_detection(gt_f, pred_f, protocol), args.repeats)
-    _, t_filter, _ = timed(lambda: (gt.filtered(protocol),
+    _, t_core, _, _ = timed(lambda: evaluate_detection(gt_f, pred_f, protocol), args.repeats)
+    _, t_filter, _, _ = timed(lambda: (gt.filtered(protocol),
                                     filter_mask(pred, gt.ego_xyz, gt.racks, protocol)), args.repeats)
     stats = {'scale': args.scale, 'samples': len(gt.sample_tokens), 'gt_boxes': len(gt.boxes),
              'gt_after_filters': len(gt_f), 'predictions': len(pred),
              'predictions_after_filters': len(pred_f),
-             'json_parse_s': t_parse, 'json_parse_gc_paused_s': t_parse_nogc, 'ours_core_s': t_core, 'ours_filters_s': t_filter,
-             'ours_file_warm_s': t_warm, 'ours_file_cold_s': t_cold}
+             'file_mb': os.path.getsize(result_path) / 1e6,
+             'json_parse_s': t_parse, 'json_parse_gc_paused_s': t_parse_nogc,
+             'orjson_loads_s': t_orjson, 'orjson_loads_gc_paused_s': t_orjson_nogc,
+             'orjson_loads_cpu_s': c_orjson, 'orjson_loads_gc_paused_cpu_s': c_orjson_nogc,
+             'ours_core_s': t_core, 'ours_filters_s': t_filter,
+             'ours_file_warm_s': t_warm, 'ours_file_warm_cpu_s': c_warm, 'ours_file_cold_s': t_cold,
+             'warm_over_orjson': t_warm / t_orjson, 'warm_over_orjson_gc_paused': t_warm / t_orjson_nogc,
+             'warm_over_orjson_cpu': c_warm / c_orjson,
+             'warm_over_orjson_gc_paused_cpu': c_warm / c_orjson_nogc,
+             'warm_over_json_gc_paused': t_warm / t_parse_nogc}
     if not args.skip_devkit:
         theirs, dk = run_devkit(root, result_path, os.path.join(args.cache_dir, 'out_devkit'))
         stats.update({f'devkit_{k}_s': v for k, v in dk.items()})
@@ -188,7 +228,8 @@ def main(argv=None):
         stats['speedup_core'] = dk['evaluate'] / t_core
         stats['speedup_file_warm'] = dk['total'] / t_warm
         stats['speedup_file_cold'] = dk['total'] / t_cold
-    print(json.dumps(stats, indent=2))
+    print(report(stats))
+    print(json.dumps(stats))
     if args.out:
         with open(args.out, 'w') as f:
             json.dump(stats, f, indent=2)

@@ -51,7 +51,7 @@ def load_json(path: str, fast: bool = True) -> Any:
         return json.loads(data)
 
 
-def _nan_to_empty_list(buf: bytearray) -> int:
+def overwrite_nan_literals(buf: bytearray) -> int:
     """Overwrite each ``NaN`` literal in place with ``[] `` (same length, no copy) -> count."""
     count, i = 0, buf.find(b'NaN')
     while i >= 0:
@@ -68,7 +68,7 @@ def load_json_fast(path: str) -> Tuple[Any, bool]:
     data = _read(path)
     with gc_paused():
         if b'NaN' in data and b'Infinity' not in data:
-            _nan_to_empty_list(data)
+            overwrite_nan_literals(data)
             try:
                 return orjson.loads(data), False
             except orjson.JSONDecodeError:
