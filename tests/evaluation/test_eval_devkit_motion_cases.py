@@ -119,19 +119,14 @@ MIN_FDE = {'one_mode': [[10.63014]], 'many_modes': [[10.63014, 9.21954, 9.21954]
 
 
 @pytest.mark.parametrize('case', list(CASES))
-def test_min_ade_k(case):
+@pytest.mark.parametrize('ours_fn,devkit_fn,expected,tol', [
+    (min_ade_k, dk.min_ade_k, MIN_ADE, 1e-4), (min_fde_k, dk.min_fde_k, MIN_FDE, 1e-3)],
+    ids=['min_ade_k', 'min_fde_k'])
+def test_min_ade_fde_k(case, ours_fn, devkit_fn, expected, tol):
     x, y, p = CASES[case]
-    value = _top_k(min_ade_k, x, y, p)
-    np.testing.assert_allclose(value, MIN_ADE[case], atol=1e-4, rtol=1e-4)
-    np.testing.assert_allclose(value, dk.min_ade_k(x, y, p), rtol=1e-12)
-
-
-@pytest.mark.parametrize('case', list(CASES))
-def test_min_fde_k(case):
-    x, y, p = CASES[case]
-    value = _top_k(min_fde_k, x, y, p)
-    np.testing.assert_allclose(value, MIN_FDE[case], atol=1e-3, rtol=1e-3)
-    np.testing.assert_allclose(value, dk.min_fde_k(x, y, p), rtol=1e-12)
+    value = _top_k(ours_fn, x, y, p)
+    np.testing.assert_allclose(value, expected[case], atol=tol, rtol=tol)  # the devkit test's
+    np.testing.assert_allclose(value, devkit_fn(x, y, p), rtol=1e-12)
 
 
 def test_stack_ground_truth_is_broadcasting():
