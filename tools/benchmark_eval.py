@@ -99,16 +99,16 @@ def run_devkit(root, result_path, out_dir):
     from nuscenes.eval.detection.evaluate import DetectionEval
     quiet = io.StringIO()
     with contextlib.redirect_stdout(quiet), contextlib.redirect_stderr(quiet):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         nusc = NuScenes(version=VERSION, dataroot=root, verbose=False)
         t1 = time.perf_counter()
         ev = DetectionEval(nusc, config_factory('detection_cvpr_2019'), result_path, SPLIT, out_dir,
                            verbose=False)
         t2 = time.perf_counter()
         summary = ev.main(render_curves=False)
-        t3 = time.perf_counter()
+        t3, c3 = time.perf_counter(), time.process_time()
     return summary, {'nuscenes_load': t1 - t0, 'init': t2 - t1, 'main': t3 - t2,
-                     'evaluate': summary['eval_time'], 'total': t3 - t0}
+                     'evaluate': summary['eval_time'], 'total': t3 - t0, 'total_cpu': c3 - c0}
 
 
 def max_diff(ours, theirs):
@@ -127,7 +127,9 @@ def max_diff(ours, theirs):
 
 
 TARGETS = (('speedup_core', '>=', 150), ('speedup_file_warm', '>=', 30), ('speedup_file_cold', '>=', 15),
+           ('speedup_file_warm_cpu', '>=', 30), ('speedup_file_cold_cpu', '>=', 15),
            ('warm_over_orjson', '<=', 1.3), ('warm_over_orjson_gc_paused', '<=', 1.3),
+           ('warm_over_orjson_cpu', '<=', 1.3), ('warm_over_orjson_gc_paused_cpu', '<=', 1.3),
            ('max_abs_diff', '<=', 1e-9))
 
 
@@ -187,11 +189,11 @@ def main(argv=None):
     # (b) cold: no GT cache
     shutil.rmtree(gt_cache, ignore_errors=True)
     quiet = io.StringIO()
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(quiet):
         ours_summary = run_eval(result_path, root, VERSION, SPLIT, os.path.join(args.cache_dir, 'out_ours'),
                                 gt_cache, details=False)
-    t_cold = time.perf_counter() - t1
+    t_cold, c_cold = time.perf_counter() - t1, time.process_time() - c1
     assert os.path.isfile(cache_path(root, VERSION, SPLIT, gt_cache))
 
     def warm():
@@ -216,7 +218,8 @@ def main(argv=None):
              'orjson_loads_s': t_orjson, 'orjson_loads_gc_paused_s': t_orjson_nogc,
              'orjson_loads_cpu_s': c_orjson, 'orjson_loads_gc_paused_cpu_s': c_orjson_nogc,
              'ours_core_s': t_core, 'ours_filters_s': t_filter,
-             'ours_file_warm_s': t_warm, 'ours_file_warm_cpu_s': c_warm, 'ours_file_cold_s': t_cold,
+             'ours_file_warm_s': t_warm, 'ours_file_warm_cpu_s': c_warm,
+             'ours_file_cold_s': t_cold, 'ours_file_cold_cpu_s': c_cold,
              'warm_over_orjson': t_warm / t_orjson, 'warm_over_orjson_gc_paused': t_warm / t_orjson_nogc,
              'warm_over_orjson_cpu': c_warm / c_orjson,
              'warm_over_orjson_gc_paused_cpu': c_warm / c_orjson_nogc,
@@ -228,6 +231,8 @@ def main(argv=None):
         stats['speedup_core'] = dk['evaluate'] / t_core
         stats['speedup_file_warm'] = dk['total'] / t_warm
         stats['speedup_file_cold'] = dk['total'] / t_cold
+        stats['speedup_file_warm_cpu'] = dk['total_cpu'] / c_warm
+        stats['speedup_file_cold_cpu'] = dk['total_cpu'] / c_cold
     print(report(stats))
     print(json.dumps(stats))
     if args.out:
