@@ -17,6 +17,8 @@ import json
 import os
 import os.path as osp
 from dataclasses import dataclass
+from itertools import repeat
+from operator import add, itemgetter
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -148,6 +150,21 @@ def _velocities(trans: np.ndarray, prev: np.ndarray, nxt: np.ndarray, ts: np.nda
     return vel[:, :2]
 
 
+def _attributes(anns: list, attr_name: Dict[str, str]) -> np.ndarray:
+    """(A,) attribute index per annotation (-1: none); more than one attribute is an error."""
+    toks = list(map(itemgetter('attribute_tokens'), anns))
+    counts = np.fromiter(map(len, toks), np.int64, len(toks))
+    if (counts > 1).any():
+        a = anns[int(np.argmax(counts > 1))]
+        raise ValueError(f"sample_annotation {a['token']} has {len(a['attribute_tokens'])} "
+                         'attributes; detection GT allows at most one')
+    out = np.full(len(anns), -1, dtype=np.int64)
+    one = np.flatnonzero(counts == 1)
+    names = map(attr_name.__getitem__, map(itemgetter(0), map(toks.__getitem__, one.tolist())))
+    out[one] = np.fromiter(map(ATTR_INDEX.get, names, repeat(-1)), np.int64, len(one))
+    return out
+
+
 def _build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
     scene_names, predefined = split_scene_names(dataroot, version, split)
     scenes = _load_table(dataroot, version, 'scene')
@@ -166,11 +183,15 @@ def _build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
     sensor_channel = {s['token']: s['channel'] for s in _load_table(dataroot, version, 'sensor')}
     cs_channel = {c['token']: sensor_channel[c['sensor_token']]
                   for c in _load_table(dataroot, version, 'calibrated_sensor')}
-    pose_of = {}
-    for sd in _load_table(dataroot, version, 'sample_data'):
-        if sd['is_key_frame'] and sd['sample_token'] in index and \
-                cs_channel[sd['calibrated_sensor_token']] == LIDAR:
-            pose_of[sd['sample_token']] = sd['ego_pose_token']
+    sds = _load_table(dataroot, version, 'sample_data')
+    sd_tokens = list(map(itemgetter('sample_token'), sds))
+    keep = np.flatnonzero(
+        np.fromiter(map(itemgetter('is_key_frame'), sds), bool, len(sds)) &
+        np.fromiter(map(index.__contains__, sd_tokens), bool, len(sds)) &
+        np.fromiter(map(LIDAR.__eq__, map(cs_channel.__getitem__, map(
+            itemgetter('calibrated_sensor_token'), sds))), bool, len(sds))).tolist()
+    pose_of = dict(zip(map(sd_tokens.__getitem__, keep),
+                       map(itemgetter('ego_pose_token'), map(sds.__getitem__, keep))))
     missing = [t for t in tokens if t not in pose_of]
     if missing:
         raise ValueError(f'sample {missing[0]} (and {len(missing) - 1} more) has no key-frame '
@@ -185,37 +206,32 @@ def _build_ground_truth(dataroot: str, version: str, split: str) -> GroundTruth:
                 for i in _load_table(dataroot, version, 'instance')}
     attr_name = {a['token']: a['name'] for a in _load_table(dataroot, version, 'attribute')}
     anns = _load_table(dataroot, version, 'sample_annotation')
-    ann_pos = {a['token']: k for k, a in enumerate(anns)}
-    trans = np.array([a['translation'] for a in anns], dtype=np.float64).reshape(-1, 3)
-    prev = np.array([ann_pos.get(a['prev'], -1) for a in anns], dtype=np.int64)
-    nxt = np.array([ann_pos.get(a['next'], -1) for a in anns], dtype=np.int64)
-    ts = np.array([ts_of[a['sample_token']] for a in anns], dtype=np.float64)
-    cats = [inst_cat[a['instance_token']] for a in anns]
-    in_split = np.array([a['sample_token'] in index for a in anns], dtype=bool)
-    det = np.array([CLASS_INDEX.get(CATEGORY_TO_DETECTION.get(c), -1) for c in cats])
+    n = len(anns)
+    col = (lambda key: list(map(itemgetter(key), anns)))  # C-level passes over the records
+    ann_pos = dict(zip(col('token'), range(n)))
+    trans = np.array(col('translation'), dtype=np.float64).reshape(-1, 3)
+    prev = np.fromiter(map(ann_pos.get, col('prev'), repeat(-1)), np.int64, n)
+    nxt = np.fromiter(map(ann_pos.get, col('next'), repeat(-1)), np.int64, n)
+    ann_tokens = col('sample_token')
+    ts = np.fromiter(map(ts_of.__getitem__, ann_tokens), np.float64, n)
+    cats = list(map(inst_cat.__getitem__, col('instance_token')))
+    ann_sample = np.fromiter(map(index.get, ann_tokens, repeat(-1)), np.int64, n)
+    det = np.fromiter(map(CLASS_INDEX.get, map(CATEGORY_TO_DETECTION.get, cats), repeat(-1)), np.int64, n)
+    in_split = ann_sample >= 0
     sel = np.flatnonzero(in_split & (det >= 0))
-    ann_sample = np.array([index.get(anns[k]['sample_token'], -1) for k in sel], dtype=np.int64)
-    sel = sel[np.argsort(ann_sample, kind='stable')]  # by sample, table order inside (sample['anns'])
+    sel = sel[np.argsort(ann_sample[sel], kind='stable')]  # by sample, table order inside (sample['anns'])
     vel = _velocities(trans, prev, nxt, ts)[sel]
-
-    def attr_of(a):
-        toks = a['attribute_tokens']
-        if len(toks) > 1:
-            raise ValueError(f"sample_annotation {a['token']} has {len(toks)} attributes; "
-                             'detection GT allows at most one')
-        return ATTR_INDEX.get(attr_name[toks[0]], -1) if toks else -1
-
-    sel_anns = [anns[k] for k in sel]
+    sel_anns = list(map(anns.__getitem__, sel.tolist()))
     boxes = DetBoxes.from_quaternions(
-        [index[a['sample_token']] for a in sel_anns], det[sel], trans[sel],
-        [a['size'] for a in sel_anns], [a['rotation'] for a in sel_anns], vel,
-        [attr_of(a) for a in sel_anns], None,
-        [a['num_lidar_pts'] + a['num_radar_pts'] for a in sel_anns])
-    rk = [k for k in np.flatnonzero(in_split) if cats[k] == BIKE_RACK]
-    racks = RackBoxes(np.array([index[anns[k]['sample_token']] for k in rk], dtype=np.int64),
-                      trans[rk].reshape(-1, 3),
-                      np.array([anns[k]['size'] for k in rk], dtype=np.float64).reshape(-1, 3),
-                      np.array([anns[k]['rotation'] for k in rk], dtype=np.float64).reshape(-1, 4))
+        ann_sample[sel], det[sel], trans[sel], list(map(itemgetter('size'), sel_anns)),
+        list(map(itemgetter('rotation'), sel_anns)), vel, _attributes(sel_anns, attr_name), None,
+        np.fromiter(map(add, map(itemgetter('num_lidar_pts'), sel_anns),
+                        map(itemgetter('num_radar_pts'), sel_anns)), np.int64, len(sel_anns)))
+    rk = np.flatnonzero(in_split & np.fromiter(map(BIKE_RACK.__eq__, cats), bool, n))
+    rk_anns = list(map(anns.__getitem__, rk.tolist()))
+    racks = RackBoxes(ann_sample[rk], trans[rk].reshape(-1, 3),
+                      np.array(list(map(itemgetter('size'), rk_anns)), dtype=np.float64).reshape(-1, 3),
+                      np.array(list(map(itemgetter('rotation'), rk_anns)), dtype=np.float64).reshape(-1, 4))
     return GroundTruth(version, split, tokens, all_tokens, ego_xyz, boxes, racks, predefined)
 
 
