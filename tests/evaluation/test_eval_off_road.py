@@ -116,3 +116,13 @@ def test_saved_motion_rescores_the_same_off_road_rate(town, tmp_path):
     path = save_predictions(str(tmp_path), rec.predictions, rec.gts)['motion']
     again = rescore_motion(load_motion_predictions(path), map_root=root)
     assert again['motion/off_road_rate'] == expected and 0 < expected < 1
+
+
+def test_table_three_prints_off_road_rate():
+    from bevstack.evaluation import format_leaderboard
+    keys = ('minADE', 'minFDE', 'MR', 'EPA', 'minADE_zero_motion')
+    metrics = {'motion/minADE': 1.0, **{f'motion/car/{k}': 1.0 for k in keys},
+               'motion/car/off_road_rate': 0.125, **{f'motion/pedestrian/{k}': 2.0 for k in keys}}
+    table = format_leaderboard(metrics)
+    car, ped = [line for line in table.splitlines() if line.strip().startswith(('car', 'pedestrian'))]
+    assert 'off-road' in table and car.endswith('0.1250') and ped.endswith('n/a')
