@@ -17,7 +17,7 @@ from typing import Dict, List, Tuple
 import cv2
 import numpy as np
 from shapely import affinity
-from shapely.geometry import MultiPolygon, Polygon, box
+from shapely.geometry import Polygon, box
 
 from . import json_io
 
