@@ -24,21 +24,6 @@ __all__ = ['tool_main', 'run', 'load_config', 'is_user_error', 'exit_code_of', '
 
 DEBUG_ENV = 'BEVSTACK_DEBUG'
 DEBUG_HELP = f'on bad input also print the traceback (or set {DEBUG_ENV}=1)'
-# Error types of modules that do not derive from BevstackError yet, looked up only when the module
-# is loaded (importing them here would pull torch into every tool): (module, class name).
-FOREIGN_USER_ERRORS = (('bevstack.evaluation.submission', 'SubmissionError'),
-                       ('bevstack.evaluation.predictions_io', 'SavedPredictionError'))
-
-
-def _user_error_types() -> tuple:
-    types = [BevstackError, FileNotFoundError]
-    for module, name in FOREIGN_USER_ERRORS:
-        cls = getattr(sys.modules.get(module), name, None)
-        if isinstance(cls, type):
-            types.append(cls)
-    return tuple(types)
-
-
 def is_user_error(err: BaseException) -> bool:
     """Bad input whose message says what to do (no traceback needed), or a bug (False).
 
@@ -50,7 +35,7 @@ def is_user_error(err: BaseException) -> bool:
         cause = err.__cause__
         return bool(err.bad_arguments) or cause is None or is_user_error(cause) or \
             isinstance(cause, (ValueError, KeyError))
-    return isinstance(err, _user_error_types())
+    return isinstance(err, (BevstackError, FileNotFoundError))
 
 
 def exit_code_of(err: BaseException) -> int:

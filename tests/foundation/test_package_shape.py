@@ -133,20 +133,10 @@ def _shortest_cycle(edges: Dict[str, Set[str]], comp: Set[str]) -> List[str]:
     raise AssertionError(f'{sorted(comp)} is not strongly connected')
 
 
-# Cycles that other branches of issue 20 remove in parallel; each entry fails the test once its cycle
-# is gone ("delete it here"), so the list can only shrink and ends empty.
-PENDING_CYCLES = {
-    frozenset({'bevstack.evaluation.gt_cache', 'bevstack.evaluation.submission'}),
-}
-
-
 def test_bevstack_has_no_import_cycle():
     found = cycles(import_graph(os.path.join(ROOT, 'bevstack')))
-    new = [c for c in found if frozenset(c) not in PENDING_CYCLES]
-    assert not new, ('import cycles inside bevstack/ (move the shared helper to the module that owns '
-                     'it, or import in the other direction):\n' + '\n'.join(' -> '.join(c) for c in new))
-    gone = PENDING_CYCLES - {frozenset(c) for c in found}
-    assert not gone, f'these cycles are gone: delete them from PENDING_CYCLES: {[sorted(c) for c in gone]}'
+    assert not found, ('import cycles inside bevstack/ (move the shared helper to the module that owns '
+                       'it, or import in the other direction):\n' + '\n'.join(' -> '.join(c) for c in found))
 
 
 def _write(root, files: Dict[str, str]) -> str:
