@@ -22,6 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import torch  # noqa: E402
 
+from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
 from bevstack.config import Config  # noqa: E402
 from bevstack.deploy import ExportError, OnnxPredictor, export_model, prepare_for_export  # noqa: E402
 from bevstack.deploy.bench import graph_stats, interleaved_latency, metric_parity, tensor_parity  # noqa: E402
@@ -34,13 +35,16 @@ METRICS = [dict(type='NuScenesDetectionMetric'), dict(type='BEVMapSegMetric'), d
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--configs', nargs='+', default=CONFIGS)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=epilog('python tools/benchmark_deploy.py --configs '
+                                              'configs/quantify/quantify_r18_synthetic_tiny.py --samples 5'))
+    p.add_argument('--configs', nargs='+', default=CONFIGS, help='configs to export and compare')
     p.add_argument('--checkpoint', help='weights for the first config (default: random, seed 0)')
     p.add_argument('--world', default='data/synthetic', help='synthetic world root (with its info cache)')
-    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--threads', type=int, default=2, help='threads of both runners')
     p.add_argument('--samples', type=int, default=10, help='timed rounds per runner')
-    p.add_argument('--work-dir', default='work_dirs/deploy_bench')
+    p.add_argument('--work-dir', default='work_dirs/deploy_bench', help='where exports and results go')
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
@@ -81,6 +85,7 @@ def one_config(path: str, args, ckpt) -> dict:
                 latency=latency, onnx_over_eager=ratio, graph=graph_stats(onnx_path), export_parity=manifest.parity)
 
 
+@tool_main
 def main(argv=None) -> int:
     register_builtins()
     args = parse_args(argv)
@@ -95,4 +100,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

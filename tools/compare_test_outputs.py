@@ -13,6 +13,9 @@ import sys
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
+
 
 def _metric_diffs(a: dict, b: dict) -> dict:
     if set(a) != set(b):
@@ -39,11 +42,15 @@ def _array_diff(path_a: str, path_b: str) -> float:
     return worst
 
 
+@tool_main
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('a')
-    p.add_argument('b')
-    p.add_argument('--tol', type=float, default=1e-6)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=epilog('python tools/compare_test_outputs.py work_dirs/before/test work_dirs/after/test')
+                                + '\n(this tool exits 1 when the two folders differ by more than --tol)')
+    p.add_argument('a', help='a tools/test.py --work-dir (metrics.json, predictions/)')
+    p.add_argument('b', help='the other one')
+    p.add_argument('--tol', type=float, default=1e-6, help='largest allowed absolute difference (default 1e-6)')
+    add_debug_flag(p)
     args = p.parse_args(argv)
     with open(os.path.join(args.a, 'metrics.json')) as fa, open(os.path.join(args.b, 'metrics.json')) as fb:
         ma, mb = json.load(fa), json.load(fb)
@@ -68,4 +75,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

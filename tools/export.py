@@ -13,18 +13,20 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import torch  # noqa: E402
 
-from bevstack.config import Config, ConfigError, parse_cfg_options  # noqa: E402
-from bevstack.engine import CheckpointError, build_model, load_checkpoint, load_model_weights  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
+from bevstack.engine import build_model, load_checkpoint, load_model_weights  # noqa: E402
 from bevstack.engine.build import register_builtins  # noqa: E402
+from bevstack.errors import UsageError  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('config')
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=epilog('python tools/export.py configs/quantify/quantify_r18_synthetic_tiny.py '
+                                              'work_dirs/demo/latest.pth --out work_dirs/demo/onnx'))
+    p.add_argument('config', help='the model config (configs/...py)')
     p.add_argument('checkpoint', nargs='?', help='a checkpoint of this config (tools/train.py)')
     p.add_argument('--out', required=True, help='output folder for model.onnx and export.json')
     p.add_argument('--opset', type=int, default=17, help='ONNX opset (default 17)')
@@ -32,55 +34,54 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--dynamic-batch', action='store_true', help='mark the batch axis dynamic')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='input size (default: the config img_size)')
     p.add_argument('--random-weights', type=int, metavar='SEED', help='export a randomly initialised model (no CKPT)')
-    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='override config keys, e.g. model.heads.det.num_query=100')
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
 def export_sample(cfg, model, batch: int, img_size=None) -> dict:
     """Normalised noise images of the config's size and the benchmark's 6-camera ring rig."""
-    from benchmark import ring_rig  # tools/benchmark.py
+    from bevstack.benchmarks.rig import ring_rig
     hw = tuple(img_size or cfg.get('img_size') or ())
     if len(hw) != 2:
-        raise ValueError(f'{cfg.filename}: no img_size in the config; pass --img-size H W')
+        raise UsageError(f'{cfg.filename}: no img_size in the config; pass --img-size H W')
     n_cam = int(getattr(model.bev_encoder, 'num_cams', 0) or getattr(getattr(model.bev_encoder, 'spatial', None),
                                                                       'num_cams', 6))
     rig = ring_rig(*hw)
     if rig.shape[0] != n_cam:
-        raise ValueError(f'the model expects {n_cam} cameras; the export sample rig has {rig.shape[0]}')
+        raise UsageError(f'the model expects {n_cam} cameras; the export sample rig has {rig.shape[0]}')
     g = torch.Generator().manual_seed(0)
     return dict(img=torch.randn(batch, n_cam, 3, *hw, generator=g), ego2img=rig[None].repeat(batch, 1, 1, 1))
 
 
+@tool_main
 def main(argv=None) -> int:
     register_builtins()
     args = parse_args(argv)
     from bevstack.deploy import ExportError, file_sha256, prepare_for_export, export_model
     from bevstack.deploy.manifest import text_sha256
     if (args.checkpoint is None) == (args.random_weights is None):
-        print('error: pass a checkpoint or --random-weights SEED (exactly one)', file=sys.stderr)
-        return 2
+        raise UsageError('pass a checkpoint or --random-weights SEED (exactly one)')
+    cfg = load_config(args.config, args.cfg_options)
+    if args.random_weights is not None:
+        torch.manual_seed(args.random_weights)
+    model = build_model(cfg.get('model'))
+    if args.checkpoint:
+        load_model_weights(model, load_checkpoint(args.checkpoint, 'cpu'), strict=True, source=args.checkpoint)
+    prepare_for_export(model)
+    sample = export_sample(cfg, model, args.batch, args.img_size)
+    provenance = dict(
+        config=os.path.abspath(args.config), config_sha256=file_sha256(args.config),
+        model_sha256=text_sha256(json.dumps(cfg.to_dict().get('model'), sort_keys=True, default=str)),
+        checkpoint=os.path.abspath(args.checkpoint) if args.checkpoint else None,
+        checkpoint_sha256=file_sha256(args.checkpoint) if args.checkpoint else None,
+        extra=dict(random_weights_seed=args.random_weights, cfg_options=list(args.cfg_options)))
     try:
-        cfg = Config.fromfile(args.config)
-        cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
-        if args.random_weights is not None:
-            torch.manual_seed(args.random_weights)
-        model = build_model(cfg.get('model'))
-        if args.checkpoint:
-            load_model_weights(model, load_checkpoint(args.checkpoint, 'cpu'), strict=True, source=args.checkpoint)
-        prepare_for_export(model)
-        sample = export_sample(cfg, model, args.batch, args.img_size)
-        provenance = dict(
-            config=os.path.abspath(args.config), config_sha256=file_sha256(args.config),
-            model_sha256=text_sha256(json.dumps(cfg.to_dict().get('model'), sort_keys=True, default=str)),
-            checkpoint=os.path.abspath(args.checkpoint) if args.checkpoint else None,
-            checkpoint_sha256=file_sha256(args.checkpoint) if args.checkpoint else None,
-            extra=dict(random_weights_seed=args.random_weights, cfg_options=list(args.cfg_options)))
         manifest = export_model(model, sample, args.out, opset=args.opset, dynamic_batch=args.dynamic_batch,
                                 **provenance)
-    except (ConfigError, CheckpointError, FileNotFoundError, ImportError, ValueError, NotImplementedError,
-            ExportError) as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
+    except NotImplementedError as err:  # a part without a tensor-only path: the message names it
+        raise ExportError(str(err)) from err
     path = os.path.join(args.out, 'model.onnx')
     print(f'wrote {path} ({os.path.getsize(path) / 2 ** 20:.1f} MiB) and {os.path.join(args.out, "export.json")}')
     print(json.dumps(dict(onnx=path, inputs=manifest.inputs, outputs=manifest.outputs, parity=manifest.parity)))
@@ -88,4 +89,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

@@ -40,12 +40,16 @@ DRY_TINY = ['model.bev_encoder.bev_h=25', 'model.bev_encoder.bev_w=25', 'model.h
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog='example:\n  bash tools/gpu_check.sh --out gpu_check.json\n\n'
+                                       'exit codes: 0 every section ran, 1 a section failed (its error is in the JSON), '
+                                       '2 no CUDA device without --dry-run')
     p.add_argument('--dry-run', action='store_true', help='CPU, tiny sizes, seconds (what CI runs)')
     p.add_argument('--world', help='a synthetic world root for the cli section (default: generate one)')
     p.add_argument('--info', help='its info cache (with --world)')
     p.add_argument('--out', help='also write the JSON to this file')
-    p.add_argument('--skip', nargs='+', default=[], choices=('r50_inference', 'r50_train_step', 'tiny_compile', 'cli'))
+    p.add_argument('--skip', nargs='+', default=[], choices=('r50_inference', 'r50_train_step', 'tiny_compile', 'cli'),
+                   help='sections to leave out')
     return p.parse_args(argv)
 
 
@@ -78,7 +82,7 @@ def timed(fn, device, warmup: int, iters: int) -> list:
 
 
 def input_batch(hw, device, batch: int = 1) -> dict:
-    from benchmark import ring_rig
+    from bevstack.benchmarks.rig import ring_rig
     g = torch.Generator().manual_seed(0)
     return dict(img=torch.randn(batch, 6, 3, *hw, generator=g).to(device),
                 ego2img=ring_rig(*hw)[None].repeat(batch, 1, 1, 1).to(device),
