@@ -148,7 +148,7 @@ def main(argv=None) -> int:
     data_root = os.path.join(ROOT, args.data_root)
     if not os.path.isdir(os.path.join(data_root, VERSION)):
         # The demo world: 10 mini scenes x 30 key frames at 352x192 (the tiny config's input is
-        # 224x128), ~106 s on 2 cores (docs/benchmarks_world.md).
+        # 224x128); its cost is in docs/benchmarks_world.md.
         times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--out', data_root,
                                     '--version', VERSION] + list(DEMO_WORLD), log)
     else:

@@ -68,7 +68,7 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
     def extract_bev(self, batch: dict) -> torch.Tensor:
         """Fused BEV (B, C, H, W); also writes ``batch['temporal']`` (see module doc)."""
         # channel-first contiguous (a no-op for QuantifyBEVEncoder): the cache, the fusion and the cost
-        # volume read it, and stacking k strided cached frames costs ~4x a contiguous stack
+        # volume read it, and stacking strided cached frames is much slower than contiguous ones
         cur = self.spatial_bev(batch).contiguous()  # (B, C, H, W)
         metas = batch.get('metas')
         if not metas:

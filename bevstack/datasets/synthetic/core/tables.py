@@ -196,5 +196,5 @@ def _add_annotations(tab, sc: SceneData, sample_toks, cat_tok, attr_tok, tokens)
 def write_tables(tab: dict, table_dir: Path) -> None:
     table_dir.mkdir(parents=True, exist_ok=True)
     for name in TABLES:
-        # json.dumps without indent uses the C encoder (~20x faster than json.dump(indent=...))
+        # json.dumps without indent uses the C encoder (json.dump(indent=...) falls back to Python)
         (table_dir / f'{name}.json').write_text(json.dumps(tab[name], separators=(',', ':')))
