@@ -9,16 +9,15 @@ Inference: 3 x 3 max-pool NMS on the heatmap, top-k peaks, the boxes of their ce
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS
-from ..utils.det_common import (attribute_loss, attribute_tables, family_attributes, fixed_detections,
-                                gather_rows, kept_detections)
+from ..utils.det_common import (attribute_loss, attribute_tables, fixed_detections,
+                                gather_rows, predict_kept)
 from ..utils.precision import PRECISIONS, conv_autocast
 from ..utils.centre_heatmap import centre_cells, centre_heatmap, gaussian_focal_loss, top_peaks
 from .det_head import DEFAULT_CODE_WEIGHTS
@@ -221,9 +220,4 @@ class CenterDetHead(nn.Module):
             context['det.index'] = cells
         return fixed_detections(self, boxes, scores, labels, logits)
 
-    @torch.no_grad()
-    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
-                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
-        """``decode``'s valid rows -> per sample boxes (K, 9), scores, labels, attrs."""
-        ctx = {} if context is None else context
-        return kept_detections(self.decode(bev, batch, ctx), ctx)
+    predict = predict_kept  # decode's valid rows, per sample

@@ -13,12 +13,11 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS, LOSSES, MODELS
-from ..utils.det_common import (attribute_loss, attribute_tables, family_attributes, fixed_detections,
-                                gather_rows, kept_detections)
+from ..utils.det_common import (attribute_loss, attribute_tables, fixed_detections,
+                                gather_rows, predict_kept)
 from ..utils.box_coder import CENTER_IDX, CODE_SIZE, decode_boxes, denormalize_centers, encode_boxes
 from ..utils.hungarian import HungarianAssigner3D
 from .decoder import QueryDecoderLayer
@@ -222,9 +221,4 @@ class QuantifyDetHead(nn.Module):
             context['det.index'] = query_idx
         return fixed_detections(self, boxes, scores, labels, logits)
 
-    @torch.no_grad()
-    def predict(self, bev: torch.Tensor, batch: Optional[dict] = None,
-                context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
-        """``decode``'s valid rows -> per sample boxes (K, 9), scores, labels, attrs."""
-        ctx = {} if context is None else context
-        return kept_detections(self.decode(bev, batch, ctx), ctx)
+    predict = predict_kept  # decode's valid rows, per sample

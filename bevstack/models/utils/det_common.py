@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from ...constants import ATTRIBUTES, DEFAULT_ATTRIBUTE
 
 __all__ = ['attribute_tables', 'attribute_loss', 'keep_boxes', 'family_attributes', 'gather_rows',
-           'split_valid', 'fixed_detections', 'kept_detections']
+           'split_valid', 'fixed_detections', 'kept_detections', 'predict_kept']
 
 
 def attribute_tables(classes: Sequence[str]) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -88,3 +88,11 @@ def kept_detections(decoded: dict, context: dict) -> list:
     labels, attrs; writes ``context['det.keep']``, the kept rows of ``det.index``."""
     context['det.keep'] = [index[ok] for index, ok in zip(context['det.index'], decoded['valid'])]
     return split_valid(decoded, ('boxes', 'scores', 'labels', 'attrs'))
+
+
+@torch.no_grad()
+def predict_kept(head, bev: torch.Tensor, batch: Optional[dict] = None, context: Optional[dict] = None) -> list:
+    """``head.decode``'s valid rows -> per sample boxes (K, 9), scores, labels, attrs (a detection head's
+    ``predict = predict_kept``)."""
+    ctx = {} if context is None else context
+    return kept_detections(head.decode(bev, batch, ctx), ctx)
