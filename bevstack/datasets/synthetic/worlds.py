@@ -2,18 +2,21 @@
 from __future__ import annotations
 
 WORLDS = ('driving', 'offroad', 'robot', 'indoor')
-_PLANNED = {'robot': 'issue 24 (ground-robot world: 4-camera rig, ramps, steps, vegetation, overhangs)',
-            'indoor': 'issue 26 (indoor LiDAR world)'}
+_PLANNED = {'indoor': 'issue 26 (indoor LiDAR world)'}
 
 
 def world_generator(name: str):
-    """The generate function of world `name` (driving: generate_world, offroad: generate_offroad_world)."""
+    """The generate function of world `name` (driving: generate_world, offroad: generate_offroad_world,
+    robot: generate_robot_world)."""
     if name == 'driving':
         from .driving import generate_world
         return generate_world
     if name == 'offroad':
         from .offroad import generate_offroad_world
         return generate_offroad_world
+    if name == 'robot':
+        from .robot import generate_robot_world
+        return generate_robot_world
     if name in _PLANNED:
         raise NotImplementedError(f'--world {name}: not built yet ({_PLANNED[name]}); it is to be a subpackage '
                                   f'bevstack/datasets/synthetic/{name}/ on synthetic.core (see docs/synthetic_world.md)')
