@@ -3,6 +3,8 @@
     python tools/create_data.py synthetic --out data/synthetic [--version v1.0-mini] [--scenes 10]
         [--samples-per-scene 40] [--image-size 800x450] [--seed 0] [--with-depth]
     python tools/create_data.py synthetic --world offroad --stereo --out data/offroad [--baseline 0.12]
+    python tools/create_data.py synthetic --world robot --environments industrial urban natural --out data/robot
+        [--scenes 2 (trajectories per environment)] [--samples-per-scene 20] [--image-size 320x240]
     python tools/create_data.py nuscenes --dataroot data/nuscenes --version v1.0-mini [--out DIR]
 """
 import argparse
@@ -29,11 +31,14 @@ def build_parser() -> argparse.ArgumentParser:
     syn = sub.add_parser('synthetic', help='write a synthetic world in the nuScenes layout')
     syn.add_argument('--out', required=True, help='output dataroot')
     syn.add_argument('--world', choices=('driving', 'offroad', 'robot', 'indoor'), default='driving',
-                     help='world kind (docs/synthetic_world.md); robot and indoor are not built yet')
+                     help='world kind (docs/synthetic_world.md); indoor is not built yet')
+    syn.add_argument('--environments', nargs='+', default=None, choices=('industrial', 'urban', 'natural'),
+                     help='robot: environment kinds (default all three)')
     syn.add_argument('--stereo', action='store_true', help='offroad: also write CAM_STEREO_RIGHT (the rectified pair)')
     syn.add_argument('--baseline', type=float, default=0.12, help='offroad: stereo baseline in m')
     syn.add_argument('--version', default='v1.0-mini', help='v1.0-mini, v1.0-trainval or v1.0-test')
-    syn.add_argument('--scenes', type=int, default=10, help='number of scenes (split in proportion)')
+    syn.add_argument('--scenes', type=int, default=None,
+                     help='number of scenes (split in proportion; default 10); robot: trajectories per environment (2)')
     syn.add_argument('--samples-per-scene', type=int, default=40, help='2 Hz key frames per scene')
     syn.add_argument('--image-size', type=_image_size, default=None,
                      help='WIDTHxHEIGHT (default 800x450 driving, 640x480 offroad)')
@@ -61,14 +66,22 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.command == 'synthetic' and args.world != 'offroad' and (args.stereo or args.baseline != 0.12):
         parser.error(f'--stereo / --baseline apply to --world offroad only (got --world {args.world})')
-    if args.command == 'synthetic' and args.world != 'driving':
+    if args.command == 'synthetic' and args.world != 'robot' and args.environments:
+        parser.error(f'--environments applies to --world robot only (got --world {args.world})')
+    if args.command == 'synthetic' and args.world == 'robot':
         from bevstack.datasets.synthetic.worlds import world_generator
-        world_generator(args.world)(args.out, version=args.version, scenes=args.scenes,
+        kinds = tuple(args.environments or ('industrial', 'urban', 'natural'))
+        world_generator('robot')(args.out, version=args.version, environments=kinds, trajectories=args.scenes or 2,
+                                 samples_per_scene=args.samples_per_scene, image_size=args.image_size or (320, 240),
+                                 seed=args.seed, workers=args.workers)
+    elif args.command == 'synthetic' and args.world != 'driving':
+        from bevstack.datasets.synthetic.worlds import world_generator
+        world_generator(args.world)(args.out, version=args.version, scenes=args.scenes or 10,
                                     samples_per_scene=args.samples_per_scene, image_size=args.image_size or (640, 480),
                                     seed=args.seed, stereo=args.stereo, baseline=args.baseline, workers=args.workers)
     elif args.command == 'synthetic':
         from bevstack.datasets.synthetic import generate_world
-        generate_world(args.out, version=args.version, scenes=args.scenes,
+        generate_world(args.out, version=args.version, scenes=args.scenes or 10,
                        samples_per_scene=args.samples_per_scene, image_size=args.image_size or (800, 450),
                        seed=args.seed, with_depth=args.with_depth, render=not args.no_render,
                        agents_per_scene=args.agents_per_scene, workers=args.workers, split=args.split,

@@ -51,8 +51,11 @@ def test_offroad_world_from_the_cli(tmp_path, capsys):
 
 
 def test_unbuilt_worlds_and_misplaced_options_are_named(capsys):
-    with pytest.raises(NotImplementedError, match='issue 24'):
-        create_data.main(['synthetic', '--world', 'robot', '--out', 'x'])
+    with pytest.raises(NotImplementedError, match='issue 26'):
+        create_data.main(['synthetic', '--world', 'indoor', '--out', 'x'])
+    with pytest.raises(SystemExit):
+        create_data.main(['synthetic', '--out', 'x', '--environments', 'urban'])
+    assert '--world robot only' in capsys.readouterr().err
     with pytest.raises(SystemExit):
         create_data.main(['synthetic', '--out', 'x', '--stereo'])
     assert '--world offroad only' in capsys.readouterr().err

@@ -62,7 +62,7 @@ def _terrain(rng, kind, keep_out):
     counts = {'industrial': (3, 3, 3, 0), 'urban': (2, 3, 2, 1), 'natural': (2, 2, 3, 4)}[kind]
     for (x, y), what in zip(_free_spots(rng, sum(counts), keep_out),
                             ['ramp'] * counts[0] + ['step'] * counts[1] + ['rubble'] * counts[2] + ['grass'] * counts[3]):
-        u, v = np.where(np.abs(gy) > CORRIDOR + 0.2, gx - x, np.inf), gy - y  # the corridor stays flat
+        u, v = np.where(np.abs(gy) > CORRIDOR + 0.6, gx - x, np.inf), gy - y  # the corridor stays flat
         if what == 'ramp':  # 3 m slope up to a 1.5 m plateau, then a vertical drop
             top = rng.uniform(0.3, 0.7)
             box = (u >= -2.25) & (u <= 2.25) & (np.abs(v) <= 1.2)
@@ -86,18 +86,20 @@ def _terrain(rng, kind, keep_out):
     return HeightField(-HALF, -HALF, RES, heights, sem)
 
 
-def _overhangs(rng, scene, env):
-    """The table (top at 0.75 m, 4 legs) beside the corridor and the bridge (underside 2.5 m) over it."""
-    tx, ty = env.tables[0][:2]
+def add_table(scene: Scene, x: float, y: float, rng, instance: int = 1) -> None:
+    """A table beside the corridor: a 4 cm top whose upper face is at TABLE_TOP, on 4 legs."""
     w, l = rng.uniform(0.8, 1.2), rng.uniform(1.2, 1.8)
-    scene.add('box', [tx, ty, TABLE_TOP - 0.02, w, l, 0.04, 0.0], ID['table'], 1)
-    legs = [[tx + sx * (l / 2 - 0.06), ty + sy * (w / 2 - 0.06), (TABLE_TOP - 0.04) / 2, 0.03, TABLE_TOP - 0.04, 0.0]
+    scene.add('box', [x, y, TABLE_TOP - 0.02, w, l, 0.04, 0.0], ID['table'], instance)
+    legs = [[x + sx * (l / 2 - 0.06), y + sy * (w / 2 - 0.06), (TABLE_TOP - 0.04) / 2, 0.03, TABLE_TOP - 0.04, 0.0]
             for sx in (-1, 1) for sy in (-1, 1)]
-    scene.add('cylinder', legs, ID['table'], 1)
-    bx = env.bridges[0][0]
-    scene.add('box', [bx, 0.0, BRIDGE_UNDERSIDE + 0.15, 8.0, 3.0, 0.3, 0.0], ID['bridge'], 2)
-    scene.add('box', [[bx, s * 3.6, BRIDGE_UNDERSIDE / 2, 0.6, 2.4, BRIDGE_UNDERSIDE, 0.0] for s in (-1, 1)],
-              ID['bridge'], 2)
+    scene.add('cylinder', legs, ID['table'], instance)
+
+
+def add_bridge(scene: Scene, x: float, instance: int = 2) -> None:
+    """A 3 m wide, 8 m long deck across the corridor at x, underside at BRIDGE_UNDERSIDE, two piers."""
+    scene.add('box', [x, 0.0, BRIDGE_UNDERSIDE + 0.15, 8.0, 3.0, 0.3, 0.0], ID['bridge'], instance)
+    scene.add('box', [[x, s * 3.6, BRIDGE_UNDERSIDE / 2, 0.6, 2.4, BRIDGE_UNDERSIDE, 0.0] for s in (-1, 1)],
+              ID['bridge'], instance)
 
 
 def _objects(rng, scene, field, kind, keep_out):
@@ -137,13 +139,14 @@ def build_environment(name: str, kind: str, rng) -> Environment:
     """The scene of environment `name` of `kind`; the table and bridge positions are recorded."""
     if kind not in KINDS:
         raise ValueError(f'robot environment kind {kind!r}: expected one of {KINDS}')
-    table = (float(rng.uniform(-6.0, 6.0)), float(rng.choice([-1, 1]) * 2.4))
-    bridge_x = float(rng.uniform(8.0, 14.0) * rng.choice([-1, 1]))
+    table = (float(rng.uniform(-4.0, 4.0)), float(rng.choice([-1, 1]) * 2.4))
+    bridge_x = float(rng.uniform(4.0, 7.0) * rng.choice([-1, 1]))
     keep_out = [table, (bridge_x, 0.0), (bridge_x, 3.6), (bridge_x, -3.6), (bridge_x, 1.8), (bridge_x, -1.8)]
     field_ = _terrain(rng, kind, keep_out)
     scene = Scene(terrain=field_)
     env = Environment(name, kind, scene, field_, tables=[(*table, TABLE_TOP)],
                       bridges=[(bridge_x, 0.0, BRIDGE_UNDERSIDE)])
-    _overhangs(rng, scene, env)
+    add_table(scene, *table, rng)
+    add_bridge(scene, bridge_x)
     _objects(rng, scene, field_, kind, keep_out)
     return env

@@ -1,0 +1,9 @@
+"""BEV semantic + elevation labels from depth, semantic images and poses (issue 24 section 2)."""
+from .backproject import ClassMap, backproject
+from .columns import ground_layers, mode_filter
+from .config import LabelConfig
+from .generate import LABEL_DIR, frame_labels, generate_bev_labels
+from .voxels import VoxelAccumulator
+
+__all__ = ['ClassMap', 'LABEL_DIR', 'LabelConfig', 'VoxelAccumulator', 'backproject', 'frame_labels',
+           'generate_bev_labels', 'ground_layers', 'mode_filter']
