@@ -13,6 +13,7 @@ from ..errors import DataError
 from .columns import IGNORE
 
 UNMAPPED = ('error', 'ignore')
+N_RAW = 1 << 16  # raw ids of uint8 or uint16 semantic PNGs
 
 
 class ClassMap:
@@ -29,8 +30,11 @@ class ClassMap:
         unknown = sorted({c for c in raw.values() if c is not None and c not in self.clusters})
         if unknown:
             raise DataError(f'{source}: clusters {unknown} of "raw" are not in "clusters" {list(self.clusters)}')
-        self.lut = np.full(256, IGNORE, np.uint8)
-        self.known = np.zeros(256, bool)
+        bad = sorted(k for k in raw if not 0 <= k < N_RAW)
+        if bad:
+            raise DataError(f'{source}: raw ids {bad} outside [0, {N_RAW}) (semantic PNGs are uint8 or uint16)')
+        self.lut = np.full(N_RAW, IGNORE, np.uint8)
+        self.known = np.zeros(N_RAW, bool)
         for k, c in raw.items():
             self.known[k] = True
             if c is not None:
@@ -54,8 +58,8 @@ def read_image(path: Path, kind: str, token: str, shape: tuple) -> np.ndarray:
     if img.shape[:2] != tuple(shape):
         raise DataError(f'sample {token}: {kind} image {path} is {img.shape[1]}x{img.shape[0]} but its RGB is '
                         f'{shape[1]}x{shape[0]}; regenerate the world or the {kind} images')
-    if img.ndim != 2:
-        raise DataError(f'sample {token}: {kind} image {path} has {img.shape[2]} channels, expected 1')
+    if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
+        raise DataError(f'sample {token}: {kind} image {path} is {img.dtype} {img.shape}, expected a single-channel uint8 / uint16 PNG')
     return img
 
 

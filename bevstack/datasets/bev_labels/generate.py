@@ -65,12 +65,11 @@ def frame_points(root: Path, views: list, token: str, cmap: ClassMap, unmapped: 
         depth = depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
         raw = read_image(spath, 'semantic', token, shape)
         p, valid = backproject(depth, view['intrinsic'], view['cam2global'])
-        ids = raw[valid].astype(np.int64)
-        unknown = ~cmap.known[np.clip(ids, 0, 255)] | (ids > 255)
+        unknown = ~cmap.known[raw]  # every pixel, with or without depth
         if unknown.any() and unmapped == 'error':
-            raise DataError(f'sample {token}: semantic image {spath} has raw ids {sorted(set(ids[unknown].tolist()))} '
+            raise DataError(f'sample {token}: semantic image {spath} has raw ids {sorted(set(raw[unknown].tolist()))} '
                             f'absent from {cmap.source}; add them to the class map or pass --unmapped ignore')
-        lab = np.where(unknown, n_cls, cmap.lut[np.clip(ids, 0, 255)])
+        lab = np.where(unknown[valid], n_cls, cmap.lut[raw[valid]])
         lab = np.where(lab == IGNORE, n_cls, lab)
         stats['pixels'] += depth.size
         stats['invalid_depth'] += int(depth.size - valid.sum())
