@@ -1,4 +1,6 @@
 """BEV encoders (ENCODERS registry)."""
+from .coarse_fine_sampler import CoarseFineSampler
 from .quantify_bev_encoder import BEVEncoderLayer, QuantifyBEVEncoder, pillar_reference_points
+from .sparse_feature_pulling import SparseFeaturePulling
 
-__all__ = ['QuantifyBEVEncoder', 'BEVEncoderLayer', 'pillar_reference_points']
+__all__ = ['CoarseFineSampler', 'SparseFeaturePulling', 'QuantifyBEVEncoder', 'BEVEncoderLayer', 'pillar_reference_points']
