@@ -3,8 +3,9 @@ from .map_seg import BEVMapSegMetric
 from .metric import NuScenesDetectionMetric
 from .motion import MotionMetric
 from .semantic import BEVSemanticMetric
+from .semelev_metric import SemanticElevationMetric
 
-__all__ = ['NuScenesDetectionMetric', 'BEVMapSegMetric', 'MotionMetric', 'BEVSemanticMetric']
+__all__ = ['NuScenesDetectionMetric', 'BEVMapSegMetric', 'MotionMetric', 'BEVSemanticMetric', 'SemanticElevationMetric']
 from .leaderboard import format_leaderboard  # noqa: E402
 from .predictions_io import PredictionRecorder, load_predictions, save_predictions  # noqa: E402
 

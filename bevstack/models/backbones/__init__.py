@@ -1,4 +1,5 @@
-"""Image backbones (BACKBONES registry)."""
+"""Image and BEV backbones (BACKBONES registry)."""
+from .bev_unet import BEVUNet
 from .resnet import ResNet
 
-__all__ = ['ResNet']
+__all__ = ['BEVUNet', 'ResNet']

@@ -1,4 +1,5 @@
-"""Task heads over BEV features (HEADS registry): detection, map segmentation, motion."""
+"""Task heads over BEV features (HEADS registry): detection, map segmentation, motion,
+semantic and elevation BEV."""
 from .. import losses  # noqa: F401  (the heads build their default losses by name)
 from .decoder import BEVDeformableCrossAttention, QueryDecoderLayer
 from .center_det_head import CenterDetHead
@@ -6,3 +7,5 @@ from .det_head import QuantifyDetHead
 from .heatmap_query_init import HeatmapQueryInit
 from .gru_motion_head import GRUMotionHead
 from .map_seg_head import BEVMapSegHead
+from .semantic_bev_head import SemanticBEVHead
+from .elevation_bin_head import ElevationBinHead

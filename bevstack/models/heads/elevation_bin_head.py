@@ -1,0 +1,64 @@
+"""ElevationBinHead: per-cell max-ground elevation as a class over height bins (seed 000 Fig. 2:
+softmax, most likely bin); default 30 bins of 0.2 m over [-3, 3) m relative to the camera.
+Cross-entropy on valid cells (finite ``gt_elev``), GT outside the bins clamped to the end bins and
+counted (``n_clamped`` in the loss dict); prediction = the argmax bin's centre, or the expectation
+over bin centres with ``expectation=True``."""
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ...registry import HEADS
+from .semantic_bev_head import IGNORE, conv_tower, masked_target, stacked
+
+
+@HEADS.register_module()
+class ElevationBinHead(nn.Module):
+    """bev (B, C, H, W) -> bin logits (B, n_bins, H, W); GT ``batch['gt_elev']`` (B, H, W) m, NaN = invalid."""
+
+    def __init__(self, in_channels: int, z_range: Sequence[float] = (-3.0, 3.0), n_bins: int = 30,
+                 mid_channels: int = 64, expectation: bool = False, loss_weight: float = 1.0):
+        super().__init__()
+        lo, hi = float(z_range[0]), float(z_range[1])
+        if not hi > lo or n_bins < 2:
+            raise ValueError(f'ElevationBinHead: z_range={tuple(z_range)} must be increasing and n_bins={n_bins} >= 2')
+        self.lo, self.width, self.n_bins = lo, (hi - lo) / n_bins, int(n_bins)
+        self.expectation, self.loss_weight = bool(expectation), float(loss_weight)
+        self.register_buffer('centres', lo + (torch.arange(n_bins, dtype=torch.float32) + 0.5) * self.width,
+                             persistent=False)
+        self.tower = conv_tower(in_channels, mid_channels, self.n_bins)
+
+    def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        return self.tower(bev)
+
+    def bin_targets(self, elev: torch.Tensor):
+        """(B, H, W) metres -> bin index (255 where NaN) and the number of valid cells clamped."""
+        valid = torch.isfinite(elev)
+        raw = torch.floor((torch.nan_to_num(elev) - self.lo) / self.width).long()
+        clamped = valid & ((raw < 0) | (raw >= self.n_bins))
+        idx = raw.clamp(0, self.n_bins - 1)
+        return torch.where(valid, idx, torch.full_like(idx, IGNORE)), int(clamped.sum())
+
+    def decode(self, logits: torch.Tensor) -> torch.Tensor:
+        """(B, n_bins, H, W) -> (B, H, W) metres."""
+        if self.expectation:
+            return torch.einsum('bkhw,k->bhw', logits.softmax(1), self.centres)
+        return self.centres[logits.argmax(1)]
+
+    def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        logits = self(bev)
+        target, n_clamped = self.bin_targets(stacked(batch, 'gt_elev', 'ElevationBinHead').to(logits.device).float())
+        target = masked_target(target, context)
+        out = {'n_clamped': torch.tensor(float(n_clamped))}
+        if not (target != IGNORE).any():
+            out['loss_elev'] = logits.sum() * 0.0
+            return out
+        out['loss_elev'] = F.cross_entropy(logits, target, ignore_index=IGNORE) * self.loss_weight
+        return out
+
+    @torch.no_grad()
+    def predict(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> List[dict]:
+        return [{'elev': e} for e in self.decode(self(bev))]

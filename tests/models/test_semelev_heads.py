@@ -1,0 +1,73 @@
+"""BEVUNet, SemanticBEVHead, ElevationBinHead, SemanticElevationMetric (issue 24 sections 3, 5, 8)."""
+import numpy as np
+import pytest
+import torch
+
+from bevstack.evaluation import SemanticElevationMetric
+import bevstack.models.backbones  # noqa: F401  (registers BEVUNet)
+import bevstack.models.heads  # noqa: F401  (registers the heads)
+from bevstack.registry import BACKBONES, HEADS
+
+
+def test_unet_keeps_the_grid_size():
+    net = BACKBONES.build(dict(type='BEVUNet', in_channels=8, channels=(8, 16, 32), out_channels=12))
+    assert net(torch.randn(2, 8, 25, 30)).shape == (2, 12, 25, 30)
+
+
+def _batch(b=2, h=6, w=7):
+    g = torch.Generator().manual_seed(0)
+    sem = torch.randint(0, 5, (b, h, w), generator=g)
+    sem[0, 0, 0] = 255
+    elev = torch.rand(b, h, w, generator=g) * 2 - 1
+    elev[1, 2, 3] = float('nan')
+    return dict(gt_sem=sem, gt_elev=elev)
+
+
+@pytest.mark.parametrize('cfg', [dict(type='SemanticBEVHead', in_channels=4, mid_channels=8, class_weights=[1, 2, 1, 1, 3]),
+                                 dict(type='ElevationBinHead', in_channels=4, mid_channels=8)])
+def test_gt_changed_at_an_unsampled_cell_leaves_the_loss_unchanged(cfg):
+    torch.manual_seed(0)
+    head = HEADS.build(cfg).eval()
+    bev, batch = torch.randn(2, 4, 6, 7), _batch()
+    mask = torch.zeros(2, 6, 7, dtype=torch.bool)
+    mask[:, 1:4, 2:6] = True
+    key = 'loss_sem' if 'Semantic' in cfg['type'] else 'loss_elev'
+    before = head.loss(bev, batch, dict(loss_mask=mask))[key]
+    batch['gt_sem'][0, 5, 6], batch['gt_elev'][0, 5, 6] = (batch['gt_sem'][0, 5, 6] + 1) % 5, 2.5
+    assert torch.equal(head.loss(bev, batch, dict(loss_mask=mask))[key], before)
+    batch['gt_sem'][0, 2, 3], batch['gt_elev'][0, 2, 3] = (batch['gt_sem'][0, 2, 3] + 1) % 5, 2.5
+    assert not torch.equal(head.loss(bev, batch, dict(loss_mask=mask))[key], before)
+    before.backward()
+
+
+def test_elevation_bins_clamp_and_count_and_an_oracle_is_within_half_a_bin():
+    head = HEADS.build(dict(type='ElevationBinHead', in_channels=4))
+    assert head.n_bins == 30 and head.width == pytest.approx(0.2)
+    elev = torch.tensor([[[-3.5, -3.0, 0.05], [2.99, 3.0, float('nan')]]])
+    idx, n = head.bin_targets(elev)
+    assert idx.tolist() == [[[0, 0, 15], [29, 29, 255]]] and n == 2
+    gt = torch.rand(1, 5, 5) * 6 - 3
+    oracle = torch.nn.functional.one_hot(head.bin_targets(gt)[0], 30).permute(0, 3, 1, 2).float() * 10
+    assert (head.decode(oracle) - gt).abs().max() <= 0.1 + 1e-6
+    head.expectation = True
+    assert (head.decode(oracle) - gt).abs().max() <= 0.1 + 1e-3
+    out = head.loss(torch.randn(1, 4, 2, 3), dict(gt_elev=elev))
+    assert out['n_clamped'] == 2 and torch.isfinite(out['loss_elev'])
+
+
+def test_metric_on_a_hand_computed_confusion():
+    metric = SemanticElevationMetric(num_classes=3)
+    gt = np.array([[0, 0, 1, 1, 2, 255]])
+    pred = np.array([[0, 1, 1, 1, 0, 2]])
+    gt_elev = np.array([[0.0, 1.0, np.nan, 2.0, 0.5, 0.0]])
+    pe = np.array([[0.5, 1.0, 9.0, 1.0, 0.5, 0.0]])
+    batch = dict(gt_sem=[gt, gt], gt_elev=[gt_elev, gt_elev], metas=[dict(in_train=True), dict(in_train=False)])
+    metric.process(batch, [dict(sem_labels=pred, elev=pe), dict(sem_labels=gt.clip(0, 2), elev=gt_elev)])
+    out = metric.compute()
+    # IoU = 1/3, 2/3, 0 -> mIoU 1/3; FWIoU = (2/3 + 4/3 + 0) / 5
+    assert out['semelev/mIoU_in'] == pytest.approx(1 / 3) and out['semelev/FWIoU_in'] == pytest.approx(0.4)
+    assert out['semelev/MAE_in'] == pytest.approx(1.5 / 5)  # the NaN cell is ignored
+    assert out['semelev/mIoU_out'] == pytest.approx(1.0) and out['semelev/MAE_out'] == 0.0
+    assert out['semelev/frames_in'] == out['semelev/frames_out'] == 1
+    with pytest.raises(KeyError, match='in_train'):
+        metric.process(dict(gt_sem=[gt], gt_elev=[gt_elev], metas=[{}]), [dict(sem_labels=pred, elev=pe)])
