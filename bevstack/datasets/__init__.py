@@ -5,6 +5,7 @@ from .collate import collate
 from .errors import DataError, SampleLoadError
 from .info_cache import InfoCacheMismatch, create_info_cache, load_info_cache
 from .nuscenes_dataset import NuScenesDataset
+from .robot_dataset import RobotBEVDataset
 
 __all__ = ['clips', 'transforms', 'collate', 'DataError', 'SampleLoadError', 'InfoCacheMismatch',
-           'create_info_cache', 'load_info_cache', 'NuScenesDataset']
+           'create_info_cache', 'load_info_cache', 'NuScenesDataset', 'RobotBEVDataset']

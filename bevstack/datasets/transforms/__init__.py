@@ -8,8 +8,10 @@ from .map_raster import LocationGeometry, MapRasterizer
 from .motion_targets import MotionTargets
 from .formatting import FormatSample
 from .points_depth import PointsToDepth
+from .bev_labels import FormatSemElev, LoadBEVLabels, RotateFlipBEVLabels
 
 __all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDistortion',
            'ResizeCropFlipImage', 'GlobalRotScaleFlipBEV', 'ObjectClassFilter',
            'ObjectRangeFilter', 'ObjectValidFilter', 'select_objects', 'MapRasterizer',
-           'LocationGeometry', 'MotionTargets', 'FormatSample', 'PointsToDepth']
+           'LocationGeometry', 'MotionTargets', 'FormatSample', 'PointsToDepth', 'FormatSemElev', 'LoadBEVLabels',
+           'RotateFlipBEVLabels']

@@ -1,2 +1,3 @@
-"""Detectors (DETECTORS registry): the multi-task BEV model."""
+"""Detectors (DETECTORS registry): the multi-task BEV model and the coarse/fine semantic-elevation model."""
+from .coarse_fine_bev import CoarseFineBEVDetector
 from .multitask_bev import MultiTaskBEVDetector

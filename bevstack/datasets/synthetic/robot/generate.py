@@ -139,7 +139,7 @@ def generate_robot_world(out_dir, version: str = 'v1.0-mini', environments=KINDS
                          trajectories: int = 2, samples_per_scene: int = 20, image_size=(320, 240), seed: int = 0,
                          lidar: bool = True, lidar_points: int = 20000, progress: bool = True,
                          workers: int | None = None) -> Path:
-    """Write DIR/<version>/*.json, samples/, depth/, semantic/, instance/, maps/, class_map.json and
+    """Write DIR/<version>/*.json (+ splits.json: train / val / test scene names), samples/, depth/, semantic/, instance/, maps/, class_map.json and
     synthetic_world.json (splits, environments, table / bridge positions); returns DIR."""
     root = Path(out_dir)
     if samples_per_scene < 2:
@@ -188,6 +188,7 @@ def generate_robot_world(out_dir, version: str = 'v1.0-mini', environments=KINDS
                                     'tables': env.tables, 'bridges': env.bridges} for name, env in envs.items()},
             'class_map': 'class_map.json'}
     (root / 'synthetic_world.json').write_text(json.dumps(meta, indent=1))
+    (root / version / 'splits.json').write_text(json.dumps(meta['splits']))  # NuScenesDataset's custom splits
     if progress:
         print(f'robot world: {len(data)} trajectories x {samples_per_scene} key frames in {len(envs)} environments '
               f'-> {root} in {time.time() - start:.1f} s')

@@ -1,0 +1,105 @@
+"""RobotBEVDataset: key frames of a robot-world split (train / val / test of synthetic_world.json,
+or any splits.json) with every camera of the rig (the info cache keeps the nuScenes six only),
+each record telling whether its environment had train trajectories (``in_train``: the seed's
+Table II rows)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Dict, List, Sequence
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from bevstack.geometry import camera_ego2img, invert_transform, make_transform
+from bevstack.registry import DATASETS
+
+from .errors import DataError
+from .nuscenes_dataset import split_scenes
+from .transforms import Compose
+
+
+def robot_split(data_root: str, version: str, split: str) -> List[str]:
+    """Scene names of `split` from ``<data_root>/<version>/splits.json`` (the robot world's train /
+    val / test, which shadow the devkit's names), else the devkit's lists."""
+    path = Path(data_root) / version / 'splits.json'
+    custom = json.loads(path.read_text()) if path.is_file() else {}
+    return list(custom[split]) if split in custom else split_scenes(data_root, version, split)
+
+
+def _environments(root: Path) -> Dict[str, str]:
+    meta_path = root / 'synthetic_world.json'
+    if meta_path.is_file():
+        return json.loads(meta_path.read_text()).get('scene_environment', {})
+    return {}
+
+
+def robot_records(nusc, root: Path, scenes: Sequence[str], train_scenes: Sequence[str]) -> List[dict]:
+    """One record per key frame of `scenes` (scene then time order)."""
+    env_of = _environments(root)
+    train_envs = {env_of.get(s, s) for s in train_scenes}
+    records = []
+    for scene in nusc.scene:
+        if scene['name'] not in scenes:
+            continue
+        env = env_of.get(scene['name'], nusc.get('log', scene['log_token'])['location'])
+        tok, idx = scene['first_sample_token'], 0
+        while tok:
+            sample = nusc.get('sample', tok)
+            records.append(_record(nusc, sample, scene, env, env in train_envs, idx))
+            tok, idx = sample['next'], idx + 1
+    return records
+
+
+def _record(nusc, sample, scene, env, in_train, idx) -> dict:
+    cams, ego2global = {}, None
+    for ch in sorted(sample['data']):
+        sd = nusc.get('sample_data', sample['data'][ch])
+        if sd['sensor_modality'] != 'camera':
+            continue
+        cs = nusc.get('calibrated_sensor', sd['calibrated_sensor_token'])
+        pose = nusc.get('ego_pose', sd['ego_pose_token'])
+        cam_ego2global = make_transform(pose['translation'], pose['rotation'])
+        ego2global = cam_ego2global if ego2global is None or ch == 'CAM_FRONT' else ego2global
+        cams[ch] = dict(data_path=sd['filename'], width=int(sd['width']), height=int(sd['height']),
+                        intrinsic=np.asarray(cs['camera_intrinsic'], np.float64),
+                        cam2ego=make_transform(cs['translation'], cs['rotation']), cam_ego2global=cam_ego2global)
+    for cam in cams.values():
+        cam['ego2img'] = camera_ego2img(cam['intrinsic'], cam['cam2ego']) @ invert_transform(cam['cam_ego2global']) @ ego2global
+    return dict(token=sample['token'], scene_token=scene['token'], scene_name=scene['name'], environment=env,
+                in_train=bool(in_train), timestamp=sample['timestamp'], frame_idx=idx, ego2global=ego2global, cams=cams)
+
+
+@DATASETS.register_module()
+class RobotBEVDataset(Dataset):
+    """``split`` of ``<data_root>/<version>/splits.json`` (the robot world writes train / val / test)
+    through ``pipeline``; ``train_split`` names the split whose environments count as *in train*."""
+
+    def __init__(self, data_root: str, version: str = 'v1.0-mini', split: str = 'train', pipeline: Sequence[Any] = (),
+                 train_split: str = 'train', test_mode: bool = False):
+        from nuscenes.nuscenes import NuScenes
+        self.data_root, self.version, self.split, self.test_mode = str(data_root), version, split, test_mode
+        root = Path(self.data_root)
+        scenes = set(robot_split(self.data_root, version, split))
+        train = robot_split(self.data_root, version, train_split)
+        nusc = NuScenes(version, self.data_root, verbose=False)
+        self.infos = robot_records(nusc, root, scenes, train)
+        if not self.infos:
+            raise DataError(f'RobotBEVDataset: split {split!r} selects no key frame of {root}/{version}')
+        self.pipeline = Compose(pipeline)
+
+    def __len__(self) -> int:
+        return len(self.infos)
+
+    def get_results(self, idx: int) -> Dict[str, Any]:
+        rec = self.infos[idx]
+        names = list(rec['cams'])
+        return dict(rec, sample_idx=idx, data_root=self.data_root, cam_names=names, test_mode=self.test_mode,
+                    location=rec['environment'], ego2global=rec['ego2global'].copy(), bev_aug=np.eye(4),
+                    ego2img=np.stack([rec['cams'][c]['ego2img'] for c in names]))
+
+    def __getitem__(self, idx: int) -> Dict[str, Any]:
+        return self.pipeline(self.get_results(idx))
+
+    def __repr__(self) -> str:
+        return f'RobotBEVDataset(data_root={self.data_root!r}, split={self.split!r}, samples={len(self)})'

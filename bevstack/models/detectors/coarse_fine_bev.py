@@ -1,0 +1,104 @@
+"""CoarseFineBEVDetector: images -> backbone -> neck -> CoarseFineSampler -> SparseFeaturePulling
+-> BEV backbone (BEVUNet) -> task heads (PointBeV's sparse view transform with the seed-000 heads).
+
+Training runs two passes: a coarse pass without gradients whose anchor scores pick the fine cells,
+then the pass over coarse + fine cells whose heads' losses count only the sampled cells
+(``context['loss_mask']``).  Anchor score (PointBeV is binary; this is our multi-class choice): the
+largest probability among the classes other than `flat_class` (navigable_flat), so the fine pass
+densifies around obstacles, vegetation and rough ground.  Inference samples with the sampler's
+`val_mode` (dense by default: every cell, one pass).  Heads follow MultiTaskBEVDetector's protocol."""
+from __future__ import annotations
+
+from typing import Dict, List, Optional
+
+import torch
+import torch.nn as nn
+
+from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+from .multitask_bev import order_heads
+
+
+@DETECTORS.register_module()
+class CoarseFineBEVDetector(nn.Module):
+    """``forward(batch, mode='loss'|'predict')``; the batch holds img (B, N_cam, 3, H, W), ego2img,
+    metas (img_shape) and, for the losses, the heads' GT (gt_sem, gt_elev)."""
+
+    def __init__(self, img_backbone: dict, sampler: dict, pulling: dict, bev_backbone: dict, heads: dict,
+                 img_neck: Optional[dict] = None, feat_level: int = 0, anchor_head: str = 'sem', flat_class: int = 0,
+                 task_weights: Optional[Dict[str, float]] = None):
+        super().__init__()
+        self.img_backbone = BACKBONES.build(img_backbone)
+        self.img_neck = NECKS.build(img_neck) if img_neck is not None else None
+        self.sampler, self.pulling = ENCODERS.build(sampler), ENCODERS.build(pulling)
+        self.bev_backbone = BACKBONES.build(bev_backbone)
+        built = {name: HEADS.build(cfg) for name, cfg in heads.items() if cfg is not None}
+        if anchor_head not in built:
+            raise ValueError(f'CoarseFineBEVDetector: anchor_head={anchor_head!r} is not in heads {sorted(built)}')
+        self.heads, self.head_order = nn.ModuleDict(built), order_heads(built)
+        self.feat_level, self.anchor_head, self.flat_class = int(feat_level), anchor_head, int(flat_class)
+        self.task_weights = {name: float((task_weights or {}).get(name, 1.0)) for name in built}
+
+    def image_features(self, batch: dict) -> torch.Tensor:
+        img = batch['img']
+        b, n = img.shape[:2]
+        feats = self.img_backbone(img.flatten(0, 1))
+        if self.img_neck is not None:
+            feats = self.img_neck(feats)
+        f = feats[self.feat_level]
+        return f.view(b, n, *f.shape[1:])
+
+    @staticmethod
+    def _img_hw(batch: dict):
+        metas = batch.get('metas')
+        return tuple(int(v) for v in metas[0]['img_shape'][:2]) if metas else tuple(batch['img'].shape[-2:])
+
+    def bev_at(self, feats: torch.Tensor, batch: dict, cells: torch.Tensor):
+        """BEV features (B, C, H, W) after the BEV backbone from the sampled `cells`, and their mask."""
+        bev, mask = self.pulling(feats, batch['ego2img'].to(feats), self._img_hw(batch), cells)
+        return self.bev_backbone(bev), mask
+
+    def anchor_scores(self, bev: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+        """(B, N) the largest non-flat class probability of the anchor head at `cells`."""
+        probs = self.heads[self.anchor_head](bev).softmax(1).flatten(2)  # (B, K, HW)
+        probs[:, self.flat_class] = 0
+        return torch.gather(probs.amax(1), 1, cells)
+
+    def sample_cells(self, feats: torch.Tensor, batch: dict) -> torch.Tensor:
+        b = feats.shape[0]
+        coarse = self.sampler.coarse(b, feats.device, training=self.training, lidar_mask=batch.get('lidar_bev'))
+        mode = self.sampler.coarse_mode if self.training else self.sampler.val_mode
+        if mode == 'dense':
+            return coarse
+        with torch.no_grad():
+            bev, _ = self.bev_at(feats, batch, coarse)
+            fine = self.sampler.fine(self.anchor_scores(bev, coarse), coarse)
+        return torch.cat([coarse, fine], 1)  # repeated cells are scattered twice with equal values
+
+    def forward(self, batch: dict, mode: str = 'loss'):
+        if mode == 'loss':
+            return self.loss(batch)
+        if mode == 'predict':
+            return self.predict(batch)
+        raise ValueError(f"CoarseFineBEVDetector.forward: mode must be 'loss' or 'predict', got {mode!r}")
+
+    def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
+        feats = self.image_features(batch)
+        bev, mask = self.bev_at(feats, batch, self.sample_cells(feats, batch))
+        context, losses = {'loss_mask': mask}, {}
+        for name in self.head_order:
+            for key, value in self.heads[name].loss(bev, batch, context).items():
+                losses[f'{name}.{key}'] = value * self.task_weights[name] if 'loss' in key else value
+        losses['sampled_fraction'] = mask.float().mean().detach()
+        return losses
+
+    @torch.no_grad()
+    def predict(self, batch: dict) -> List[dict]:
+        feats = self.image_features(batch)
+        bev, _ = self.bev_at(feats, batch, self.sample_cells(feats, batch))
+        metas = batch.get('metas') or [{} for _ in range(bev.shape[0])]
+        results = [dict(sample_token=m.get('sample_token')) for m in metas]
+        context: dict = {}
+        for name in self.head_order:
+            for res, part in zip(results, self.heads[name].predict(bev, batch, context)):
+                res.update({k: v.detach().cpu() if torch.is_tensor(v) else v for k, v in part.items()})
+        return results
