@@ -1,0 +1,26 @@
+# Seed 000's model (Fig. 1): PointBeV's sparse view transform with a semantic and an elevation head.
+# ResNet-50 + FPN -> CoarseFineSampler (valeoai/PointBeV configs/model/PointBeV.yaml: 2500 coarse +
+# 2500 fine cells, 100 anchors, 9 x 9 patches, dense at validation, 8 pillar heights) ->
+# SparseFeaturePulling -> 3-level BEVUNet -> SemanticBEVHead (5 navigability clusters) and
+# ElevationBinHead (30 bins of 0.2 m over [-3, 3) m).  Grid: 20 x 20 m at 0.1 m = 200 x 200 cells.
+from bevstack.config import ref
+
+bev_size = (200, 200)
+pc_range = (-10.0, -10.0, -0.5, 10.0, 10.0, 2.5)  # ego frame (z from the robot base); the pillars span z
+num_clusters = 5
+
+model = dict(
+    type='CoarseFineBEVDetector',
+    img_backbone=dict(type='ResNet', depth=50, out_indices=(1, 2, 3), frozen_stages=1, norm_eval=True),
+    img_neck=dict(type='FPN', in_channels=[512, 1024, 2048], out_channels=256, num_outs=3),
+    feat_level=0,
+    sampler=dict(type='CoarseFineSampler', bev_size=ref('bev_size'), n_coarse=2500, n_fine=2500, n_anchor=100,
+                 fine_patch_size=9, coarse_mode='rnd_pillars', val_mode='dense'),
+    pulling=dict(type='SparseFeaturePulling', pc_range=ref('pc_range'), bev_size=ref('bev_size'), in_channels=256,
+                 out_channels=128, n_heights=8),
+    bev_backbone=dict(type='BEVUNet', in_channels=128, channels=(128, 128, 256), out_channels=128),
+    heads=dict(sem=dict(type='SemanticBEVHead', in_channels=128, num_classes=ref('num_clusters'), mid_channels=64),
+               elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.0, 3.0), n_bins=30, mid_channels=64)),
+    anchor_head='sem',
+    flat_class=0,  # navigable_flat: anchors are the cells most likely something else
+)
