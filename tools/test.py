@@ -73,7 +73,7 @@ def save_outputs(work_dir, recorder, det_metric, out_path, log) -> None:
 
 def leaderboard(results) -> str:
     """The paper's tables for the standard keys, then any other key one per line."""
-    known_keys = any(k.startswith(('det/', 'map/', 'motion/')) for k in results)
+    known_keys = any(k.startswith(('det/', 'map/', 'motion/', 'semelev/')) for k in results)
     text = format_leaderboard(results) if known_keys else ''
     known = ('det/', 'map/', 'motion/')
     rest = [f'{k:32s} {v:.4f}' for k, v in results.items() if not k.startswith(known)]

@@ -41,4 +41,10 @@ def format_leaderboard(metrics: Dict[str, float]) -> str:
                 rows.append([g] + [_fmt(metrics.get(f'motion/{g}/{k}'))
                                    for k in ('minADE', 'minFDE', 'MR', 'EPA', 'minADE_zero_motion')])
         out.append(_table('Table III: motion forecasting', head, rows))
+    if 'semelev/frames_in' in metrics:
+        rows = [[name, str(int(metrics.get(f'semelev/frames_{r}', 0)))] +
+                [_fmt(metrics.get(f'semelev/{k}_{r}')) for k in ('mIoU', 'FWIoU', 'MAE')]
+                for r, name in (('in', 'in train'), ('out', 'not in train'))]
+        out.append(_table('Semantic + elevation BEV (seed 000 Table II)', ['test frames', 'frames', 'mIoU', 'FWIoU',
+                                                                           'MAE (m)'], rows))
     return '\n\n'.join(out) if out else '(no leaderboard metrics)'

@@ -71,3 +71,10 @@ def test_metric_on_a_hand_computed_confusion():
     assert out['semelev/frames_in'] == out['semelev/frames_out'] == 1
     with pytest.raises(KeyError, match='in_train'):
         metric.process(dict(gt_sem=[gt], gt_elev=[gt_elev], metas=[{}]), [dict(sem_labels=pred, elev=pe)])
+
+
+def test_leaderboard_prints_the_seed_table_two_rows():
+    from bevstack.evaluation import format_leaderboard
+    text = format_leaderboard({'semelev/frames_in': 8.0, 'semelev/mIoU_in': 0.3, 'semelev/FWIoU_in': 0.6,
+                               'semelev/MAE_in': 0.25, 'semelev/frames_out': 4.0, 'semelev/mIoU_out': 0.15})
+    assert 'Table II' in text and 'not in train' in text and '0.3000' in text and '   n/a' in text

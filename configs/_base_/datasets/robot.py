@@ -31,4 +31,4 @@ data = dict(
     val=dict(_split, split='val', pipeline=ref('test_pipeline'), test_mode=True),
     test=dict(_split, split='test', pipeline=ref('test_pipeline'), test_mode=True),
 )
-evaluation = dict(metrics=[dict(type='SemanticElevationMetric', num_classes=5)], save_best='semelev/mIoU_in')
+evaluation = dict(metrics=[dict(type='SemanticElevationMetric', num_classes=5)], save_best='semelev/mIoU_out')  # val is a val-only environment
