@@ -3,10 +3,11 @@
     python tools/benchmark_parts.py attention [--tokens 40000] [--encoder] [--latency] ...
     python tools/benchmark_parts.py temporal [--frames 6] [--rounds 6] [--threads 1] [--parts] ...
     python tools/benchmark_parts.py raycast [--size 352 192]
+    python tools/benchmark_parts.py semelev CONFIG --compare CONFIG_DENSE [--rounds 3] [--img-size 240 320]
 
 ``attention``: Quantify vs standard attention FLOPs (meta device) and latency;
 ``temporal``: streaming per-frame latency of the temporal tiny config against its single-frame
-twin, frame by frame alternated; ``raycast``: the synthetic world's camera ray casters.
+twin, frame by frame alternated; ``raycast``: the synthetic world's camera ray casters; ``semelev``: sparse vs dense view transform and training step (issue 24).
 ``python tools/benchmark_parts.py NAME --help`` lists a benchmark's options.
 """
 from __future__ import annotations
@@ -18,7 +19,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PARTS = {'attention': 'bevstack.benchmarks.attention', 'temporal': 'bevstack.benchmarks.temporal_stream',
-         'raycast': 'bevstack.benchmarks.raycast'}
+         'raycast': 'bevstack.benchmarks.raycast', 'semelev': 'bevstack.benchmarks.semelev'}
 
 
 def main(argv=None):
