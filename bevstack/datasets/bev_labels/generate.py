@@ -62,7 +62,9 @@ def frame_points(root: Path, views: list, token: str, cmap: ClassMap, unmapped: 
         shape = _rgb_shape(root, view, token)
         dpath, spath = root / _aux(view['file'], 'depth'), root / _aux(view['file'], 'semantic')
         depth = read_image(dpath, 'depth', token, shape)
-        depth = depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
+        if depth.dtype != np.uint16:
+            raise DataError(f'sample {token}: depth image {dpath} is {depth.dtype}; expected uint16 millimetres')
+        depth = depth.astype(np.float32) / 1000.0
         raw = read_image(spath, 'semantic', token, shape)
         p, valid = backproject(depth, view['intrinsic'], view['cam2global'])
         unknown = ~cmap.known[raw]  # every pixel, with or without depth
