@@ -37,7 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     syn.add_argument('--out', required=True, help='output dataroot')
     syn.add_argument('--world', choices=('driving', 'offroad', 'robot', 'indoor'), default='driving',
-                     help='world kind (docs/synthetic_world.md); robot and indoor are not built yet')
+                     help='world kind (docs/synthetic_world.md); robot is not built yet')
+    syn.add_argument('--rooms', dest='scenes', type=int, default=argparse.SUPPRESS, help='indoor: rooms (= --scenes)')
+    syn.add_argument('--scans-per-room', dest='samples_per_scene', type=int, default=argparse.SUPPRESS,
+                     help='indoor: LiDAR scans per room (= --samples-per-scene)')
     syn.add_argument('--stereo', action='store_true', help='offroad: also write CAM_STEREO_RIGHT (the rectified pair)')
     syn.add_argument('--baseline', type=float, default=0.12, help='offroad: stereo baseline in m')
     syn.add_argument('--version', default='v1.0-mini', help='v1.0-mini, v1.0-trainval or v1.0-test')
