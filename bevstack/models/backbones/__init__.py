@@ -1,4 +1,5 @@
-"""Image backbones (BACKBONES registry)."""
+"""Image and BEV backbones (BACKBONES registry)."""
 from .resnet import ResNet
+from .swin_bev import SwinBEVBackbone
 
-__all__ = ['ResNet']
+__all__ = ['ResNet', 'SwinBEVBackbone']
