@@ -1,0 +1,41 @@
+"""LidarMaskBEVDetector: one LiDAR scan -> point encoder (AxisFusionPCCN) -> BEV backbone (SwinBEVBackbone)
+-> neck (BEVUpsampleNeck) -> mask-query head, on the project's head protocol (loss / predict)."""
+from __future__ import annotations
+
+from typing import Dict, List
+
+import torch
+from torch import nn
+
+from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+
+
+@DETECTORS.register_module()
+class LidarMaskBEVDetector(nn.Module):
+    """batch['points']: B tensors (N_b, >= 4) in the LiDAR frame; GT as MaskQueryBEVHead.loss reads it."""
+
+    def __init__(self, point_encoder: dict, backbone: dict, neck: dict, head: dict):
+        super().__init__()
+        self.point_encoder = ENCODERS.build(point_encoder)
+        self.backbone = BACKBONES.build(backbone)
+        self.neck = NECKS.build(neck)
+        self.head = HEADS.build(head)
+
+    def extract_bev(self, batch: dict) -> torch.Tensor:
+        return self.neck(self.backbone(self.point_encoder(batch['points'])))
+
+    def forward(self, batch: dict, mode: str = 'loss'):
+        if mode == 'loss':
+            return self.loss(batch)
+        if mode == 'predict':
+            return self.predict(batch)
+        raise ValueError(f"LidarMaskBEVDetector.forward: mode must be 'loss' or 'predict', got {mode!r}")
+
+    def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
+        return {f'mask.{k}': v for k, v in self.head.loss(self.extract_bev(batch), batch, {}).items()}
+
+    @torch.no_grad()
+    def predict(self, batch: dict) -> List[dict]:
+        parts = self.head.predict(self.extract_bev(batch), batch, {})
+        metas = batch.get('metas') or [{} for _ in parts]
+        return [dict(sample_token=m.get('sample_token'), **p) for m, p in zip(metas, parts)]

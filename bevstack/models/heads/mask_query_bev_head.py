@@ -1,0 +1,112 @@
+"""MaskQueryBEVHead: N learnable queries decode class (K + 1), 3D attributes and a BEV footprint mask
+per query (mask logits = <mask embedding_q, F(x, y)>), 4 layers with auxiliary losses; Hungarian
+matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1; inference without NMS
+(foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule)."""
+from __future__ import annotations
+
+from typing import Dict, List
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
+from bevstack.registry import HEADS
+
+from .mask_query_decoder import N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments
+
+
+def _mlp(dim: int, out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim), nn.ReLU(inplace=True),
+                         nn.Linear(dim, out))
+
+
+@HEADS.register_module()
+class MaskQueryBEVHead(nn.Module):
+    """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W)."""
+
+    def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
+                 heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
+                 dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8):
+        super().__init__()
+        self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
+        self.query = nn.Embedding(num_queries, in_channels)
+        self.query_pos = nn.Embedding(num_queries, in_channels)
+        self.pos = SinePositionalEncoding2D(in_channels // 2)
+        self.layers = nn.ModuleList(MaskDecoderLayer(in_channels, heads, self_attn=self_attn) for _ in range(num_layers))
+        self.cls_branch = nn.Linear(in_channels, num_classes + 1)
+        self.attr_branch = _mlp(in_channels, N_ATTRS)
+        self.mask_embed = _mlp(in_channels, in_channels)
+        self.matcher = MaskHungarianMatcher(cls_weight, mask_weight, dice_weight, reg_weight)
+        self.weights = dict(cls=cls_weight, mask=mask_weight, dice=dice_weight, reg=reg_weight)
+        class_weight = torch.ones(num_classes + 1)
+        class_weight[-1] = no_object_weight
+        self.register_buffer('class_weight', class_weight, persistent=False)
+
+    def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
+        b, _, h, w = bev.shape
+        memory = bev.flatten(2).transpose(1, 2)
+        memory_pos = self.pos(h, w, bev.device).flatten(2).transpose(1, 2).to(bev.dtype)
+        q = self.query.weight[None].expand(b, -1, -1)
+        qpos = self.query_pos.weight[None].expand(b, -1, -1)
+        outs = []
+        for layer in self.layers:
+            q = layer(q, qpos, memory, memory_pos)
+            outs.append(dict(cls=self.cls_branch(q), attrs=self.attr_branch(q),
+                             masks=torch.einsum('bqd,bdhw->bqhw', self.mask_embed(q), bev)))
+        return outs
+
+    def _layer_loss(self, out, gt_labels, gt_masks, gt_attrs):
+        b = out['cls'].shape[0]
+        target = torch.full(out['cls'].shape[:2], self.num_classes, dtype=torch.long, device=out['cls'].device)
+        logits, masks, attrs, pred_attrs = [], [], [], []
+        for i in range(b):
+            qi, gi = self.matcher.assign(out['cls'][i], out['masks'][i], out['attrs'][i], gt_labels[i], gt_masks[i],
+                                         gt_attrs[i])
+            target[i, qi] = gt_labels[i][gi]
+            logits.append(out['masks'][i][qi])
+            masks.append(gt_masks[i][gi].float())
+            pred_attrs.append(out['attrs'][i][qi])
+            attrs.append(gt_attrs[i][gi])
+        loss_cls = F.cross_entropy(out['cls'].flatten(0, 1), target.flatten(), weight=self.class_weight)
+        logits, masks = torch.cat(logits).flatten(1), torch.cat(masks).flatten(1)
+        n = max(len(logits), 1)
+        if len(logits):
+            bce = F.binary_cross_entropy_with_logits(logits, masks, reduction='none').mean(1).sum() / n
+            p = logits.sigmoid()
+            dice = (1 - (2 * (p * masks).sum(1) + 1) / (p.sum(1) + masks.sum(1) + 1)).sum() / n
+            reg = F.l1_loss(torch.cat(pred_attrs), torch.cat(attrs), reduction='sum') / n
+        else:
+            bce = dice = reg = out['masks'].sum() * 0
+        return {'loss_cls': self.weights['cls'] * loss_cls, 'loss_mask': self.weights['mask'] * bce,
+                'loss_dice': self.weights['dice'] * dice, 'loss_reg': self.weights['reg'] * reg}
+
+    def loss(self, bev: torch.Tensor, batch: dict, context: dict) -> Dict[str, torch.Tensor]:
+        """batch: gt_labels, gt_masks (G, H, W) and gt_boxes (G, >= 7) lists; every layer adds its losses."""
+        outs = self.forward(bev)
+        labels = [t.to(bev.device).long() for t in batch['gt_labels']]
+        masks = [t.to(bev.device) for t in batch['gt_masks']]
+        attrs = [encode_attrs(t.to(bev.device).float()) for t in batch['gt_boxes']]
+        losses = {}
+        for k, out in enumerate(outs):
+            suffix = '' if k == len(outs) - 1 else f'_d{k}'
+            losses.update({f'{name}{suffix}': v for name, v in self._layer_loss(out, labels, masks, attrs).items()})
+        return losses
+
+    @torch.no_grad()
+    def predict(self, bev: torch.Tensor, batch: dict, context: dict) -> List[dict]:
+        """Per sample: masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) indices (-1 none)."""
+        out = self.forward(bev)[-1]
+        results = []
+        for cls, attrs, mask in zip(out['cls'], out['attrs'], out['masks']):
+            score, label = cls.softmax(-1)[:, :-1].max(-1)
+            keep = score > self.score_threshold
+            probs = mask[keep].sigmoid()
+            pan, alive = merge_segments(score[keep].cpu(), probs.cpu(), self.overlap_threshold)
+            remap = torch.cumsum(alive.long(), 0) - 1
+            pan = torch.where(pan >= 0, remap[pan.clamp_min(0)], pan)
+            results.append(dict(masks=(probs > 0.5).cpu()[alive], labels=label[keep].cpu()[alive],
+                                scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu())[alive],
+                                panoptic=pan))
+        return results

@@ -1,0 +1,56 @@
+"""Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
+flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the
+no-NMS panoptic merge of Mask2Former's inference."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+N_ATTRS = 8  # log l, log w, log h, x, y, z, sin yaw, cos yaw
+
+
+class MaskDecoderLayer(nn.Module):
+    def __init__(self, dim: int, heads: int = 8, ffn_ratio: int = 4, self_attn: str = 'standard'):
+        super().__init__()
+        if self_attn != 'standard':
+            raise NotImplementedError(f"MaskDecoderLayer self_attn={self_attn!r}: only 'standard' is built; the "
+                                      "project's QuantifyAttention as the query self-attention is left (issue 26)")
+        self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.ffn = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.ReLU(inplace=True), nn.Linear(ffn_ratio * dim, dim))
+        self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
+
+    def forward(self, q, query_pos, memory, memory_pos):
+        k = q + query_pos
+        q = self.norms[0](q + self.self_attn(k, k, q, need_weights=False)[0])
+        q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, need_weights=False)[0])
+        return self.norms[2](q + self.ffn(q))
+
+
+def encode_attrs(boxes: torch.Tensor) -> torch.Tensor:
+    """(G, >= 7) boxes x, y, z, w, l, h, yaw -> (G, 8) log l, log w, log h, x, y, z, sin, cos."""
+    size = boxes[:, 3:6].clamp_min(1e-3).log()
+    return torch.cat([size[:, [1, 0, 2]], boxes[:, :3], boxes[:, 6:7].sin(), boxes[:, 6:7].cos()], 1)
+
+
+def decode_attrs(attrs: torch.Tensor) -> torch.Tensor:
+    """(K, 8) -> (K, 7) x, y, z, w, l, h, yaw."""
+    size = attrs[:, :3].exp()
+    return torch.cat([attrs[:, 3:6], size[:, [1, 0, 2]], torch.atan2(attrs[:, 6:7], attrs[:, 7:8])], 1)
+
+
+def merge_segments(scores: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
+    """Each cell -> the kept query of highest score x mask probability (among cells some query covers
+    with probability > 0.5); queries that keep < `overlap` of their own mask (> 0.5) lose their cells.
+    Returns the panoptic map (H, W) of query indices (-1 none) and the surviving query mask (K,)."""
+    k, h, w = mask_probs.shape
+    if k == 0:
+        return torch.full((h, w), -1, dtype=torch.long), torch.zeros(0, dtype=torch.bool)
+    best = (scores[:, None, None] * mask_probs).argmax(0)
+    covered = (mask_probs > 0.5).any(0)
+    own = (mask_probs > 0.5).flatten(1).sum(1)
+    won = torch.zeros(k, dtype=torch.long).scatter_add_(0, best[covered], torch.ones_like(best[covered]))
+    inside = ((best[None] == torch.arange(k)[:, None, None]) & (mask_probs > 0.5)).flatten(1).sum(1)
+    alive = (own > 0) & (won > 0) & (inside.float() >= overlap * own.float())
+    pan = torch.where(covered & alive[best], best, torch.full_like(best, -1))
+    return pan, alive

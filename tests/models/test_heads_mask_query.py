@@ -1,0 +1,70 @@
+"""MaskQueryBEVHead and LidarMaskBEVDetector: shapes, losses on every layer, the no-NMS merge rule,
+an empty scan, and a few steps that fit one scan."""
+import torch
+
+from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, merge_segments
+from bevstack.registry import DETECTORS
+
+RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m
+
+
+def _detector():
+    torch.manual_seed(0)
+    return DETECTORS.build(dict(
+        type='LidarMaskBEVDetector',
+        point_encoder=dict(type='AxisFusionPCCN', point_cloud_range=RANGE, voxel_size=(0.1, 0.1), z_bins=4,
+                           hidden=16, out_channels=16),
+        backbone=dict(type='SwinBEVBackbone', in_channels=16, embed_dim=16, depths=(2, 2, 2, 2), heads=(2, 2, 4, 4),
+                      window=4, drop_path_rate=0.0),
+        neck=dict(type='BEVUpsampleNeck', in_channels=(16, 32, 64, 128), out_channels=32),
+        head=dict(type='MaskQueryBEVHead', num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4)))
+
+
+def _batch():
+    g = torch.Generator().manual_seed(1)
+    pts = torch.rand(800, 4, generator=g) * torch.tensor([1.0, 1.0, 1.0, 255.0]) + torch.tensor([-1.0, -1.0, 0, 0])
+    masks = torch.zeros(2, 32, 32, dtype=torch.bool)
+    masks[0, 6:16, 6:16] = True
+    masks[1, 20:28, 4:10] = True
+    boxes = torch.tensor([[-0.5, -0.5, 0.5, 1.0, 1.0, 1.0, 0.0], [0.8, -0.9, 0.3, 0.6, 0.8, 0.6, 0.2]])
+    return dict(points=[pts], gt_masks=[masks], gt_labels=[torch.tensor([0, 2])], gt_boxes=[boxes])
+
+
+def test_losses_on_every_layer_and_a_few_steps_fit_one_scan():
+    det, batch = _detector().train(), _batch()
+    losses = det(batch)
+    assert set(losses) == {f'mask.loss_{k}{s}' for k in ('cls', 'mask', 'dice', 'reg') for s in ('', '_d0')}
+    opt = torch.optim.AdamW(det.parameters(), lr=2e-3)
+    first = None
+    for _ in range(15):
+        total = sum(det(batch).values())
+        first = float(total.detach()) if first is None else first
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+    assert float(sum(det(batch).values())) < 0.7 * first
+
+
+def test_predict_contract_and_empty_scan():
+    det = _detector().eval()
+    out = det({'points': [torch.zeros(0, 4), _batch()['points'][0]]}, mode='predict')
+    assert len(out) == 2
+    for o in out:
+        k = len(o['labels'])
+        assert o['masks'].shape == (k, 32, 32) and o['boxes'].shape == (k, 7) and o['panoptic'].shape == (32, 32)
+        assert o['panoptic'].min() >= -1 and o['panoptic'].max() < max(k, 1)
+
+
+def test_merge_keeps_argmax_cells_and_drops_mostly_covered_segments():
+    probs = torch.zeros(3, 1, 10)
+    probs[0, 0, 0:6] = 0.9     # the strongest
+    probs[1, 0, 4:10] = 0.9    # keeps 4 of its 6 cells (< 0.8): dropped, its cells go to nobody
+    probs[2, 0, 8:10] = 0.95   # wins cells 8, 9 outright
+    pan, alive = merge_segments(torch.tensor([0.9, 0.6, 0.9]), probs)
+    assert alive.tolist() == [True, False, True]
+    assert pan[0].tolist() == [0, 0, 0, 0, 0, 0, -1, -1, 2, 2]
+
+
+def test_attribute_code_round_trip():
+    boxes = torch.tensor([[1.0, -2.0, 0.4, 0.5, 1.5, 0.8, 2.5], [0.0, 0.0, 1.0, 2.0, 0.3, 1.0, -3.0]])
+    torch.testing.assert_close(decode_attrs(encode_attrs(boxes)), boxes)
