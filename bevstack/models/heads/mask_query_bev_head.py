@@ -105,7 +105,8 @@ class MaskQueryBEVHead(nn.Module):
             probs = mask[keep].sigmoid()
             pan, alive = merge_segments(score[keep].cpu(), probs.cpu(), self.overlap_threshold)
             remap = torch.cumsum(alive.long(), 0) - 1
-            pan = torch.where(pan >= 0, remap[pan.clamp_min(0)], pan)
+            if len(remap):
+                pan = torch.where(pan >= 0, remap[pan.clamp_min(0)], pan)
             results.append(dict(masks=(probs > 0.5).cpu()[alive], labels=label[keep].cpu()[alive],
                                 scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu())[alive],
                                 panoptic=pan))
