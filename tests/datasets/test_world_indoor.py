@@ -144,3 +144,10 @@ def test_irregular_footprints_differ_from_their_boxes():
 def test_bad_scan_count_is_named(tmp_path):
     with pytest.raises(ValueError, match='scans-per-room'):
         generate_indoor_world(tmp_path, scenes=1, samples_per_scene=0, progress=False)
+
+
+def test_too_small_rooms_are_named():
+    with pytest.raises(ValueError, match='room_size'):
+        build_layout(np.random.default_rng(0), room_size=(0.7, 0.7))
+    with pytest.raises(RuntimeError, match='no free floor'):
+        sensor_poses(np.random.default_rng(0), build_layout(np.random.default_rng(0), room_size=(2.5, 2.0)), 1)

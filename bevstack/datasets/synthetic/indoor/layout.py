@@ -85,6 +85,8 @@ def _place(rng, name, hx, hy, region, taken, tries=30):
 def build_layout(rng, room_size=None) -> IndoorLayout:
     """A random room: interior (2 hx) x (2 hy) m from `room_size` or 5-7 x 4-6 m, corridor, objects."""
     w, d = room_size if room_size is not None else (rng.uniform(5.0, 7.0), rng.uniform(4.0, 6.0))
+    if w < 2.5 or d < 2.0:
+        raise ValueError(f'indoor room_size={room_size}: need at least 2.5 x 2.0 m (the door gap and the sensor)')
     hx, hy = w / 2, d / 2
     objects, corridor = _walls(rng, hx, hy)
     room = shapely_box(-hx, -hy, hx, hy)
@@ -102,6 +104,9 @@ def build_layout(rng, room_size=None) -> IndoorLayout:
 
 def sensor_poses(rng, layout: IndoorLayout, n: int) -> np.ndarray:
     """n poses (x, y, yaw) in the free space of the room (uniform by rejection)."""
+    if layout.free.is_empty or layout.free.area < 1e-3:
+        raise RuntimeError(f'indoor room {2 * layout.room[0]:.1f} x {2 * layout.room[1]:.1f} m has no free floor '
+                           f'{SENSOR_CLEARANCE} m from every object for the sensor')
     x0, y0, x1, y1 = layout.free.bounds
     out = []
     while len(out) < n:
