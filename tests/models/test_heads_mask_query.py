@@ -42,7 +42,8 @@ def test_losses_on_every_layer_and_a_few_steps_fit_one_scan():
         opt.zero_grad()
         total.backward()
         opt.step()
-    assert float(sum(det(batch).values())) < 0.7 * first
+    with torch.no_grad():
+        assert float(sum(det(batch).values())) < 0.7 * first
 
 
 def test_predict_contract_and_empty_scan():
