@@ -50,9 +50,7 @@ def test_offroad_world_from_the_cli(tmp_path, capsys):
     assert len(list((out / 'samples' / 'CAM_STEREO_RIGHT').glob('*.jpg'))) == 4
 
 
-def test_unbuilt_worlds_and_misplaced_options_are_named(capsys):
-    with pytest.raises(NotImplementedError, match='issue 26'):
-        create_data.main(['synthetic', '--world', 'indoor', '--out', 'x'])
+def test_misplaced_world_options_are_named(capsys):
     with pytest.raises(SystemExit):
         create_data.main(['synthetic', '--out', 'x', '--environments', 'urban'])
     assert '--world robot only' in capsys.readouterr().err

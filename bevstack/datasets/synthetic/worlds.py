@@ -2,12 +2,11 @@
 from __future__ import annotations
 
 WORLDS = ('driving', 'offroad', 'robot', 'indoor')
-_PLANNED = {'indoor': 'issue 26 (indoor LiDAR world)'}
 
 
 def world_generator(name: str):
     """The generate function of world `name` (driving: generate_world, offroad: generate_offroad_world,
-    robot: generate_robot_world)."""
+    robot: generate_robot_world, indoor: generate_indoor_world)."""
     if name == 'driving':
         from .driving import generate_world
         return generate_world
@@ -17,7 +16,7 @@ def world_generator(name: str):
     if name == 'robot':
         from .robot import generate_robot_world
         return generate_robot_world
-    if name in _PLANNED:
-        raise NotImplementedError(f'--world {name}: not built yet ({_PLANNED[name]}); it is to be a subpackage '
-                                  f'bevstack/datasets/synthetic/{name}/ on synthetic.core (see docs/synthetic_world.md)')
+    if name == 'indoor':
+        from .indoor import generate_indoor_world
+        return generate_indoor_world
     raise ValueError(f'--world {name!r}: expected one of {WORLDS}')

@@ -9,3 +9,4 @@ from .gru_motion_head import GRUMotionHead
 from .map_seg_head import BEVMapSegHead
 from .semantic_bev_head import SemanticBEVHead
 from .elevation_bin_head import ElevationBinHead
+from .mask_query_bev_head import MaskQueryBEVHead
