@@ -1,4 +1,5 @@
 """Image backbones (BACKBONES registry)."""
+from .mix_transformer import MixVisionTransformer
 from .resnet import ResNet
 
-__all__ = ['ResNet']
+__all__ = ['ResNet', 'MixVisionTransformer']

@@ -6,3 +6,4 @@ from .det_head import QuantifyDetHead
 from .heatmap_query_init import HeatmapQueryInit
 from .gru_motion_head import GRUMotionHead
 from .map_seg_head import BEVMapSegHead
+from .segformer_head import SegFormerHead
