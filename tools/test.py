@@ -71,13 +71,15 @@ def save_outputs(work_dir, recorder, det_metric, out_path, log) -> None:
         log.info(f'wrote {kind}: {path}')
 
 
-def leaderboard(results) -> str:
-    """The paper's tables for the standard keys, then any other key one per line."""
+def leaderboard(results, metrics=()) -> str:
+    """The paper's tables for the standard keys, the tables of metrics that format their own
+    (``metric.format_table(results)``), then any other key one per line."""
     known_keys = any(k.startswith(('det/', 'map/', 'motion/')) for k in results)
     text = format_leaderboard(results) if known_keys else ''
+    tables = [t for t in (m.format_table(results) for m in metrics if hasattr(m, 'format_table')) if t]
     known = ('det/', 'map/', 'motion/')
     rest = [f'{k:32s} {v:.4f}' for k, v in results.items() if not k.startswith(known)]
-    return '\n'.join(([text] if text.strip() else []) + rest)
+    return '\n'.join(([text] if text.strip() else []) + tables + rest)
 
 
 def write_metrics(results, path: str) -> None:
@@ -123,7 +125,7 @@ def main(argv=None) -> int:
             if not args.format_only:
                 write_metrics(results, os.path.join(work_dir, 'metrics.json'))
                 log.info(f'wrote {os.path.join(work_dir, "metrics.json")}')
-                print(leaderboard(results), flush=True)
+                print(leaderboard(results, metrics), flush=True)
             save_outputs(work_dir, recorder, det_metric,
                          os.path.abspath(args.out or os.path.join(work_dir, 'results_nusc.json')), log)
         log.close()

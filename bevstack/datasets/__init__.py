@@ -5,6 +5,8 @@ from .collate import collate
 from .errors import DataError, SampleLoadError
 from .info_cache import InfoCacheMismatch, create_info_cache, load_info_cache
 from .nuscenes_dataset import NuScenesDataset
+from .offroad_seg import OffroadSegDataset, label_counts
 
 __all__ = ['clips', 'transforms', 'collate', 'DataError', 'SampleLoadError', 'InfoCacheMismatch',
-           'create_info_cache', 'load_info_cache', 'NuScenesDataset']
+           'create_info_cache', 'load_info_cache', 'NuScenesDataset',
+           'OffroadSegDataset', 'label_counts']

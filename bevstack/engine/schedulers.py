@@ -85,12 +85,26 @@ class ConstantWarmupLR(IterScheduler):
         return 1.0
 
 
-POLICIES = {'cosine': 'CosineWarmupLR', 'constant': 'ConstantWarmupLR'}
+@LR_SCHEDULERS.register_module()
+class PolyWarmupLR(IterScheduler):
+    """(1 - it / total_iters) ** power down to ``min_lr_ratio``, with a linear warm-up (mmseg's poly)."""
+
+    def __init__(self, optimizer, total_iters, warmup_iters=0, warmup_ratio=1e-6, power=1.0,
+                 min_lr_ratio=0.0):
+        self.power, self.min_lr_ratio = float(power), float(min_lr_ratio)
+        super().__init__(optimizer, total_iters, warmup_iters, warmup_ratio)
+
+    def regular_factor(self, it: int) -> float:
+        progress = min(it, self.total_iters) / self.total_iters
+        return max((1 - progress) ** self.power, self.min_lr_ratio)
+
+
+POLICIES = {'cosine': 'CosineWarmupLR', 'constant': 'ConstantWarmupLR', 'poly': 'PolyWarmupLR'}
 
 
 def build_scheduler(optimizer: torch.optim.Optimizer, cfg: Dict[str, Any] | None,
                     total_iters: int) -> IterScheduler:
-    """Build from ``lr_config`` (``policy`` is 'cosine' or 'constant', or a registered ``type``)."""
+    """Build from ``lr_config`` (``policy`` is 'cosine', 'constant' or 'poly', or a registered ``type``)."""
     cfg = dict(cfg or dict(policy='constant'))
     policy = cfg.pop('policy', None)
     if 'type' not in cfg:

@@ -13,3 +13,6 @@ __all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDist
            'ResizeCropFlipImage', 'GlobalRotScaleFlipBEV', 'ObjectClassFilter',
            'ObjectRangeFilter', 'ObjectValidFilter', 'select_objects', 'MapRasterizer',
            'LocationGeometry', 'MotionTargets', 'FormatSample', 'PointsToDepth']
+from .drivable import FormatSegSample, LoadDrivableSample, SegRandomFlip, SegResize  # noqa: E402
+
+__all__ += ['LoadDrivableSample', 'SegResize', 'SegRandomFlip', 'FormatSegSample']
