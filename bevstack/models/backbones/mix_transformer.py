@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence, Tuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -126,7 +127,7 @@ class MixVisionTransformer(nn.Module):
                              f'got {out_indices}')
         dims, depths = ARCHS[arch]
         self.arch, self.out_indices = arch, tuple(out_indices)
-        rates = torch.linspace(0, drop_path_rate, sum(depths)).tolist()  # linear over all blocks
+        rates = np.linspace(0, drop_path_rate, sum(depths)).tolist()  # linear over all blocks
         c_in, start = in_channels, 0
         for s, (dim, depth) in enumerate(zip(dims, depths)):
             patch, stride = (7, 4) if s == 0 else (3, 2)

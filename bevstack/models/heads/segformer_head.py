@@ -57,7 +57,7 @@ class SegFormerHead(nn.Module):
         self.dropout = nn.Dropout2d(dropout)
         self.linear_pred = nn.Conv2d(embed_dim, num_classes, 1)
         self.loss_fn = LOSSES.build(loss or dict(type='WeightedCrossEntropyLoss', class_weight=None,
-                                                 ignore_index=ignore_index))
+                                                 ignore_index=ignore_index), num_classes=num_classes)
 
     def forward(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
         size = feats[0].shape[-2:]
