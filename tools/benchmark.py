@@ -58,6 +58,9 @@ def parse_args(argv=None):
     p.add_argument('--stream', type=int, default=None, metavar='N',
                    help='feed N consecutive frames of one fake scene and time those after the cache is '
                         'warm (default for a streaming model: its history length + --samples)')
+    p.add_argument('--pipeline', action='store_true',
+                   help='drivable configs: per-stage medians (segmentation, stereo, rejection, contour) '
+                        'and peak RSS on a rendered off-road pair (docs/drivable.md)')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='config overrides, e.g. model.bev_encoder.bev_h=100')
     return p.parse_args(argv)
@@ -318,9 +321,32 @@ def compare(args, argv) -> dict:
     return dict(main, compare=other, ratios=ratios, ratio_definition=f'{args.config} / {args.compare}')
 
 
+def pipeline(args) -> int:
+    """``--pipeline``: the drivable pipeline's stages (bevstack/benchmarks/drivable_pipeline.py)."""
+    from bevstack.benchmarks.drivable_pipeline import run_pipeline_benchmark
+    cfg, note = load_config(args.config, args.cfg_options)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    model = MODELS.build(cfg['model'])
+    if args.checkpoint:
+        from bevstack.engine import load_checkpoint, load_model_weights
+        load_model_weights(model, load_checkpoint(args.checkpoint, torch.device('cpu')), strict=True,
+                           source=args.checkpoint)
+    h, w = args.img_size or tuple(cfg.get('img_wh', (640, 480)))[::-1]
+    result = run_pipeline_benchmark(model, (int(w), int(h)), args.samples, args.warmup, args.device,
+                                    trained=bool(args.checkpoint))
+    result['config'] = args.config
+    for key, value in result.items():
+        print(f'{key:>28}: {value}')
+    print(json.dumps(result))
+    return 0
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
+    if args.pipeline:
+        return pipeline(args)
     result = compare(args, argv) if args.compare else measure(args)
     for key in ('params_m', 'gflops', 'latency_ms_median', 'fps', 'peak_mem_mb', 'input'):
         print(f'{key:>18}: {result.get(key)}')
