@@ -123,10 +123,16 @@ def check_targets(metrics):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument('--work-dir', default='work_dirs/demo')
+    p.add_argument('--task', choices=('driving', 'drivable'), default='driving',
+                   help='driving: the multi-task BEV demo (default); drivable: issue 25 (docs/drivable.md)')
+    p.add_argument('--work-dir', default=None, help='default: work_dirs/demo (drivable: work_dirs/demo_drivable)')
     p.add_argument('--data-root', default=DATA_ROOT)
     p.add_argument('--cfg-options', nargs='+', default=[])
     args = p.parse_args(argv)
+    if args.task == 'drivable':
+        from bevstack.demos.drivable import WORK_DIR, run_demo
+        return run_demo(run, sys.executable, ROOT, args.work_dir or WORK_DIR, args.cfg_options)
+    args.work_dir = args.work_dir or 'work_dirs/demo'
     missing = missing_parts()
     if missing:
         print('make demo: cannot run yet; these parts are missing:\n  - ' + '\n  - '.join(missing) +
