@@ -41,5 +41,5 @@ def test_ignored_pixels_do_not_count_and_enet_needs_counts():
     assert full.item() == pytest.approx(single.item())
     assert loss(logits, torch.full((1, 1, 2), 255)).item() == 0.0
     with pytest.raises(ValueError, match='class_counts'):
-        WeightedCrossEntropyLoss(class_weight='enet')
+        WeightedCrossEntropyLoss(class_weight='enet', num_classes=3)(logits, torch.tensor([[[1, 0]]]))
     assert np.isfinite(loss(logits, torch.tensor([[[0, 2]]])).item())

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from bevstack.models.utils.pretrained import load_pretrained
+from bevstack.models.utils.pretrained import apply_init_cfg
 from bevstack.registry import BACKBONES
 
 # NVlabs/SegFormer constants: heads and sr ratios per stage, dims and depths per arch
@@ -151,13 +151,7 @@ class MixVisionTransformer(nn.Module):
                 fan_out = mod.kernel_size[0] * mod.kernel_size[1] * mod.out_channels // mod.groups
                 nn.init.normal_(mod.weight, 0.0, (2.0 / fan_out) ** 0.5)
                 nn.init.zeros_(mod.bias)
-        if self.init_cfg is None:
-            return
-        cfg = dict(self.init_cfg)
-        if cfg.get('type') != 'Pretrained' or 'checkpoint' not in cfg:
-            raise ValueError(f"MixVisionTransformer: init_cfg must be dict(type='Pretrained', "
-                             f"checkpoint=PATH[, prefix='backbone.']), got {self.init_cfg!r}")
-        self.load_report = load_pretrained(self, cfg['checkpoint'], prefix=cfg.get('prefix', ''))
+        self.load_report = apply_init_cfg(self, self.init_cfg, 'MixVisionTransformer')
 
     def forward(self, x: torch.Tensor) -> Tuple[torch.Tensor, ...]:
         b, outs = x.shape[0], []

@@ -8,7 +8,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import torch
 from torch import nn
 
-from bevstack.models.utils.pretrained import load_pretrained
+from bevstack.models.utils.pretrained import apply_init_cfg
 from bevstack.registry import BACKBONES
 
 
@@ -118,13 +118,7 @@ class ResNet(nn.Module):
             elif isinstance(mod, nn.BatchNorm2d):
                 nn.init.ones_(mod.weight)
                 nn.init.zeros_(mod.bias)
-        if self.init_cfg is None:
-            return
-        cfg = dict(self.init_cfg)
-        if cfg.get('type') != 'Pretrained' or 'checkpoint' not in cfg:
-            raise ValueError(f"ResNet: init_cfg must be dict(type='Pretrained', checkpoint=PATH"
-                             f"[, prefix='backbone.']), got {self.init_cfg!r}")
-        self.load_report = load_pretrained(self, cfg['checkpoint'], prefix=cfg.get('prefix', ''))
+        self.load_report = apply_init_cfg(self, self.init_cfg, 'ResNet')
 
     def _frozen_modules(self) -> List[nn.Module]:
         if self.frozen_stages < 0:

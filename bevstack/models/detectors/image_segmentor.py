@@ -37,13 +37,14 @@ class ImageSegmentor(nn.Module):
         return self.backbone(img)
 
     def forward(self, batch: dict, mode: str = 'loss'):
-        if mode == 'loss':
-            return self.loss(batch)
-        if mode == 'predict':
-            return self.predict(batch)
-        if mode == 'tensor':
-            return self.decode_head.logits(self._feats(batch), batch['img'].shape[-2:])
-        raise ValueError(f"ImageSegmentor.forward: mode must be 'loss', 'predict' or 'tensor', got {mode!r}")
+        modes = dict(loss=self.loss, predict=self.predict, tensor=self.forward_tensor)
+        if mode not in modes:
+            raise ValueError(f"ImageSegmentor.forward: mode must be one of {sorted(modes)}, got {mode!r}")
+        return modes[mode](batch)
+
+    def forward_tensor(self, batch: dict) -> torch.Tensor:
+        """(B, num_classes, H, W) logits at the input size."""
+        return self.decode_head.logits(self._feats(batch), batch['img'].shape[-2:])
 
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
         return self.decode_head.loss(self._feats(batch), batch, {})

@@ -58,9 +58,6 @@ class WeightedCrossEntropyLoss(nn.Module):
             if class_weight != 'enet':
                 raise ValueError(f"WeightedCrossEntropyLoss: class_weight must be None, a list or 'enet', "
                                  f'got {class_weight!r}')
-            if class_counts is None:
-                raise ValueError("WeightedCrossEntropyLoss: class_weight='enet' needs class_counts= "
-                                 '(a list of train pixel counts, or dict(type=..., data_root=..., ...))')
         elif class_weight is not None:
             weight = torch.tensor(class_weight, dtype=torch.float32)
         self.enet = class_weight == 'enet'
@@ -72,6 +69,10 @@ class WeightedCrossEntropyLoss(nn.Module):
         """Counted once, on first use (building a model for a test run needs no data)."""
         if self._resolved:
             return
+        if self._class_counts is None:
+            raise ValueError("WeightedCrossEntropyLoss: class_weight='enet' needs class_counts= (a list of "
+                             'train pixel counts, or dict(type=..., data_root=..., ...) as '
+                             'configs/_base_/datasets/offroad_seg.py sets) or a checkpoint holding the weights')
         w = enet_class_weights(_resolve_counts(self._class_counts))
         self.weight = torch.tensor(w, dtype=torch.float32, device=self.weight.device)
         self._resolved = True

@@ -70,3 +70,15 @@ def load_pretrained(module: nn.Module, path: str, prefix: str = '',
              len(loadable), len(own), path, type(module).__name__, report['missing'] or 'none',
              report['unexpected'] or 'none', report['shape_mismatch'] or 'none')
     return report
+
+
+def apply_init_cfg(module: nn.Module, init_cfg: Optional[dict], owner: str) -> Optional[Dict[str, List[str]]]:
+    """``init_cfg=dict(type='Pretrained', checkpoint=PATH[, prefix='backbone.'])`` -> the load
+    report of :func:`load_pretrained`; None when ``init_cfg`` is None."""
+    if init_cfg is None:
+        return None
+    cfg = dict(init_cfg)
+    if cfg.get('type') != 'Pretrained' or 'checkpoint' not in cfg:
+        raise ValueError(f"{owner}: init_cfg must be dict(type='Pretrained', checkpoint=PATH"
+                         f"[, prefix='backbone.']), got {init_cfg!r}")
+    return load_pretrained(module, cfg['checkpoint'], prefix=cfg.get('prefix', ''))

@@ -29,4 +29,8 @@ data = dict(
     test=dict(type='OffroadSegDataset', data_root=ref('data_root'), version=ref('version'),
               split='mini_val', pipeline=ref('test_pipeline'), test_mode=True),
 )
+# the ENet class weights of the model's loss: label pixels of data.train, counted once and cached
+model = dict(decode_head=dict(loss=dict(class_counts=dict(
+    type='bevstack.datasets.offroad_seg:label_counts', data_root=ref('data_root'), version=ref('version'),
+    split=ref('data.train.split')))))
 evaluation = dict(metrics=[dict(type='DrivableSegMetric', merge=False)])
