@@ -4,7 +4,7 @@ Back-project the road and semi-road pixels with the depth map, fit the dominant 
 RANSAC (3-point hypotheses scored in batches; early stop once N = log(1 - p) / log(1 - w^3)
 hypotheses are drawn, w the best inlier fraction so far; Fischler & Bolles 1981), refit it by
 least squares (SVD) on the inliers, and relabel as background every drivable pixel farther than
-``h_threshold`` from it. Too few points or no plane leave the labels unchanged.
+``h_threshold`` (+ ``h_per_metre`` x depth, 0 in the seed) from it. Too few points or no plane leave the labels unchanged.
 """
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ class DepthPlaneRejection:
     def __init__(self, d_threshold: float = 0.05, n_points: int = 100, i_max: int = 200,
                  h_threshold: float = 0.1, pixel_stride: int = 4, seed: int = 0,
                  confidence: float = 0.99, max_fit_points: int = 4000,
-                 drivable_classes=(ROAD, SEMI_ROAD)):
+                 drivable_classes=(ROAD, SEMI_ROAD), h_per_metre: float = 0.0):
         if d_threshold <= 0 or h_threshold <= 0 or pixel_stride < 1 or i_max < 1:
             raise ValueError(f'DepthPlaneRejection: d_threshold, h_threshold must be > 0 and pixel_stride, '
                              f'i_max >= 1; got {d_threshold}, {h_threshold}, {pixel_stride}, {i_max}')
@@ -92,6 +92,7 @@ class DepthPlaneRejection:
         self.h_threshold, self.pixel_stride, self.seed = h_threshold, pixel_stride, seed
         self.confidence, self.max_fit_points = confidence, max_fit_points
         self.drivable_classes = tuple(drivable_classes)
+        self.h_per_metre = h_per_metre  # threshold slack per metre of depth (terrain relief, stereo noise)
 
     def __call__(self, labels: np.ndarray, depth: np.ndarray, intrinsic,
                  sample: Optional[str] = None) -> Dict[str, object]:
@@ -114,7 +115,7 @@ class DepthPlaneRejection:
         if not fit['found']:
             return out
         all_pts, v, u = back_project(depth, k, drivable)
-        far = np.abs(all_pts @ fit['normal'] + fit['offset']) > self.h_threshold
+        far = np.abs(all_pts @ fit['normal'] + fit['offset']) > self.h_threshold + self.h_per_metre * all_pts[:, 2]
         out['labels'][v[far], u[far]] = BACKGROUND
         out.update(plane_found=True, normal=fit['normal'], offset=fit['offset'], n_rejected=int(far.sum()))
         return out

@@ -10,5 +10,5 @@ model = dict(
         # class_counts: the train split's label pixels, set by the dataset base (offroad_seg.py)
         loss=dict(type='WeightedCrossEntropyLoss', class_weight='enet', ignore_index=255, class_counts=None)),
     rejection=dict(type='DepthPlaneRejection', d_threshold=0.05, n_points=100, i_max=200,
-                   h_threshold=0.1, pixel_stride=4, seed=0),
+                   h_threshold=0.1, h_per_metre=0.01, pixel_stride=4, seed=0),
 )
