@@ -12,11 +12,11 @@ def test_pipeline_benchmark_reports_every_stage_on_a_rendered_pair():
     model = MODELS.build(dict(type='ImageSegmentor', backbone=dict(type='MixVisionTransformer', arch='b0'),
                               decode_head=dict(type='SegFormerHead', in_channels=[32, 64, 160, 256]),
                               rejection=dict(type='DepthPlaneRejection', n_points=50)))
-    out = run_pipeline_benchmark(model, (96, 64), samples=1, warmup=0,
+    out = run_pipeline_benchmark(model, (128, 96), samples=1, warmup=0,
                                  stereo_cfg=dict(num_disparities=16))
     for key in ('seg_ms_median', 'stereo_ms_median', 'rejection_ms_median', 'contour_ms_median', 'peak_rss_mb'):
         assert out[key] > 0, key
-    assert out['input_wh'] == [96, 64] and out['labels_from'] == 'gt' and out['plane_found']
+    assert out['input_wh'] == [128, 96] and out['labels_from'] == 'gt' and out['plane_found']
 
 
 def test_poly_schedule_warms_up_then_decays_linearly():
