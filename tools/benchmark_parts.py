@@ -18,7 +18,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PARTS = {'attention': 'bevstack.benchmarks.attention', 'temporal': 'bevstack.benchmarks.temporal_stream',
-         'raycast': 'bevstack.benchmarks.raycast'}
+         'raycast': 'bevstack.benchmarks.raycast', 'drivable_rejection': 'bevstack.benchmarks.drivable_rejection'}
 
 
 def main(argv=None):
