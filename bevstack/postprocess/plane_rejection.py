@@ -94,6 +94,17 @@ class DepthPlaneRejection:
         self.drivable_classes = tuple(drivable_classes)
         self.h_per_metre = h_per_metre  # threshold slack per metre of depth (terrain relief, stereo noise)
 
+    @staticmethod
+    def _plane_distance(depth: np.ndarray, k: np.ndarray, fit: dict) -> np.ndarray:
+        """(H, W) signed distance of every pixel's back-projected point: z (n . K^-1 [u, v, 1]) + d,
+        the ray term separable in u and v (no point array built)."""
+        n = fit['normal']
+        h, w = depth.shape
+        cols = n[0] * (np.arange(w) + 0.5 - k[0, 2]) / k[0, 0]
+        rows = n[1] * (np.arange(h) + 0.5 - k[1, 2]) / k[1, 1] + n[2]
+        with np.errstate(invalid='ignore'):
+            return depth * (rows[:, None] + cols[None, :]) + fit['offset']
+
     def __call__(self, labels: np.ndarray, depth: np.ndarray, intrinsic,
                  sample: Optional[str] = None) -> Dict[str, object]:
         labels, depth = np.asarray(labels), np.asarray(depth, np.float64)
@@ -101,7 +112,9 @@ class DepthPlaneRejection:
             raise ValueError(f'DepthPlaneRejection: depth {depth.shape} and labels {labels.shape} differ in '
                              f'shape (sample {sample or "?"}); give the depth at the label resolution')
         k = check_intrinsic(intrinsic, 'DepthPlaneRejection')
-        drivable = np.isin(labels, self.drivable_classes)
+        drivable = labels == self.drivable_classes[0]
+        for cls in self.drivable_classes[1:]:
+            drivable |= labels == cls
         n_invalid = int((drivable & ~valid_depth(depth)).sum())
         pts, _, _ = back_project(depth, k, drivable, self.pixel_stride)
         out = dict(labels=labels.copy(), plane_found=False, normal=None, offset=None,
@@ -114,8 +127,8 @@ class DepthPlaneRejection:
         out['iterations'] = fit['iterations']
         if not fit['found']:
             return out
-        all_pts, v, u = back_project(depth, k, drivable)
-        far = np.abs(all_pts @ fit['normal'] + fit['offset']) > self.h_threshold + self.h_per_metre * all_pts[:, 2]
-        out['labels'][v[far], u[far]] = BACKGROUND
+        far = drivable & valid_depth(depth) & (np.abs(self._plane_distance(depth, k, fit)) >
+                                               self.h_threshold + self.h_per_metre * depth)
+        out['labels'][far] = BACKGROUND
         out.update(plane_found=True, normal=fit['normal'], offset=fit['offset'], n_rejected=int(far.sum()))
         return out
