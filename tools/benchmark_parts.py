@@ -19,7 +19,8 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PARTS = {'attention': 'bevstack.benchmarks.attention', 'temporal': 'bevstack.benchmarks.temporal_stream',
-         'raycast': 'bevstack.benchmarks.raycast', 'semelev': 'bevstack.benchmarks.semelev'}
+         'raycast': 'bevstack.benchmarks.raycast', 'semelev': 'bevstack.benchmarks.semelev',
+         'drivable_rejection': 'bevstack.benchmarks.drivable_rejection'}
 
 
 def main(argv=None):

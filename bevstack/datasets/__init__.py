@@ -6,6 +6,8 @@ from .errors import DataError, SampleLoadError
 from .info_cache import InfoCacheMismatch, create_info_cache, load_info_cache
 from .nuscenes_dataset import NuScenesDataset
 from .robot_dataset import RobotBEVDataset
+from .offroad_seg import OffroadSegDataset, label_counts
 
 __all__ = ['clips', 'transforms', 'collate', 'DataError', 'SampleLoadError', 'InfoCacheMismatch',
-           'create_info_cache', 'load_info_cache', 'NuScenesDataset', 'RobotBEVDataset']
+           'create_info_cache', 'load_info_cache', 'NuScenesDataset', 'RobotBEVDataset',
+           'OffroadSegDataset', 'label_counts']

@@ -1,5 +1,6 @@
 """bevstack.evaluation: nuScenes detection (devkit-equal, vectorised), map IoU, motion, semantic."""
 from .bev_mask import BEVMaskMetric
+from .drivable import DrivableSegMetric
 from .map_seg import BEVMapSegMetric
 from .metric import NuScenesDetectionMetric
 from .motion import MotionMetric
@@ -7,7 +8,7 @@ from .semantic import BEVSemanticMetric
 from .semelev_metric import SemanticElevationMetric
 
 __all__ = ['BEVMaskMetric', 'NuScenesDetectionMetric', 'BEVMapSegMetric', 'MotionMetric', 'BEVSemanticMetric',
-           'SemanticElevationMetric']
+           'SemanticElevationMetric', 'DrivableSegMetric']
 from .leaderboard import format_leaderboard  # noqa: E402
 from .predictions_io import PredictionRecorder, load_predictions, save_predictions  # noqa: E402
 

@@ -15,3 +15,6 @@ __all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDist
            'ObjectRangeFilter', 'ObjectValidFilter', 'select_objects', 'MapRasterizer',
            'LocationGeometry', 'MotionTargets', 'FormatSample', 'PointsToDepth', 'FormatSemElev', 'LoadBEVLabels',
            'RotateFlipBEVLabels']
+from .drivable import FormatSegSample, LoadDrivableSample, SegRandomFlip, SegResize  # noqa: E402
+
+__all__ += ['LoadDrivableSample', 'SegResize', 'SegRandomFlip', 'FormatSegSample']

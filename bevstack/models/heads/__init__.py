@@ -10,3 +10,4 @@ from .map_seg_head import BEVMapSegHead
 from .semantic_bev_head import SemanticBEVHead
 from .elevation_bin_head import ElevationBinHead
 from .mask_query_bev_head import MaskQueryBEVHead
+from .segformer_head import SegFormerHead
