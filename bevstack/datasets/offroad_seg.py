@@ -11,7 +11,6 @@ import json
 import os
 from typing import Any, Dict, List, Sequence
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -19,6 +18,7 @@ from torch.utils.data import Dataset
 from bevstack.registry import DATASETS
 
 from .errors import DataError
+from .file_io import read_png
 from .nuscenes_dataset import split_scenes
 from .synthetic.core.images import aux_name
 from .transforms import Compose
@@ -85,9 +85,7 @@ def label_counts(data_root: str, version: str = 'v1.0-mini', split: str = 'mini_
             return got['counts']
     counts = np.zeros(num_classes, np.int64)
     for rec in records:
-        lab = cv2.imread(os.path.join(data_root, rec['label_path']), cv2.IMREAD_UNCHANGED)
-        if lab is None:
-            raise FileNotFoundError(f'label PNG {rec["label_path"]} of sample {rec["token"]} is missing')
+        lab = read_png(os.path.join(data_root, rec['label_path']), rec['token'])
         lab = lab[lab != ignore_index]
         counts += np.bincount(lab.ravel(), minlength=num_classes)[:num_classes]
     with open(cache, 'w') as f:

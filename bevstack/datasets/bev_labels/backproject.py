@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError
+from ..file_io import decode_image, read_bytes
 from .columns import IGNORE
 
 UNMAPPED = ('error', 'ignore')
@@ -52,9 +53,9 @@ class ClassMap:
 
 def read_image(path: Path, kind: str, token: str, shape: tuple) -> np.ndarray:
     """A single-channel PNG (uint16 depth or uint8 semantic) whose size must match the RGB's (H, W)."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
+    if not Path(path).is_file():
         raise DataError(f'sample {token}: {kind} image {path} is missing or unreadable')
+    img = decode_image(read_bytes(str(path), token, kind), str(path), token, cv2.IMREAD_UNCHANGED)  # cut files fail
     if img.shape[:2] != tuple(shape):
         raise DataError(f'sample {token}: {kind} image {path} is {img.shape[1]}x{img.shape[0]} but its RGB is '
                         f'{shape[1]}x{shape[0]}; regenerate the world or the {kind} images')

@@ -12,6 +12,7 @@ import torch
 from bevstack.registry import TRANSFORMS
 
 from ..errors import SampleLoadError
+from ..file_io import read_png, read_png16
 from .loading import read_image
 
 LABEL_VALUES = (0, 1, 2, 255)
@@ -19,9 +20,9 @@ LABEL_VALUES = (0, 1, 2, 255)
 
 def read_label(path: str, token: str, image_hw: Tuple[int, int]) -> np.ndarray:
     """uint8 label PNG; its shape must equal the image's and its values lie in {0, 1, 2, 255}."""
-    lab = cv2.imread(path, cv2.IMREAD_UNCHANGED) if os.path.isfile(path) else None
-    if lab is None:
+    if not os.path.isfile(path):
         raise SampleLoadError(f'label PNG {path} of sample {token} is missing or unreadable', token, path)
+    lab = read_png(path, token, np.uint8)  # a cut or corrupt file fails here
     if lab.shape != tuple(image_hw):
         raise SampleLoadError(f'label {path} is {lab.shape} but the image of sample {token} is '
                               f'{tuple(image_hw)}: labels must have the image size', token, path)
@@ -34,9 +35,9 @@ def read_label(path: str, token: str, image_hw: Tuple[int, int]) -> np.ndarray:
 
 def read_depth(path: str, token: str, image_hw: Tuple[int, int]) -> np.ndarray:
     """float32 metres from a uint16 mm PNG (0 = none); shape checked against the image."""
-    img = cv2.imread(path, cv2.IMREAD_UNCHANGED) if os.path.isfile(path) else None
-    if img is None or img.dtype != np.uint16:
+    if not os.path.isfile(path):
         raise SampleLoadError(f'depth PNG {path} of sample {token} is missing or not 16-bit', token, path)
+    img = read_png16(path, token)  # a cut, corrupt or 8-bit file fails here
     if img.shape != tuple(image_hw):
         raise SampleLoadError(f'depth {path} is {img.shape} but the image of sample {token} is '
                               f'{tuple(image_hw)}: depth must have the image size', token, path)
