@@ -15,6 +15,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+from .modes import run_mode
 from .multitask_bev import order_heads
 
 
@@ -75,11 +76,7 @@ class CoarseFineBEVDetector(nn.Module):
         return torch.cat([coarse, fine], 1)  # repeated cells are scattered twice with equal values
 
     def forward(self, batch: dict, mode: str = 'loss'):
-        if mode == 'loss':
-            return self.loss(batch)
-        if mode == 'predict':
-            return self.predict(batch)
-        raise ValueError(f"CoarseFineBEVDetector.forward: mode must be 'loss' or 'predict', got {mode!r}")
+        return run_mode(self, batch, mode)
 
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
         feats = self.image_features(batch)

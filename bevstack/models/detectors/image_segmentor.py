@@ -14,6 +14,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import BACKBONES, DETECTORS, HEADS, POSTPROCESSORS
+from .modes import run_mode
 
 __all__ = ['ImageSegmentor']
 
@@ -37,10 +38,7 @@ class ImageSegmentor(nn.Module):
         return self.backbone(img)
 
     def forward(self, batch: dict, mode: str = 'loss'):
-        modes = dict(loss=self.loss, predict=self.predict, tensor=self.forward_tensor)
-        if mode not in modes:
-            raise ValueError(f"ImageSegmentor.forward: mode must be one of {sorted(modes)}, got {mode!r}")
-        return modes[mode](batch)
+        return run_mode(self, batch, mode)
 
     def forward_tensor(self, batch: dict) -> torch.Tensor:
         """(B, num_classes, H, W) logits at the input size."""

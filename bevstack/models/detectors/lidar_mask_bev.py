@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+from .modes import run_mode
 
 
 @DETECTORS.register_module()
@@ -25,11 +26,7 @@ class LidarMaskBEVDetector(nn.Module):
         return self.neck(self.backbone(self.point_encoder(batch['points'])))
 
     def forward(self, batch: dict, mode: str = 'loss'):
-        if mode == 'loss':
-            return self.loss(batch)
-        if mode == 'predict':
-            return self.predict(batch)
-        raise ValueError(f"LidarMaskBEVDetector.forward: mode must be 'loss' or 'predict', got {mode!r}")
+        return run_mode(self, batch, mode)
 
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
         return {f'mask.{k}': v for k, v in self.head.loss(self.extract_bev(batch), batch, {}).items()}

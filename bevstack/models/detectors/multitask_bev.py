@@ -14,6 +14,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+from .modes import run_mode
 from ..utils.precision import PRECISIONS, conv_autocast
 
 __all__ = ['MultiTaskBEVDetector', 'order_heads']
@@ -103,13 +104,7 @@ class MultiTaskBEVDetector(nn.Module):
 
     # --------------------------------------------------------------- forward
     def forward(self, batch: dict, mode: str = 'loss'):
-        if mode == 'loss':
-            return self.loss(batch)
-        if mode == 'predict':
-            return self.predict(batch)
-        if mode == 'tensor':
-            return self.forward_tensor(batch)
-        raise ValueError(f"MultiTaskBEVDetector.forward: mode must be 'loss', 'predict' or 'tensor', got {mode!r}")
+        return run_mode(self, batch, mode)
 
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:
         """Flat dict ``'{task}.{name}'`` of scalar losses, each multiplied by ``task_weights[task]``."""
