@@ -31,6 +31,11 @@ def test_dataset_splits_carry_the_in_train_flag(robot_labels, robot_root):
 def test_missing_labels_name_the_file_and_token(robot_root, tmp_path):
     with pytest.raises(SampleLoadError, match='abc.npz of sample abc do not exist; run tools/create_bev_labels.py'):
         LoadBEVLabels()(dict(token='abc', data_root=str(tmp_path)))
+    labels = tmp_path / 'bev_labels'
+    labels.mkdir()
+    (labels / 'cut.npz').write_bytes(b'PK\x03\x04 cut here')  # a zip header and nothing after it
+    with pytest.raises(SampleLoadError, match='cut.npz of sample cut cannot be read'):
+        LoadBEVLabels()(dict(token='cut', data_root=str(tmp_path)))
 
 
 def test_rotate_flip_moves_every_label_layer_with_ego2img():

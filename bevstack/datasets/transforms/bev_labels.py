@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import zipfile
 from typing import Any, Dict, Sequence
 
 import numpy as np
@@ -47,9 +48,13 @@ class LoadBEVLabels:
             raise SampleLoadError(f"BEV labels {path} of sample {results['token']} do not exist; run "
                                   f"tools/create_bev_labels.py --dataroot {results.get('data_root')} --version V",
                                   results['token'], path)
-        with np.load(path) as data:
-            for key, (name, _) in LABEL_LAYERS.items():
-                results[key] = data[name].copy()
+        try:
+            with np.load(path) as data:
+                for key, (name, _) in LABEL_LAYERS.items():
+                    results[key] = data[name].copy()
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:  # cut, corrupt or from another version
+            raise SampleLoadError(f"BEV labels {path} of sample {results['token']} cannot be read ({err}); "
+                                  f"regenerate them with tools/create_bev_labels.py", results['token'], path) from err
         results['bev_label_meta'] = self._meta(folder)
         return results
 
