@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from bevstack.models.utils.pretrained import apply_init_cfg
+from bevstack.models.utils.stages import check_out_indices
 from bevstack.registry import BACKBONES
 
 # NVlabs/SegFormer constants: heads and sr ratios per stage, dims and depths per arch
@@ -122,11 +123,8 @@ class MixVisionTransformer(nn.Module):
         super().__init__()
         if arch not in ARCHS:
             raise ValueError(f"MixVisionTransformer: arch must be one of {sorted(ARCHS)}, got {arch!r}")
-        if not out_indices or any(i not in range(4) for i in out_indices):
-            raise ValueError(f'MixVisionTransformer: out_indices must be a non-empty subset of 0..3, '
-                             f'got {out_indices}')
         dims, depths = ARCHS[arch]
-        self.arch, self.out_indices = arch, tuple(out_indices)
+        self.arch, self.out_indices = arch, check_out_indices('MixVisionTransformer', out_indices)
         rates = np.linspace(0, drop_path_rate, sum(depths)).tolist()  # linear over all blocks
         c_in, start = in_channels, 0
         for s, (dim, depth) in enumerate(zip(dims, depths)):

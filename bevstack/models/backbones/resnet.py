@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from bevstack.models.utils.pretrained import apply_init_cfg
+from bevstack.models.utils.stages import check_out_indices
 from bevstack.registry import BACKBONES
 
 
@@ -74,13 +75,11 @@ class ResNet(nn.Module):
         super().__init__()
         if depth not in ARCH:
             raise ValueError(f'ResNet: depth must be one of {sorted(ARCH)}, got {depth}')
-        if not out_indices or any(i not in range(4) for i in out_indices):
-            raise ValueError(f'ResNet: out_indices must be a non-empty subset of 0..3, '
-                             f'got {out_indices}')
+        out_indices = check_out_indices('ResNet', out_indices)
         if not -1 <= frozen_stages <= 4:
             raise ValueError(f'ResNet: frozen_stages must be in -1..4, got {frozen_stages}')
         block, counts = ARCH[depth]
-        self.depth, self.out_indices = depth, tuple(out_indices)
+        self.depth, self.out_indices = depth, out_indices
         self.frozen_stages, self.norm_eval = frozen_stages, norm_eval
         self.conv1 = nn.Conv2d(in_channels, 64, 7, stride=2, padding=3, bias=False)
         self.bn1 = nn.BatchNorm2d(64)
