@@ -35,14 +35,11 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bevstack.models  # noqa: E402,F401  (registers every model component)
 from bevstack.benchmarks.rig import ring_rig  # noqa: E402
-from bevstack.config import Config, ConfigError, _exec_file, merge_dicts, parse_cfg_options  # noqa: E402
+from bevstack.config import Config, parse_cfg_options  # noqa: E402
 from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
 from bevstack.constants import CAMERAS  # noqa: E402
 from bevstack.errors import UsageError  # noqa: E402
 from bevstack.registry import MODELS  # noqa: E402
-
-MODEL_KEYS = ('model', 'img_size')
-NON_MODEL_BASES = ('/datasets/', '/schedules/', 'default_runtime')
 
 
 def parse_args(argv=None):
@@ -74,28 +71,9 @@ def parse_args(argv=None):
 
 
 # ------------------------------------------------------------------------- config
-def _model_only(path: str) -> dict:
-    """The ``model``/``img_size`` keys of a config whose data/schedule bases are not written yet."""
-    raw = _exec_file(os.path.abspath(path))
-    bases = raw.pop('_base_', [])
-    merged: dict = {}
-    for base in [bases] if isinstance(bases, str) else bases:
-        base_path = os.path.join(os.path.dirname(os.path.abspath(path)), base)
-        if os.path.isfile(base_path):
-            merged = merge_dicts(merged, _model_only(base_path))
-        elif not any(tag in base_path for tag in NON_MODEL_BASES):
-            raise ConfigError(f'{path}: base config {base_path} not found')
-    return merge_dicts(merged, {k: v for k, v in raw.items() if k in MODEL_KEYS})
-
-
 def load_config(path: str, options=()):
-    """(config dict, note): the full config, or its model part when non-model bases are missing."""
-    try:
-        cfg, note = Config.fromfile(path), 'full config'
-    except ConfigError as err:
-        if 'not found' not in str(err):
-            raise
-        cfg, note = Config(_model_only(path), path), f'model section only ({err})'
+    """(config dict, note): the resolved config with the overrides merged."""
+    cfg, note = Config.fromfile(path), 'full config'
     cfg.merge_from_dict(parse_cfg_options(options))
     return cfg.to_dict(), note + (f'; overrides {list(options)}' if options else '')
 
