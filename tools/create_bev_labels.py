@@ -12,11 +12,14 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--dataroot', required=True)
-    p.add_argument('--version', required=True)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=epilog('python tools/create_bev_labels.py --dataroot data/robot --version v1.0-mini'))
+    p.add_argument('--dataroot', required=True, help='a robot world (tools/create_data.py synthetic --world robot)')
+    p.add_argument('--version', required=True, help='its table version, e.g. v1.0-mini')
     p.add_argument('--range', type=float, default=20.0, help='square side around the ego (m)')
     p.add_argument('--res', type=float, default=0.1, help='cell size (m)')
     p.add_argument('--z-range', type=float, default=3.0, help='|z| kept around the camera (m)')
@@ -30,9 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--scenes', nargs='+', default=None, help='only these scene (trajectory) names')
     p.add_argument('--out', default=None, help='output folder (default DATAROOT/bev_labels)')
     p.add_argument('--no-preview', action='store_true', help='skip the PNG previews')
+    add_debug_flag(p)
     return p
 
 
+@tool_main
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     from bevstack.datasets.bev_labels import LabelConfig, generate_bev_labels
@@ -46,4 +51,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

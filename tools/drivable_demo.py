@@ -19,9 +19,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bevstack.config import Config, parse_cfg_options  # noqa: E402
+from bevstack.cli import add_debug_flag, epilog, load_config, run, tool_main  # noqa: E402
 from bevstack.engine import build_model, load_checkpoint, load_model_weights  # noqa: E402
 from bevstack.engine.build import register_builtins  # noqa: E402
+from bevstack.errors import UsageError  # noqa: E402
 from bevstack.postprocess import DrivableContour  # noqa: E402
 from bevstack.postprocess.overlay import draw_drivable  # noqa: E402
 
@@ -30,16 +31,20 @@ MEAN, STD = np.array([123.675, 116.28, 103.53]), np.array([58.395, 57.12, 57.375
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument('config')
-    p.add_argument('checkpoint')
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                epilog=epilog('python tools/drivable_demo.py configs/drivable/segformer_b0_offroad_synthetic_tiny.py '
+                                              'work_dirs/demo_drivable/latest.pth --input frames/ --out overlays/'))
+    p.add_argument('config', help='a drivable-region config (configs/drivable/...py)')
+    p.add_argument('checkpoint', help='its trained checkpoint (tools/train.py)')
     p.add_argument('--input', required=True, help='folder of RGB images (jpg / png)')
     p.add_argument('--out', required=True, help='folder for the overlay PNGs')
     p.add_argument('--depth-dir', help='folder of 16-bit depth PNGs in mm with the images\' stems')
     p.add_argument('--intrinsics', type=float, nargs=4, metavar=('FX', 'FY', 'CX', 'CY'),
                    help='pinhole intrinsics of the input images (needed with --depth-dir)')
     p.add_argument('--limit', type=int, default=None, help='process at most N images')
-    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
+                   help='override config keys, e.g. img_wh=[640,480]')
+    add_debug_flag(p)
     return p.parse_args(argv)
 
 
@@ -80,21 +85,18 @@ def process(model, path: str, args, size, contour: DrivableContour) -> dict:
     return info
 
 
+@tool_main
 def main(argv=None) -> int:
     register_builtins()
     args = parse_args(argv)
     if args.depth_dir and not args.intrinsics:
-        print('error: --depth-dir needs --intrinsics FX FY CX CY of the input images', file=sys.stderr)
-        return 2
+        raise UsageError('--depth-dir needs --intrinsics FX FY CX CY of the input images')
     if not os.path.isdir(args.input):
-        print(f'error: --input {args.input} is not a folder', file=sys.stderr)
-        return 2
+        raise UsageError(f'--input {args.input} is not a folder')
     paths = sorted(os.path.join(args.input, f) for f in os.listdir(args.input) if f.lower().endswith(EXTS))
     if not paths:
-        print(f'error: --input {args.input} holds no {"/".join(EXTS)} image', file=sys.stderr)
-        return 2
-    cfg = Config.fromfile(args.config)
-    cfg.merge_from_dict(parse_cfg_options(args.cfg_options))
+        raise UsageError(f'--input {args.input} holds no {"/".join(EXTS)} image')
+    cfg = load_config(args.config, args.cfg_options)
     model = build_model(cfg.get('model')).eval()
     load_model_weights(model, load_checkpoint(args.checkpoint, torch.device('cpu')), strict=True,
                        source=args.checkpoint)
@@ -109,4 +111,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    run(main)

@@ -118,7 +118,7 @@ def test_every_tool_help_describes_each_argument_with_an_example(monkeypatch, ca
     monkeypatch.setattr(argparse.ArgumentParser, 'parse_args', capture)
     tools = ('train', 'test', 'create_data', 'eval_nuscenes', 'evaluate', 'visualize', 'benchmark',
              'benchmark_eval', 'benchmark_train_step', 'demo', 'print_config', 'export', 'benchmark_deploy',
-             'compare_test_outputs', 'gpu_check')
+             'compare_test_outputs', 'gpu_check', 'create_bev_labels', 'drivable_demo')
     for tool in tools:
         with pytest.raises(SystemExit):
             call_tool(tool)
