@@ -2,8 +2,9 @@
 
 Creates the synthetic world under ``data/synthetic`` if absent, trains
 ``configs/quantify/quantify_r18_synthetic_tiny.py``, tests it on the synthetic val split, draws
-a few samples, and checks that the model learned (mAP >= 0.20, map mIoU >= 0.35, motion minADE
-<= 0.8x the zero-motion prediction). Exit code 0 only when every step ran and every bar is met.
+a few samples, and checks that the model learned (mAP >= 0.22, NDS >= 0.34, map mIoU >= 0.35, motion
+minADE <= 0.8x the zero-motion prediction) within the time bar of the CPU class (20 min on AVX2, 12 min
+with AVX-512 / AMX). Exit code 0 only when every step ran and every bar is met.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import importlib
 import io
 import json
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -27,8 +29,11 @@ DATA_ROOT = 'data/synthetic'
 VERSION = 'v1.0-mini'
 DEMO_WORLD = ('--scenes', '10', '--samples-per-scene', '30', '--image-size', '352x192', '--seed', '0',
               '--agents-per-scene', '50')
-TARGETS = (('det/mAP', '>=', 0.20), ('map/mIoU', '>=', 0.35))
+TARGETS = (('det/mAP', '>=', 0.22), ('det/NDS', '>=', 0.34), ('map/mIoU', '>=', 0.35))
 MOTION_RATIO = 0.8
+TIME_BAR_MIN = {'avx2': 20.0, 'avx512': 12.0}  # by CPU class (issue 21); AMX / AVX512-BF16 count as avx512
+AFTER_TRAIN_S = 100.0  # test + pictures on the demo world, for the ETA (docs/benchmarks.md)
+_ETA_LINE = re.compile(r'iter (\d+)/(\d+) .* eta ([\d.]+)min')
 
 # (what, how to check, which issue builds it)
 REQUIRED = (
@@ -70,8 +75,9 @@ def missing_parts():
     return out
 
 
-def run(cmd, log_path):
-    """Run a step, tee its output to ``log_path``; stop the demo if it fails."""
+def run(cmd, log_path, on_line=None):
+    """Run a step, tee its output to ``log_path``; stop the demo if it fails. ``on_line`` sees each
+    complete output line."""
     print('$ ' + ' '.join(cmd), flush=True)
     t0 = time.time()
     with open(log_path, 'a') as log:
@@ -84,10 +90,46 @@ def run(cmd, log_path):
             sys.stdout.flush()
             if not piece.endswith('\r'):
                 log.write(piece)
+                if on_line is not None:
+                    on_line(piece)
         proc.wait()
     if proc.returncode != 0:
         sys.exit(f'make demo: step failed (exit {proc.returncode}): {" ".join(cmd)}; see {log_path}')
-    return time.time() - t0
+    took = time.time() - t0
+    print(f'make demo: {os.path.basename(cmd[1])} took {took / 60:.1f} min', flush=True)
+    return took
+
+
+class EtaPrinter:
+    """Prints the demo's whole remaining time from the training log's ETA, after 30 iterations and at
+    the half-way point (the first iterations are slower than the rest)."""
+
+    def __init__(self, t_start: float):
+        self.t_start, self.marks_done = t_start, set()
+
+    def __call__(self, line: str) -> None:
+        m = _ETA_LINE.search(line)
+        if not m:
+            return
+        it, total, eta_min = int(m.group(1)), int(m.group(2)), float(m.group(3))
+        for mark in (30, total // 2):
+            if it >= mark and mark not in self.marks_done:
+                self.marks_done.add(mark)
+                elapsed = (time.time() - self.t_start) / 60
+                left = eta_min + AFTER_TRAIN_S / 60
+                print(f'make demo: ETA {elapsed + left:.1f} min in all ({elapsed:.1f} so far; training '
+                      f'{eta_min:.1f} more, then ~{AFTER_TRAIN_S / 60:.1f} of test and pictures)', flush=True)
+
+
+def host_class():
+    """(CPU class, precision path, time bar in minutes) of this machine, as the demo prints them."""
+    import torch
+    from bevstack.models.utils.precision import bf16_native, cpu_class
+    cls = cpu_class()
+    bar = TIME_BAR_MIN['avx512'] if cls.startswith(('avx512', 'amx')) else TIME_BAR_MIN['avx2']
+    path = ('bf16 backbone + det convs (native bf16)' if bf16_native(torch.device('cpu'))
+            else 'fp32 (no native bf16 on this CPU class)')
+    return cls, path, bar, torch.get_num_threads()
 
 
 def world_mismatch(data_root: str):
@@ -147,6 +189,9 @@ def main(argv=None) -> int:
               '\n`make test` is the command that works until they land.', file=sys.stderr)
         return 2
     t_start = time.time()
+    cls, precision, time_bar, threads = host_class()
+    print(f'make demo: CPU class {cls}, {threads} threads, precision {precision}; time bar {time_bar:.0f} min',
+          flush=True)
     work_dir = os.path.join(ROOT, args.work_dir)
     os.makedirs(work_dir, exist_ok=True)
     log = os.path.join(work_dir, 'demo_log.txt')
@@ -165,7 +210,7 @@ def main(argv=None) -> int:
                   f'anyway. For the demo as measured: rm -rf {args.data_root}', file=sys.stderr)
     opts = ['--cfg-options'] + args.cfg_options if args.cfg_options else []
     times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work_dir, '--resume', 'auto']
-                         + opts, log)
+                         + opts, log, on_line=EtaPrinter(t_start))
     ckpt = os.path.join(work_dir, 'latest.pth')
     test_dir = os.path.join(work_dir, 'test')
     trained_cfg = os.path.join(work_dir, 'config.py')  # the merged config the checkpoint came from
@@ -179,15 +224,18 @@ def main(argv=None) -> int:
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     total = time.time() - t_start
     lines, ok = check_targets(metrics)
+    in_time = total < time_bar * 60
     summary = dict(total_s=total, steps_s=times, peak_rss_mb_largest_step=peak_mb, metrics=metrics,
-                   targets_met=ok)
+                   targets_met=ok, cpu_class=cls, precision=precision, threads=threads,
+                   time_bar_min=time_bar, in_time=in_time)
     with open(os.path.join(work_dir, 'demo_summary.json'), 'w') as f:
         json.dump(summary, f, indent=2)
     print(f'\nmake demo: {total / 60:.1f} min in all ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())}), '
-          f'peak memory of the largest step {peak_mb / 1024:.2f} GB (targets: < 20 min, < 6 GB)')
+          f'peak memory of the largest step {peak_mb / 1024:.2f} GB (targets: < {time_bar:.0f} min on {cls}, '
+          f'< 6 GB){"" if in_time else "  TIME NOT MET"}')
     print('did the model learn? (synthetic val split)\n' + '\n'.join(lines))
     print(f'outputs: {work_dir} (leaderboard in demo_log.txt, PNGs in vis/, metrics in test/metrics.json)')
-    return 0 if ok and total < 20 * 60 and peak_mb < 6 * 1024 else 1
+    return 0 if ok and in_time and peak_mb < 6 * 1024 else 1
 
 
 if __name__ == '__main__':

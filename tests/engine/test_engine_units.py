@@ -141,11 +141,42 @@ def test_demo_verdict_needs_every_bar():
     spec = importlib.util.spec_from_file_location('demo', os.path.join(ROOT, 'tools', 'demo.py'))
     demo = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(demo)
-    good = {'det/mAP': 0.25, 'map/mIoU': 0.4, 'motion/minADE': 0.7, 'motion/minADE_zero_motion': 1.0}
+    good = {'det/mAP': 0.25, 'det/NDS': 0.35, 'map/mIoU': 0.4, 'motion/minADE': 0.7,
+            'motion/minADE_zero_motion': 1.0}
     assert demo.check_targets(good)[1]
+    assert not demo.check_targets(dict(good, **{'det/NDS': 0.3}))[1]
     assert not demo.check_targets(dict(good, **{'motion/minADE': 0.9}))[1]
     assert not demo.check_targets(dict(good, **{'det/mAP': 0.1}))[1]
     assert not demo.check_targets({k: v for k, v in good.items() if k != 'map/mIoU'})[1]
+
+
+def test_demo_eta_counts_test_and_pictures(capsys):
+    import importlib.util
+    from engine_helpers import ROOT
+    spec = importlib.util.spec_from_file_location('demo', os.path.join(ROOT, 'tools', 'demo.py'))
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    eta = demo.EtaPrinter(t_start=__import__('time').time())
+    eta('epoch 1 iter 20/100 lr 1e-3 loss 3.0 time 1.0s data 0.1s mem 900MB eta 1.3min\n')
+    assert capsys.readouterr().out == ''  # not before 30 iterations
+    eta('epoch 1 iter 30/100 lr 1e-3 loss 3.0 time 1.0s data 0.1s mem 900MB eta 1.2min\n')
+    eta('epoch 1 iter 40/100 lr 1e-3 loss 3.0 time 1.0s data 0.1s mem 900MB eta 1.0min\n')
+    out = capsys.readouterr().out
+    assert out.count('ETA') == 1 and f'training 1.2 more, then ~{demo.AFTER_TRAIN_S / 60:.1f}' in out
+    eta('epoch 1 iter 50/100 lr 1e-3 loss 3.0 time 1.0s data 0.1s mem 900MB eta 0.8min\n')
+    assert 'training 0.8 more' in capsys.readouterr().out  # the half-way estimate
+
+
+def test_onednn_isa_cap_turns_native_bf16_off(monkeypatch):
+    import torch
+    from bevstack.models.utils import precision
+    monkeypatch.setattr(precision, '_cpu_flags', lambda: (True, True, True))  # an AMX host
+    monkeypatch.setenv('ONEDNN_MAX_CPU_ISA', 'AVX2')
+    assert not precision.bf16_native(torch.device('cpu'))
+    monkeypatch.setenv('ONEDNN_MAX_CPU_ISA', 'AVX512_CORE_AMX')
+    assert precision.bf16_native(torch.device('cpu')) == torch.backends.mkldnn.is_available()
+    if torch.backends.cpu.get_cpu_capability() == 'AVX2':
+        assert precision.cpu_class().startswith('avx2 (emulated on amx_bf16')
 
 
 def test_logger_bar_and_records(tmp_path, capsys):

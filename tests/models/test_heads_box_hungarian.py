@@ -61,6 +61,22 @@ def test_assigner_picks_the_obviously_right_prediction():
     assert empty[0].numel() == 0 and empty[1].numel() == 0
 
 
+def test_gated_assigner_leaves_far_pairs_unmatched_and_prefers_near_ones():
+    gt = random_gt(3, seed=5)
+    codes = encode_boxes(gt['gt_boxes']).repeat(2, 1)  # queries 0-2 on the GT, 3-5 moved away
+    codes[3:, 0] += torch.tensor([1.0, 10.0, 30.0])
+    codes[:3, 1] += 6.0  # now only query 3 is within 4 m of a GT (1 m off GT 0)
+    logits = torch.zeros(6, 10)
+    logits[:3, gt['gt_labels']] = 8.0  # the far queries score the class best: the plain match takes them
+    plain = HungarianAssigner3D().assign(logits, codes, gt['gt_boxes'], gt['gt_labels'], torch.ones(10))
+    gated = HungarianAssigner3D(max_center_dist=4.0).assign(logits, codes, gt['gt_boxes'], gt['gt_labels'],
+                                                            torch.ones(10))
+    assert len(plain[0]) == 3
+    assert gated[0].tolist() == [3] and gated[1].tolist() == [0]
+    with pytest.raises(ValueError, match='max_center_dist'):
+        HungarianAssigner3D(max_center_dist=0.0)
+
+
 def test_focal_cost_orders_by_probability_and_rejects_nan():
     logits = torch.tensor([[3.0, -3.0], [-3.0, 3.0]])
     cost = focal_class_cost(logits, torch.tensor([0, 1]))

@@ -2,11 +2,13 @@
 
 The cost of pairing prediction i with GT j is ``cls_weight * focal_cost[i, label_j] +
 reg_weight * L1(code_i, code_j)`` (BEVFormer's HungarianAssigner3D); the assignment minimising
-the summed cost is found by ``scipy.optimize.linear_sum_assignment``.
+the summed cost is found by ``scipy.optimize.linear_sum_assignment``. With ``max_center_dist``
+a pair whose BEV centres lie farther apart is not matched (the query stays background): such a
+pair cannot be a true positive at nuScenes' widest 4 m threshold, and its regression target is noise.
 """
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -48,7 +50,11 @@ class HungarianAssigner3D:
     """Assign each GT box one prediction by focal classification cost + L1 box-code cost."""
 
     def __init__(self, cls_weight: float = 2.0, reg_weight: float = 0.25, alpha: float = 0.25,
-                 gamma: float = 2.0, reg_dims: Sequence[int] = tuple(range(8))):
+                 gamma: float = 2.0, reg_dims: Sequence[int] = tuple(range(8)),
+                 max_center_dist: Optional[float] = None):
+        if max_center_dist is not None and max_center_dist <= 0:
+            raise ValueError(f'HungarianAssigner3D: max_center_dist must be > 0 metres or None, got {max_center_dist}')
+        self.max_center_dist = max_center_dist
         self.cls_weight = cls_weight
         self.reg_weight = reg_weight
         self.alpha = alpha
@@ -73,4 +79,9 @@ class HungarianAssigner3D:
             empty = torch.zeros(0, dtype=torch.long, device=cls_logits.device)
             return empty, empty.clone()
         cost = self.cost_matrix(cls_logits, pred_codes, gt_boxes, gt_labels, code_weights)
-        return hungarian_match(cost)
+        if self.max_center_dist is None:
+            return hungarian_match(cost)
+        far = torch.cdist(pred_codes[:, :2].float(), gt_boxes[:, :2].float()) > self.max_center_dist  # (Nq, M)
+        pred_idx, gt_idx = hungarian_match(cost + far * (cost.abs().max() + 1) * cost.shape[1])
+        near = ~far[pred_idx, gt_idx]  # a far pair is left only where no near one was possible
+        return pred_idx[near], gt_idx[near]
