@@ -208,7 +208,8 @@ def main(argv=None) -> int:
         if differs:  # the bars and the 20 minutes were measured on the demo's own world
             print(f'make demo: {args.data_root} is not the demo world ({"; ".join(differs)}); training on it '
                   f'anyway. For the demo as measured: rm -rf {args.data_root}', file=sys.stderr)
-    opts = ['--cfg-options'] + args.cfg_options if args.cfg_options else []
+    # val_interval=0: no evaluation inside training; the test step below scores the final model once
+    opts = ['--cfg-options', 'val_interval=0'] + args.cfg_options
     times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work_dir, '--resume', 'auto']
                          + opts, log, on_line=EtaPrinter(t_start))
     ckpt = os.path.join(work_dir, 'latest.pth')

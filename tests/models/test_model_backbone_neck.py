@@ -57,24 +57,14 @@ def test_parameter_counts_match_torchvision(depth):
     assert sum(p.numel() for p in net.parameters()) == TORCHVISION_PARAMS_NO_FC[depth]
 
 
-@pytest.mark.parametrize('depth,channels,base', [(18, [64, 128, 256, 512], 64),
-                                                 (50, [256, 512, 1024, 2048], 64),
-                                                 (18, [32, 64, 128, 256], 32)])
-def test_resnet_output_shapes(depth, channels, base):
-    net = BACKBONES.build(dict(type='ResNet', depth=depth, out_indices=(0, 1, 2, 3), base_channels=base))
+@pytest.mark.parametrize('depth,channels', [(18, [64, 128, 256, 512]),
+                                            (50, [256, 512, 1024, 2048])])
+def test_resnet_output_shapes(depth, channels):
+    net = BACKBONES.build(dict(type='ResNet', depth=depth, out_indices=(0, 1, 2, 3)))
     outs = net(torch.randn(2, 3, 64, 96))
     assert net.out_channels == channels
     assert [o.shape for o in outs] == [(2, c, 64 // s, 96 // s)
                                        for c, s in zip(channels, (4, 8, 16, 32))]
-
-
-def test_half_width_resnet18_has_a_quarter_of_the_conv_weights():
-    full = BACKBONES.build(dict(type='ResNet', depth=18))
-    half = BACKBONES.build(dict(type='ResNet', depth=18, base_channels=32))
-    count = lambda net: sum(m.weight.numel() for m in net.modules() if isinstance(m, torch.nn.Conv2d))  # noqa: E731
-    assert count(half) * 4 == count(full) - 64 * 3 * 49 + 4 * 32 * 3 * 49  # the 3-channel stem halves only
-    with pytest.raises(Exception, match='base_channels must be >= 1'):
-        BACKBONES.build(dict(type='ResNet', depth=18, base_channels=0))
 
 
 @pytest.mark.parametrize('nested', [None, 'state_dict', 'model'])

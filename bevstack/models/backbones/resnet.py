@@ -67,31 +67,27 @@ class ResNet(nn.Module):
 
     ``frozen_stages``: -1 trains all; 0 freezes the stem; k freezes the stem and layer1..k.
     ``norm_eval``: keep every BatchNorm in eval mode (frozen statistics) while training.
-    ``base_channels``: the stem's and layer1's width (64 in the standard nets, whose checkpoints need it;
-    each later stage doubles it), as mmdet's ``ResNet(base_channels=...)``.
     """
 
     def __init__(self, depth: int = 50, in_channels: int = 3,
                  out_indices: Sequence[int] = (0, 1, 2, 3), frozen_stages: int = -1,
-                 norm_eval: bool = False, init_cfg: Optional[dict] = None, base_channels: int = 64):
+                 norm_eval: bool = False, init_cfg: Optional[dict] = None):
         super().__init__()
         if depth not in ARCH:
             raise ValueError(f'ResNet: depth must be one of {sorted(ARCH)}, got {depth}')
         out_indices = check_out_indices('ResNet', out_indices)
         if not -1 <= frozen_stages <= 4:
             raise ValueError(f'ResNet: frozen_stages must be in -1..4, got {frozen_stages}')
-        if base_channels < 1:
-            raise ValueError(f'ResNet: base_channels must be >= 1, got {base_channels}')
         block, counts = ARCH[depth]
         self.depth, self.out_indices = depth, out_indices
         self.frozen_stages, self.norm_eval = frozen_stages, norm_eval
-        self.conv1 = nn.Conv2d(in_channels, base_channels, 7, stride=2, padding=3, bias=False)
-        self.bn1 = nn.BatchNorm2d(base_channels)
+        self.conv1 = nn.Conv2d(in_channels, 64, 7, stride=2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
-        c_in, stage_channels = base_channels, []
+        c_in, stage_channels = 64, []
         for idx, n_blocks in enumerate(counts):
-            planes = base_channels * 2 ** idx
+            planes = 64 * 2 ** idx
             layer = self._make_layer(block, c_in, planes, n_blocks, stride=1 if idx == 0 else 2)
             self.add_module(f'layer{idx + 1}', layer)
             c_in = planes * block.expansion
