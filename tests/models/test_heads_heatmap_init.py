@@ -100,7 +100,10 @@ def test_det_head_with_heatmap_init_trains_and_scores_with_the_peaks():
     assert head.query_init.heatmap[0].weight.grad.abs().sum() > 0 and bev.grad.abs().sum() > 0
     assert [len(p) for p, _ in context['det.assign']] == [4, 2]
     head.eval()
-    results = head.predict(bev.detach(), None, context={})
+    context = {}
+    results = head.predict(bev.detach(), None, context=context)
     out = head(bev.detach())
     bound = out['init']['peak_scores'].max()
     assert all(r['scores'].numel() == 10 and (r['scores'] <= bound + 1e-6).all() for r in results)
+    peak_labels = out['init']['peak_labels'].gather(1, context['det.index'])  # each box keeps its peak's class
+    assert all(torch.equal(r['labels'], peak_labels[i, :len(r['labels'])]) for i, r in enumerate(results))

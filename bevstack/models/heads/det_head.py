@@ -13,6 +13,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from ...constants import ATTRIBUTES, DETECTION_CLASSES
 from ...registry import HEADS, LOSSES, MODELS
@@ -208,8 +209,10 @@ class QuantifyDetHead(nn.Module):
         ``valid`` (B, K); writes ``det.index`` (B, K), the pairs' query indices."""
         out = self(bev)
         scores_all = out['cls_scores'][-1].sigmoid()  # (B, Nq, n_cls)
-        if out['init'] is not None:  # TransFusion: decoder score x the query's heatmap peak score
-            scores_all = scores_all * out['init']['peak_scores'][..., None]
+        if out['init'] is not None:  # TransFusion: decoder score x the heatmap peak's score, in the peak's class
+            init = out['init']
+            scores_all = scores_all * init['peak_scores'][..., None] * F.one_hot(
+                init['peak_labels'], self.num_classes).to(scores_all)
         boxes_all = decode_boxes(out['bbox_preds'][-1])  # (B, Nq, 9)
         scores, flat_idx = scores_all.flatten(1).topk(self.max_num, dim=1)
         labels, query_idx = flat_idx % self.num_classes, flat_idx // self.num_classes
