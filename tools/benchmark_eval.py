@@ -228,6 +228,7 @@ def main(argv=None):
              'warm_over_orjson_cpu': c_warm / c_orjson,
              'warm_over_orjson_gc_paused_cpu': c_warm / c_orjson_nogc,
              'warm_over_json_gc_paused': t_warm / t_parse_nogc}
+    print(report(stats) + "\n" + json.dumps(stats), flush=True)  # bevstack first: the devkit takes minutes
     if not args.skip_devkit:
         theirs, dk = run_devkit(root, result_path, os.path.join(args.cache_dir, 'out_devkit'))
         stats.update({f'devkit_{k}_s': v for k, v in dk.items()})
@@ -237,7 +238,7 @@ def main(argv=None):
         stats['speedup_file_cold'] = dk['total'] / t_cold
         stats['speedup_file_warm_cpu'] = dk['total_cpu'] / c_warm
         stats['speedup_file_cold_cpu'] = dk['total_cpu'] / c_cold
-    print(report(stats))
+        print(report(stats))
     print(json.dumps(stats))
     if args.out:
         with open(args.out, 'w') as f:

@@ -144,36 +144,36 @@ def _check_counts(path, results, tokens, max_boxes) -> List[int]:
     return counts
 
 
-def _floats(flat: list, key: str, nan_lists: bool = False) -> np.ndarray:
-    """(N, len) float64 column of a vector field, converted as ``np.array(..., float64)`` does;
-    ValueError/TypeError when malformed.  ``nan_lists``: ``[]`` stands for NaN (the reading of
-    a NaN literal by json_io.load_json_fast)."""
-    n = _LENGTHS[key]
-    vals = list(map(itemgetter(key), flat))
-    try:
-        out = np.array(vals, dtype=np.float64)  # a ragged or nested list raises ValueError
-    except ValueError:
-        if not nan_lists:
-            raise
-        if set(map(len, vals)) - {n}:
-            raise
-        values = list(chain.from_iterable(vals))
-        is_list = np.fromiter(map(isinstance, values, repeat(list)), bool, len(values))
-        obj = np.empty(len(values), dtype=object)
-        obj[:] = values
-        if any(map(len, obj[is_list])):
-            raise
-        obj[is_list] = np.nan
-        out = obj.astype(np.float64).reshape(-1, n)
-    if out.shape != (len(flat), n) and len(flat):
-        raise ValueError(key)
-    return out.reshape(-1, n)
+_VECTORS = itemgetter(*_LENGTHS)
+_FIXED = itemgetter('translation', 'size', 'rotation')  # never NaN-marked
+_NAN_OF = {json_io.NAN_MARK: math.nan}  # velocity item -> NaN where it is the NaN mark, else itself
+
+
+def _vectors(flat: list, exact: bool) -> dict:
+    """(N, len) float64 column of each vector field, each item converted as ``np.array(...,
+    float64)`` does, by C-level passes over the boxes (list lengths, then the items);
+    TypeError/ValueError when malformed.  ``exact=False``: the NaN mark of
+    json_io.load_json_fast in a velocity stands for NaN."""
+    n, widths = len(flat), list(_LENGTHS.values())
+    lens = np.fromiter(map(list.__len__, chain.from_iterable(map(_VECTORS, flat))), np.int64,
+                       len(widths) * n)  # list.__len__ refuses anything but a list
+    if (lens.reshape(n, len(widths)) != widths).any():
+        raise ValueError('vector length')
+    fixed = np.fromiter(chain.from_iterable(chain.from_iterable(map(_FIXED, flat))), np.float64,
+                        sum(widths[:3]) * n).reshape(n, sum(widths[:3]))
+    velocity = chain.from_iterable(map(itemgetter('velocity'), flat))
+    if not exact:  # the mark is a str, hashable: one dict lookup per item maps it to NaN
+        velocity = list(velocity)
+        velocity = map(_NAN_OF.get, velocity, velocity)
+    out = {k: np.ascontiguousarray(v) for k, v in zip(_LENGTHS, np.split(fixed, np.cumsum(widths[:2]), axis=1))}
+    out['velocity'] = np.fromiter(velocity, np.float64, 2 * n).reshape(n, 2)
+    return out
 
 
 def _columns(flat: list, tokens: List[str], counts: List[int], exact: bool):
     """Column arrays of every box (C-level iteration over the parsed dicts); None if malformed."""
     try:
-        num = {k: _floats(flat, k, nan_lists=not exact and k == 'velocity') for k in _LENGTHS}
+        num = _vectors(flat, exact)
         scores = list(map(itemgetter('detection_score'), flat))
         if set(map(type, scores)) - {float, int}:
             return None

@@ -84,6 +84,41 @@ def test_nan_velocity_is_allowed(world, tmp_path):
     assert math.isnan(pred.velocity[0, 0])
 
 
+def test_nan_mark_string_is_not_read_as_nan(world, tmp_path):
+    """orjson reads a NaN literal as the string "N": a file holding that string itself is read
+    exactly (the stdlib), so a string in a velocity stays refused."""
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    tok = _first_token(bad)
+    bad['results'][tok][0]['velocity'] = ['N', math.nan]
+    bad['results'][tok][1]['velocity'] = [math.nan, math.nan]
+    with pytest.raises(SubmissionError, match=r"velocity must be 2 numbers, got \['N', nan\]"):
+        _load(tmp_path, bad, gt)
+
+
+@pytest.mark.parametrize('field,value,pattern', [
+    ('translation', '123', r'translation must be 3 numbers'),
+    ('size', {'a': 1, 'b': 2, 'c': 3}, r'size must be 3 numbers'),
+    ('velocity', [[1.0], [2.0]], r'velocity must be 2 numbers'),
+])
+def test_non_list_vectors_of_the_right_length(world, tmp_path, field, value, pattern):
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    tok = _first_token(bad)
+    bad['results'][tok][0][field] = value
+    bad['results'][tok][1]['velocity'] = [math.nan, 0.0]  # the NaN-mark reading as well
+    with pytest.raises(SubmissionError, match=pattern):
+        _load(tmp_path, bad, gt)
+
+
+def test_empty_file_is_not_json(world, tmp_path):
+    gt, _, _ = world
+    path = tmp_path / 'empty.json'
+    path.write_text('')
+    with pytest.raises(SubmissionError, match='not valid JSON'):
+        load_submission(str(path), gt)
+
+
 def test_missing_key_and_too_many_boxes(world, tmp_path):
     gt, sub, _ = world
     bad = copy.deepcopy(sub)
