@@ -7,8 +7,12 @@ the eager model's per-sample prediction dicts (docs/deployment.md). onnx / onnxr
 from .manifest import ExportManifest, check_inputs, file_sha256, load_manifest
 from .prepare import prepare_for_export
 from .onnx_export import ExportError, ExportWrapper, export_model
-from .predictor import OnnxPredictor, split_outputs
+from .predictor import OnnxPredictor, open_predictor, split_outputs
 from .runtime import require
+from .stream_export import export_streaming
+from .stream_predictor import StreamingOnnxPredictor
+from .stream_state import StreamState
 
 __all__ = ['ExportManifest', 'check_inputs', 'file_sha256', 'load_manifest', 'prepare_for_export', 'ExportError',
-           'ExportWrapper', 'export_model', 'OnnxPredictor', 'split_outputs', 'require']
+           'ExportWrapper', 'export_model', 'OnnxPredictor', 'split_outputs', 'require', 'export_streaming',
+           'StreamingOnnxPredictor', 'StreamState', 'open_predictor']

@@ -50,6 +50,9 @@ class ExportManifest:
     onnx_version: str = ''
     exporter: str = ''
     state: Dict[str, str] = dataclasses.field(default_factory=dict)
+    # streaming: num_history, history_seconds, tracker (its config), after_tracker (head names),
+    # internal (outputs that feed the motion graph), motion (its file, inputs, outputs, parity)
+    stream: Dict[str, object] = dataclasses.field(default_factory=dict)
     parity: Dict[str, float] = dataclasses.field(default_factory=dict)  # max |onnxruntime - eager| at export
     extra: Dict[str, object] = dataclasses.field(default_factory=dict)
 

@@ -26,16 +26,6 @@ DEFAULT_OPSET = 17
 INPUT_NAMES = ('img', 'ego2img')
 
 
-# what stops the temporal model today (issue 27's streaming form is not built; docs/deployment.md)
-STREAMING_BLOCKERS = (
-    '{name} is not exportable yet (issue 27, streaming form not built): (1) bev_encoder '
-    '(TemporalBEVEncoder.stream_history) keeps the history in a Python cache keyed by meta scene_token / '
-    'timestamp, so the history BEVs, value maps, poses and valid flags are not graph inputs; (2) '
-    'history_velocity (HistoryVelocity) associates detections across frames in Python; (3) heads.motion '
-    '(TemporalGRUMotionHead) has no tensor-only decode and reads that tracker\'s det.track_past. Export a '
-    'single-frame config, or use the eager model for streaming')
-
-
 class ExportError(BevstackError, RuntimeError):
     """The model cannot be exported (names the operator and the module path) or does not match eager."""
 
@@ -49,7 +39,8 @@ class ExportWrapper(nn.Module):
             raise ExportError(f'{type(model).__name__} has no decode_tensors(batch): only MultiTaskBEVDetector '
                               f'models export (docs/deployment.md)')
         if hasattr(getattr(model, 'bev_encoder', None), 'stream_history'):
-            raise ExportError(STREAMING_BLOCKERS.format(name=type(model).__name__))
+            raise ExportError(f'{type(model).__name__} streams: export it with deploy.stream_export.export_streaming '
+                              f'(export_model does for such a model)')
         self.model = model
         self.output_names: List[str] = []
 
@@ -156,10 +147,17 @@ def check_parity(path: str, wrapper: nn.Module, inputs: Tuple[torch.Tensor, ...]
     return diffs
 
 
-def export_model(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str, opset: int = DEFAULT_OPSET,
+def export_model(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str, opset: Optional[int] = None,
                  dynamic_batch: bool = False, verify: bool = True, **provenance) -> ExportManifest:
     """``model`` (prepared: ``prepare_for_export``) traced on ``sample`` (img, ego2img) ->
-    ``out_dir/model.onnx`` + ``out_dir/export.json``; ``provenance``: config/checkpoint fields of the manifest."""
+    ``out_dir/model.onnx`` + ``out_dir/export.json``; ``provenance``: config/checkpoint fields of the manifest
+    (and ``tracker``, a streaming model's tracker config). ``opset``: 17 single-frame, 20 streaming."""
+    from .stream_export import STREAM_OPSET, export_streaming, is_streaming
+    if is_streaming(model):  # the temporal model: the history state as graph inputs and outputs
+        return export_streaming(model, sample, out_dir, STREAM_OPSET if opset is None else opset, dynamic_batch,
+                                verify, **provenance)
+    opset = DEFAULT_OPSET if opset is None else opset
+    provenance.pop('tracker', None)  # a single-frame model has none
     onnx = require('onnx')
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, 'model.onnx')

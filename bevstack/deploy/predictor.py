@@ -10,7 +10,7 @@ import torch.nn as nn
 from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
 from .runtime import ort_session
 
-__all__ = ['OnnxPredictor', 'split_outputs', 'ROW_KEYS']
+__all__ = ['OnnxPredictor', 'open_predictor', 'split_outputs', 'ROW_KEYS']
 
 # per-box outputs (B, K, ...) that keep only their ``valid`` rows; the rest are per sample (B, ...)
 ROW_KEYS = ('boxes', 'scores', 'labels', 'attrs', 'trajs', 'traj_scores')
@@ -61,6 +61,15 @@ class OnnxPredictor(nn.Module):
         if mode != 'predict':
             raise ValueError(f"OnnxPredictor runs inference only: mode must be 'predict', got {mode!r}")
         return self.predict(batch)
+
+
+def open_predictor(onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None) -> nn.Module:
+    """The predictor of an export: ``OnnxPredictor`` (single-frame) or ``StreamingOnnxPredictor``."""
+    manifest = load_manifest(onnx_path)
+    if manifest.kind == 'streaming':
+        from .stream_predictor import StreamingOnnxPredictor
+        return StreamingOnnxPredictor(onnx_path, threads, providers, manifest)
+    return OnnxPredictor(onnx_path, threads, providers, manifest)
 
 
 def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,

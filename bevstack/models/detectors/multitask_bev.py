@@ -143,10 +143,12 @@ class MultiTaskBEVDetector(nn.Module):
         map_probs, trajs): tensors only, the graph ``bevstack.deploy`` exports; ``predict`` is their
         valid rows per sample."""
         batch = dict(batch)
-        bev = self.extract_bev(batch)
-        context: dict = {}
+        return self.decode_heads(self.extract_bev(batch), batch, self.head_order, {})
+
+    def decode_heads(self, bev: torch.Tensor, batch: dict, names: Sequence[str], context: dict) -> Dict[str, torch.Tensor]:
+        """The ``decode`` outputs of the heads ``names`` (in that order) sharing ``context``."""
         out: Dict[str, torch.Tensor] = {}
-        for name in self.head_order:
+        for name in names:
             head = self.heads[name]
             if not hasattr(head, 'decode'):
                 raise NotImplementedError(f'heads.{name} ({type(head).__name__}) has no tensor-only decode(bev, '

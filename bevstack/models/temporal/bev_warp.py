@@ -15,8 +15,36 @@ import torch
 import torch.nn.functional as F
 
 
-__all__ = ['aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev', 'grid_cur2prev',
+__all__ = ['pose_inverse', 'aug_ego2global', 'relative_pose', 'bev_cell_centers', 'warp_bev', 'normalised_cur2prev', 'grid_cur2prev',
            'points_cur2prev']
+
+
+def _cofactor_inverse(m: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) inverse by the 2 x 2 sub-determinant (Laplace) expansion: elementwise ops only."""
+    a = [[m[..., i, j] for j in range(4)] for i in range(4)]
+    s = [a[0][0] * a[1][1] - a[1][0] * a[0][1], a[0][0] * a[1][2] - a[1][0] * a[0][2],
+         a[0][0] * a[1][3] - a[1][0] * a[0][3], a[0][1] * a[1][2] - a[1][1] * a[0][2],
+         a[0][1] * a[1][3] - a[1][1] * a[0][3], a[0][2] * a[1][3] - a[1][2] * a[0][3]]
+    c = [a[2][0] * a[3][1] - a[3][0] * a[2][1], a[2][0] * a[3][2] - a[3][0] * a[2][2],
+         a[2][0] * a[3][3] - a[3][0] * a[2][3], a[2][1] * a[3][2] - a[3][1] * a[2][2],
+         a[2][1] * a[3][3] - a[3][1] * a[2][3], a[2][2] * a[3][3] - a[3][2] * a[2][3]]
+    det = s[0] * c[5] - s[1] * c[4] + s[2] * c[3] + s[3] * c[2] - s[4] * c[1] + s[5] * c[0]
+    adj = [[a[1][1] * c[5] - a[1][2] * c[4] + a[1][3] * c[3], -a[0][1] * c[5] + a[0][2] * c[4] - a[0][3] * c[3],
+            a[3][1] * s[5] - a[3][2] * s[4] + a[3][3] * s[3], -a[2][1] * s[5] + a[2][2] * s[4] - a[2][3] * s[3]],
+           [-a[1][0] * c[5] + a[1][2] * c[2] - a[1][3] * c[1], a[0][0] * c[5] - a[0][2] * c[2] + a[0][3] * c[1],
+            -a[3][0] * s[5] + a[3][2] * s[2] - a[3][3] * s[1], a[2][0] * s[5] - a[2][2] * s[2] + a[2][3] * s[1]],
+           [a[1][0] * c[4] - a[1][1] * c[2] + a[1][3] * c[0], -a[0][0] * c[4] + a[0][1] * c[2] - a[0][3] * c[0],
+            a[3][0] * s[4] - a[3][1] * s[2] + a[3][3] * s[0], -a[2][0] * s[4] + a[2][1] * s[2] - a[2][3] * s[0]],
+           [-a[1][0] * c[3] + a[1][1] * c[1] - a[1][2] * c[0], a[0][0] * c[3] - a[0][1] * c[1] + a[0][2] * c[0],
+            -a[3][0] * s[3] + a[3][1] * s[1] - a[3][2] * s[0], a[2][0] * s[3] - a[2][1] * s[1] + a[2][2] * s[0]]]
+    return torch.stack([torch.stack(row, -1) for row in adj], -2) / det[..., None, None]
+
+
+def pose_inverse(m: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) float64 inverse: ``torch.linalg.inv`` in eager; while exporting to ONNX (which has
+    no matrix inverse) the closed-form cofactor expansion, equal to float64 rounding."""
+    m = m.to(torch.float64)
+    return _cofactor_inverse(m) if torch.onnx.is_in_onnx_export() else torch.linalg.inv(m)
 
 
 def aug_ego2global(ego2global: torch.Tensor, bev_aug: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -80,10 +108,15 @@ def normalised_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> t
     attention can read an *unwarped* previous BEV at the moved locations (BEVFormer's trick).
     """
     x_min, y_min, x_max, y_max = (float(v) for v in bev_range)
-    cur2prev = torch.linalg.inv(prev2cur.to(torch.float64))
+    cur2prev = pose_inverse(prev2cur)
     planar = cur2prev[..., [0, 1, 3], :][..., [0, 1, 3]]  # (..., 3, 3): x, y, 1
     unit2ego = planar.new_tensor([[0.0, x_max - x_min, x_min], [y_max - y_min, 0.0, y_min], [0.0, 0.0, 1.0]])
-    return (torch.linalg.inv(unit2ego) @ planar @ unit2ego)[..., :2, :]
+    if torch.onnx.is_in_onnx_export():  # the constant inverse in closed form (ONNX has no inverse)
+        ego2unit = planar.new_tensor([[0.0, 1.0 / (y_max - y_min), -y_min / (y_max - y_min)],
+                                      [1.0 / (x_max - x_min), 0.0, -x_min / (x_max - x_min)], [0.0, 0.0, 1.0]])
+    else:
+        ego2unit = torch.linalg.inv(unit2ego)
+    return (ego2unit @ planar @ unit2ego)[..., :2, :]
 
 
 def grid_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> torch.Tensor:
@@ -96,7 +129,7 @@ def grid_cur2prev(prev2cur: torch.Tensor, bev_range: Sequence[float]) -> torch.T
 def points_cur2prev(xy: torch.Tensor, prev2cur: torch.Tensor) -> torch.Tensor:
     """(A, k, 2) ego (x, y) in the current frame, poses (k, 4, 4) prev -> cur -> the same points in
     each previous frame s (A, k, 2): where the unwarped BEV of frame s holds them (planar part only)."""
-    cur2prev = torch.linalg.inv(prev2cur.to(torch.float64))  # (k, 4, 4)
+    cur2prev = pose_inverse(prev2cur)  # (k, 4, 4)
     rot, trans = cur2prev[:, :2, :2], cur2prev[:, :2, 3]
     moved = torch.einsum('sij,asj->asi', rot, xy.to(torch.float64)) + trans[None]
     return moved.to(xy.dtype)

@@ -32,7 +32,8 @@ def local_correlation(cur: torch.Tensor, prev: torch.Tensor, max_disp: int, stri
     d, (h, w) = max_disp, cur.shape[-2:]
     padded = F.pad(prev, (d, d, d, d))  # (B, C, H + 2d, W + 2d)
     shifts = [(i, j) for i in range(0, 2 * d + 1, stride) for j in range(0, 2 * d + 1, stride)]
-    if torch.is_grad_enabled() and (cur.requires_grad or prev.requires_grad):
+    # a trace records no ``out=`` writes into slices: the exported graph takes the stacked form too
+    if torch.jit.is_tracing() or (torch.is_grad_enabled() and (cur.requires_grad or prev.requires_grad)):
         return torch.stack([(cur * padded[:, :, i:i + h, j:j + w]).sum(1) for i, j in shifts], 1)
     out = cur.new_empty(cur.shape[0], len(shifts), h, w)
     prod = torch.empty_like(cur)

@@ -20,6 +20,7 @@ import torch
 
 from ...registry import DETECTORS, TRACKERS
 from ..detectors.multitask_bev import MultiTaskBEVDetector
+from .stream_tracking import track_decoded, tracked_heads
 from .temporal_encoder import History
 
 __all__ = ['TemporalMultiTaskBEVDetector']
@@ -71,8 +72,10 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         # volume read it, and stacking strided cached frames is much slower than contiguous ones
         cur = self.spatial_bev(batch).contiguous()  # (B, C, H, W)
         metas = batch.get('metas')
-        if not metas:
+        if not metas and 'stream_state' not in batch:
             raise KeyError('TemporalMultiTaskBEVDetector needs batch["metas"] (ego2global, scene_token, timestamp)')
+        if 'stream_state' in batch:  # the history as explicit tensors (the streaming ONNX graph's inputs)
+            return self._fuse(batch, cur, *self._given_history(batch['stream_state'], cur))
         if 'hist_img' in batch:
             past = self._clip_history(batch, cur)
         elif not self.training:
@@ -83,10 +86,27 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
         prev2cur = self.bev_encoder.relative_poses(past.ego2global, past.bev_aug,
                                                    _metas_matrix(metas, 'ego2global', cur.device),
                                                    _metas_matrix(metas, 'bev_aug', cur.device))
+        return self._fuse(batch, cur, past, prev2cur)
+
+    def _given_history(self, state: dict, cur: torch.Tensor):
+        """``batch['stream_state']`` = dict(hist_bev (B, k, C, H, W), prev2cur (B, k, 4, 4) float64,
+        hist_valid (B, k), hist_values (B, k, Cv, H, W) for a folding fusion) -> (History, prev2cur);
+        the current frame's values are projected here (the state the caller carries to the next frame)."""
+        missing = [k for k in ('hist_bev', 'prev2cur', 'hist_valid') if k not in state]
+        if missing:
+            raise KeyError(f"TemporalMultiTaskBEVDetector: batch['stream_state'] lacks {missing} "
+                           f'(keys: {sorted(state)}); docs/deployment.md lists the streaming state')
+        cur_values = self.bev_encoder.fusion.project_frames(cur) if self.bev_encoder.folds_alignment else None
+        past = History(state['hist_bev'], None, None, state['hist_valid'].bool(), state.get('hist_values'), cur_values)
+        return past, state['prev2cur']
+
+    def _fuse(self, batch: dict, cur: torch.Tensor, past: History, prev2cur: torch.Tensor) -> torch.Tensor:
         fused, aligned, flow = self.bev_encoder.fuse_history(cur, past.bev, prev2cur, past.valid, past.values,
                                                              need_aligned=self.reads_aligned_history,
                                                              cur_values=past.cur_values)
         batch['temporal'] = dict(hist_valid=past.valid, prev2cur=prev2cur, hist_raw=past.bev)
+        if 'stream_state' in batch:  # this frame's state, for the next frame
+            batch['temporal'].update(cur_bev=cur, cur_values=past.cur_values)
         if flow is not None:
             batch['temporal']['flow'] = flow
         if aligned is not None:
@@ -118,6 +138,35 @@ class TemporalMultiTaskBEVDetector(MultiTaskBEVDetector):
                 boxes[i, cells, 7:9] = part['boxes'][:, 7:9].to(boxes)
             context[f'{prefix}.boxes'] = boxes
         return parts
+
+    def decode_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
+        """``MultiTaskBEVDetector.decode_tensors`` with the tracker between the heads when streaming:
+        the tracked heads' boxes carry its velocities (``stream_tracking.track_decoded``), the heads
+        after it read its tracks; ``predict`` equals the valid rows."""
+        batch = dict(batch)
+        bev, context = self.extract_bev(batch), {}
+        if self.history_velocity is None or 'hist_img' in batch:  # no tracker, or a clip (no past detections)
+            return self.decode_heads(bev, batch, self.head_order, context)
+        after = self.after_tracker()
+        out = self.decode_heads(bev, batch, [n for n in self.head_order if n not in after], context)
+        self.apply_tracking(track_decoded(self.history_velocity, out, batch['metas']), out, context)
+        out.update(self.decode_heads(bev, batch, after, context))
+        return out
+
+    def after_tracker(self) -> List[str]:
+        """The heads that read the tracker's outputs (none without ``history_velocity``)."""
+        return tracked_heads(self.heads, self.head_order) if self.history_velocity is not None else []
+
+    @staticmethod
+    def apply_tracking(tracked: Dict[str, torch.Tensor], out: Dict[str, torch.Tensor], context: dict,
+                       prefix: str = 'det') -> None:
+        """Write ``track_decoded``'s outputs: the tracked boxes into ``out`` and ``context[P.boxes]``
+        (at ``P.index``), the tracks into ``context[P.track_past]`` etc. (as ``refine_predictions``)."""
+        out['boxes'] = tracked['boxes']
+        index = context[f'{prefix}.index']
+        rows = index[..., None].expand(-1, -1, tracked['boxes'].shape[-1])
+        context[f'{prefix}.boxes'] = context[f'{prefix}.boxes'].scatter(1, rows, tracked['boxes'].to(context[f'{prefix}.boxes']))
+        context.update({f'{prefix}.{k}': v for k, v in tracked.items() if k != 'boxes'})
 
     # the batch is copied so that ``batch['temporal']`` never leaks into the caller's dict
     def loss(self, batch: dict) -> Dict[str, torch.Tensor]:

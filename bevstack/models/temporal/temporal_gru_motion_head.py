@@ -26,6 +26,7 @@ import torch.nn as nn
 from ...registry import HEADS
 from ..heads.bev_sampling import sample_bev
 from ..heads.gru_motion_head import GRUMotionHead, require_context
+from ..utils.det_common import gather_rows
 from .bev_warp import points_cur2prev
 from .mode_prior import ModePrior
 from .observed_past import GTPast, TrackedPast
@@ -190,13 +191,38 @@ class TemporalGRUMotionHead(nn.Module):
                 context: Optional[dict] = None) -> List[Dict[str, torch.Tensor]]:
         """Per sample ``trajs`` (K, n_modes, T, 2) and ``traj_scores`` (K, n_modes) of the kept boxes."""
         ctx = require_context(context, ('det.queries', 'det.boxes', 'det.keep'), 'TemporalGRUMotionHead')
-        temporal, keep = self._temporal(batch), ctx['det.keep']
+        keep = ctx['det.keep']
         boxes = [ctx['det.boxes'][i, q] for i, q in enumerate(keep)]
         queries = [ctx['det.queries'][i, q] for i, q in enumerate(keep)]
-        centers = [b[:, :2] for b in boxes]
-        past, pmask = self.tracked_past(boxes, ctx)
-        trajs, logits = self(*self.observed_steps(bev, temporal, queries, centers, past, pmask),
-                             self.prior.test_velocity(boxes, ctx))
+        trajs, logits = self.forecast(bev, self._temporal(batch), boxes, queries, ctx)
         sizes = [q.numel() for q in keep]
         return [dict(trajs=t.float(), traj_scores=s.float())
                 for t, s in zip(trajs.split(sizes), logits.softmax(-1).split(sizes))]
+
+    def decode(self, bev: torch.Tensor, batch: Optional[dict] = None,
+               context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+        """Fixed size, tensors only: ``trajs`` (B, K, n_modes, T, 2) and ``traj_scores`` (B, K, n_modes) of
+        every decoded box (``det.index``); the tracks, when present, are (B, K, ...) tensors over those rows
+        (``stream_tracking.track_decoded``)."""
+        ctx = require_context(context, ('det.queries', 'det.boxes', 'det.index'), 'TemporalGRUMotionHead')
+        index = ctx['det.index']
+        boxes, queries = gather_rows(ctx['det.boxes'], index), gather_rows(ctx['det.queries'], index)  # (B, K, .)
+        return self.decode_rows(bev, self._temporal(batch), boxes, queries, ctx)
+
+    def decode_rows(self, bev: torch.Tensor, temporal: dict, boxes: torch.Tensor, queries: torch.Tensor,
+                    context: dict) -> Dict[str, torch.Tensor]:
+        """``decode`` from the decoded rows: boxes (B, K, 9), queries (B, K, Cq) (the streaming export's
+        motion graph)."""
+        b, k = boxes.shape[:2]
+        trajs, logits = self.forecast(bev, temporal, list(boxes.unbind(0)), list(queries.unbind(0)), context)
+        return dict(trajs=trajs.view(b, k, *trajs.shape[1:]).float(),
+                    traj_scores=logits.softmax(-1).view(b, k, -1).float())
+
+    def forecast(self, bev: torch.Tensor, temporal: dict, boxes: List[torch.Tensor], queries: List[torch.Tensor],
+                 context: dict) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Per sample boxes (A_b, 9) and queries (A_b, Cq) -> trajectories (sum A_b, K, T, 2) and mode
+        logits, observing the tracked past (``det.track_past`` in ``context``, else the backtrack)."""
+        past, pmask = self.tracked_past(boxes, context)
+        centers = [b[:, :2] for b in boxes]
+        return self(*self.observed_steps(bev, temporal, queries, centers, past, pmask),
+                    self.prior.test_velocity(boxes, context))
