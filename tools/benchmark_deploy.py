@@ -7,12 +7,14 @@ Per config: random weights (seed 0) or ``--checkpoint``; exported with tools/exp
 sample of the world's val split: decoded tensors within 1e-4, the same kept boxes, and the project's
 metrics (det / map / motion) of eager fp32 and onnxruntime; latency: onnxruntime (CPU provider,
 ``--threads``) against eager torch as configured and eager fp32, interleaved rounds, medians; the
-graph's node count and file size. The last line is JSON.
+graph's node count and file size. A streaming (temporal) config is compared over whole scenes in time
+order (each runner from zeros, carrying its state) and timed on consecutive frames. The last line is JSON.
 """
 from __future__ import annotations
 
 import argparse
 import copy
+import itertools
 import json
 import os
 import sys
@@ -24,13 +26,15 @@ import torch  # noqa: E402
 
 from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
 from bevstack.config import Config  # noqa: E402
-from bevstack.deploy import ExportError, OnnxPredictor, export_model, prepare_for_export  # noqa: E402
+from bevstack.deploy import ExportError, export_model, open_predictor, prepare_for_export  # noqa: E402
 from bevstack.deploy.bench import graph_stats, interleaved_latency, metric_parity, tensor_parity  # noqa: E402
 from bevstack.engine import (build_dataset, build_eval_dataloader, build_metrics, build_model,  # noqa: E402
                              load_checkpoint, load_model_weights, run_inference)
 from bevstack.engine.build import register_builtins  # noqa: E402
+from bevstack.models.temporal.streaming import is_streaming_model, reset_streaming  # noqa: E402
 
-CONFIGS = ['configs/quantify/quantify_r18_synthetic_tiny.py', 'configs/quantify/quantify_r18_synthetic_tiny_std_attn.py']
+CONFIGS = ['configs/quantify/quantify_r18_synthetic_tiny.py', 'configs/quantify/quantify_r18_synthetic_tiny_std_attn.py',
+           'configs/quantify/quantify_r18_synthetic_tiny_temporal.py']
 METRICS = [dict(type='NuScenesDetectionMetric'), dict(type='BEVMapSegMetric'), dict(type='MotionMetric')]
 
 
@@ -62,27 +66,43 @@ def one_config(path: str, args, ckpt) -> dict:
     batches = list(loader)
     out_dir = os.path.join(args.work_dir, os.path.splitext(os.path.basename(path))[0])
     try:
-        manifest = export_model(eager, batches[0], out_dir)
+        manifest = export_model(eager, batches[0], out_dir, tracker=cfg['model'].get('history_velocity'))
     except ExportError as err:  # recorded: the other configs still run
         return dict(config=path, weights=ckpt or 'random (seed 0)', export_error=str(err))
     onnx_path = os.path.join(out_dir, 'model.onnx')
-    predictor = OnnxPredictor(onnx_path, threads=args.threads)
+    predictor = open_predictor(onnx_path, threads=args.threads)
+    streaming = is_streaming_model(eager)  # then every pass below starts each runner from zeros, in scene order
     metrics = {}
     for name, runner in (('eager_fp32', eager), ('onnxruntime', predictor)):
+        reset_streaming(runner)
         metrics[name] = run_inference(runner, loader, build_metrics(METRICS, dataset), torch.device('cpu'))
-    batch = batches[0]
+    fresh = copy.deepcopy(eager)
+    for runner in (fresh, predictor):
+        reset_streaming(runner)
+    parity = tensor_parity(fresh, predictor, batches)  # a streaming model: over whole scenes
+    runners = dict(eager_configured=configured, eager_fp32=eager, onnxruntime=predictor)
+    for runner in runners.values():
+        reset_streaming(runner)
     with torch.inference_mode():
-        latency = interleaved_latency(dict(eager_configured=lambda: configured.predict(batch),
-                                           eager_fp32=lambda: eager.predict(batch),
-                                           onnxruntime=lambda: predictor.predict(batch)), samples=args.samples)
+        latency = interleaved_latency({n: _next_frame(r, batches if streaming else batches[:1])
+                                       for n, r in runners.items()}, samples=args.samples)
     ratio = {k: round(latency['onnxruntime']['median_ms'] / latency[k]['median_ms'], 3)
              for k in ('eager_configured', 'eager_fp32')}
     keys = ('det/mAP', 'det/NDS', 'map/mIoU', 'motion/minADE')
     return dict(config=path, weights=ckpt or 'random (seed 0)', samples=len(dataset),
-                tensor_parity=tensor_parity(eager, predictor, batches),
+                streaming=streaming, frames_timed='the next frame of the scenes, in turn' if streaming else 'one batch',
+                tensor_parity=parity,
                 metric_parity=metric_parity(metrics['eager_fp32'], metrics['onnxruntime']),
                 metrics={n: {k: m.get(k) for k in keys} for n, m in metrics.items()},
-                latency=latency, onnx_over_eager=ratio, graph=graph_stats(onnx_path), export_parity=manifest.parity)
+                latency=latency, onnx_over_eager=ratio, graph=graph_stats(onnx_path), export_parity=manifest.parity,
+                **({'motion_graph': graph_stats(os.path.join(out_dir, manifest.stream['motion']['file']))}
+                   if manifest.stream.get('motion') else {}))
+
+
+def _next_frame(runner, batches):
+    """A call that predicts the runner's next batch, cycling (a streaming runner carries its state)."""
+    frames = itertools.cycle(batches)
+    return lambda: runner.predict(next(frames))
 
 
 @tool_main

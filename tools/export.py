@@ -3,7 +3,9 @@
 Writes ``DIR/model.onnx`` (inputs ``img`` (B, N_cam, 3, H, W) normalised and ``ego2img`` (B, N_cam, 4, 4);
 outputs the decoded fixed-size predictions with a ``valid`` mask) and ``DIR/export.json`` (provenance,
 input / output names, shapes and dtypes, opset, versions, the export-time onnxruntime parity).
-Without CKPT pass ``--random-weights SEED``. docs/deployment.md.
+A temporal (streaming) config also takes the history state as inputs and returns this frame's, and
+writes ``DIR/motion.onnx`` (the heads after the tracker). Without CKPT pass ``--random-weights SEED``.
+docs/deployment.md.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('config', help='the model config (configs/...py)')
     p.add_argument('checkpoint', nargs='?', help='a checkpoint of this config (tools/train.py)')
     p.add_argument('--out', required=True, help='output folder for model.onnx and export.json')
-    p.add_argument('--opset', type=int, default=17, help='ONNX opset (default 17)')
+    p.add_argument('--opset', type=int, help='ONNX opset (default 17; 20 for a streaming temporal model)')
     p.add_argument('--batch', type=int, default=1, help='batch size of the traced graph (default 1)')
     p.add_argument('--dynamic-batch', action='store_true', help='mark the batch axis dynamic')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='input size (default: the config img_size)')
@@ -76,7 +78,8 @@ def main(argv=None) -> int:
         model_sha256=text_sha256(json.dumps(cfg.to_dict().get('model'), sort_keys=True, default=str)),
         checkpoint=os.path.abspath(args.checkpoint) if args.checkpoint else None,
         checkpoint_sha256=file_sha256(args.checkpoint) if args.checkpoint else None,
-        extra=dict(random_weights_seed=args.random_weights, cfg_options=list(args.cfg_options)))
+        extra=dict(random_weights_seed=args.random_weights, cfg_options=list(args.cfg_options)),
+        tracker=cfg.to_dict()['model'].get('history_velocity'))  # a streaming model's tracker (else unused)
     try:
         manifest = export_model(model, sample, args.out, opset=args.opset, dynamic_batch=args.dynamic_batch,
                                 **provenance)

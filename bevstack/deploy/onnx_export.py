@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -54,14 +55,26 @@ class ExportWrapper(nn.Module):
 class _OperatorFinder(TorchFunctionMode):
     """Records the module path of every torch call whose name contains ``op`` (lower case)."""
 
-    def __init__(self, op: str, stack: List[str]):
+    def __init__(self, op: str, stack: List[str], names: Optional[dict] = None):
         super().__init__()
-        self.op, self.stack, self.hits = op, stack, []
+        self.op, self.stack, self.names, self.hits = op, stack, names or {}, []
+
+    def _caller(self) -> List[str]:
+        """The innermost module whose method (forward or not) made the call, else the running forward."""
+        frame = sys._getframe(2)
+        while frame is not None:
+            owner = frame.f_locals.get('self')
+            if isinstance(owner, nn.Module) and owner in self.names:
+                return [self.names[owner]]
+            frame = frame.f_back
+        return self.stack[-1:]
 
     def __torch_function__(self, func, types, args=(), kwargs=None):
         name = getattr(func, '__name__', str(func)).lower()
-        if self.op in name.replace('_', '') and (name, self.stack[-1:]) not in self.hits:
-            self.hits.append((name, self.stack[-1:]))
+        if self.op in name.replace('_', ''):
+            hit = (name, self._caller())
+            if hit not in self.hits:
+                self.hits.append(hit)
         return func(*args, **(kwargs or {}))
 
 
@@ -77,7 +90,7 @@ def locate_operator(module: nn.Module, inputs: Sequence[torch.Tensor], op: str) 
         stack.pop()
 
     hooks = [m.register_forward_pre_hook(enter) for m in names] + [m.register_forward_hook(leave) for m in names]
-    finder = _OperatorFinder(op.lower().replace('_', ''), stack)
+    finder = _OperatorFinder(op.lower().replace('_', ''), stack, names)
     try:
         with torch.no_grad(), finder:
             module(*inputs)

@@ -119,14 +119,6 @@ def test_missing_extra_says_how_to_install(monkeypatch, tiny_export):
         OnnxPredictor(tiny_export[2])
 
 
-def test_temporal_model_says_what_stops_its_export():
-    from deploy_helpers import ROOT, small_model
-    model = small_model(os.path.join(ROOT, 'configs', 'quantify', 'quantify_r18_synthetic_tiny_temporal.py'),
-                        options=['model.bev_encoder.spatial.bev_h=25', 'model.bev_encoder.spatial.bev_w=25'])
-    with pytest.raises(ExportError, match=r'stream_history.*HistoryVelocity.*TemporalGRUMotionHead'):
-        export_model(model, dict(img=torch.zeros(1, 6, 3, *IMG_HW), ego2img=torch.eye(4).repeat(1, 6, 1, 1)), 'unused')
-
-
 def test_near_tie_alignment_reorders_only_swapped_rows():
     scores = torch.tensor([[0.9, 0.5, 0.5 + 1e-7, 0.1]])
     boxes = torch.arange(36.0).view(1, 4, 9)

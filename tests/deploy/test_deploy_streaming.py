@@ -109,3 +109,18 @@ def test_too_low_an_opset_names_the_operator_and_module(scenes, tmp_path):
     with pytest.raises(ExportError, match=r'affine_grid_generator.*bev_encoder \(TemporalBEVEncoder\)'):
         export_model(temporal_model(), dict(img=frame['img'], ego2img=frame['ego2img']), str(tmp_path), opset=17,
                      tracker=TRACKER)
+
+
+def test_the_documented_runtime_loop_equals_the_predictor(exported, scenes):
+    _, _, path = exported
+    with open(os.path.join(ROOT, 'docs', 'deployment.md')) as f:
+        code = f.read().split('<!-- streaming-loop -->\n```python\n', 1)[1].split('```', 1)[0]
+    frames = scenes[0] + [scenes[1]]  # a scene, then the first frame of the next
+    env = dict(onnx_path=path, frames=frames)
+    exec(compile(code, 'docs/deployment.md', 'exec'), env)
+    predictor = open_predictor(path)
+    for frame, res in zip(frames, env['results']):
+        ref = predictor.predict(frame)[0]
+        assert torch.equal(torch.from_numpy(res['labels']), ref['labels'])
+        for key in ('boxes', 'map_probs', 'trajs', 'traj_scores'):
+            assert torch.allclose(torch.from_numpy(res[key]), ref[key], atol=1e-6), key

@@ -66,7 +66,7 @@ class TrackedPast:
                 t, tm = self.newest_steps(tracks[i].to(p), masks[i].to(b.device).bool())  # (A, k, 2), (A, k)
                 tracked = tm.any(1)
                 p = torch.where(tracked[:, None, None], t, p)
-                m = torch.where(tracked[:, None], tm, m)
+                m = (tracked[:, None] & tm) | (~tracked[:, None] & m)  # a bool where (onnxruntime has none)
             past.append(p)
             pmask.append(m)
         return past, pmask

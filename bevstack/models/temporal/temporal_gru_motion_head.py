@@ -30,6 +30,7 @@ from ..utils.det_common import gather_rows
 from .bev_warp import points_cur2prev
 from .mode_prior import ModePrior
 from .observed_past import GTPast, TrackedPast
+from .stream_tracking import TRACK_KEYS
 
 __all__ = ['TemporalGRUMotionHead', 'ObservedSteps']
 
@@ -214,7 +215,8 @@ class TemporalGRUMotionHead(nn.Module):
         """``decode`` from the decoded rows: boxes (B, K, 9), queries (B, K, Cq) (the streaming export's
         motion graph)."""
         b, k = boxes.shape[:2]
-        trajs, logits = self.forecast(bev, temporal, list(boxes.unbind(0)), list(queries.unbind(0)), context)
+        tracks = {f'det.{key}': list(context[f'det.{key}'].unbind(0)) for key in TRACK_KEYS if f'det.{key}' in context}
+        trajs, logits = self.forecast(bev, temporal, list(boxes.unbind(0)), list(queries.unbind(0)), tracks)
         return dict(trajs=trajs.view(b, k, *trajs.shape[1:]).float(),
                     traj_scores=logits.softmax(-1).view(b, k, -1).float())
 
