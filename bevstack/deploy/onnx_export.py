@@ -71,7 +71,10 @@ class _OperatorFinder(TorchFunctionMode):
 
     def __torch_function__(self, func, types, args=(), kwargs=None):
         name = getattr(func, '__name__', str(func)).lower()
-        if self.op in name.replace('_', ''):
+        flat = name.replace('_', '')
+        # the call itself, or the torch function around it (F.affine_grid -> aten::affine_grid_generator:
+        # a mode does not see the calls made inside a torch function)
+        if self.op in flat or (len(flat) >= 6 and flat in self.op):
             hit = (name, self._caller())
             if hit not in self.hits:
                 self.hits.append(hit)

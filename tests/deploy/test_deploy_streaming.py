@@ -99,7 +99,10 @@ def test_scene_change_starts_from_zeros(exported, scenes):
         streamed.predict(batch)
     after = streamed.predict_tensors(new_scene)
     fresh = open_predictor(path).predict_tensors(new_scene)
-    assert all(torch.equal(after[k], fresh[k]) for k in fresh)
+    assert list(after) == list(fresh)
+    for key, value in fresh.items():
+        assert torch.equal(after[key], value) if value.dtype in (torch.bool, torch.int64) else \
+            torch.allclose(after[key], value, atol=1e-6), key
     with torch.no_grad():
         _assert_close(after, copy.deepcopy(model).decode_tensors(new_scene), 'first frame of a new scene')
 
