@@ -10,7 +10,7 @@ import torch
 from bevstack.deploy import ExportError, StreamingOnnxPredictor, export_model, load_manifest, open_predictor
 from bevstack.deploy import prepare_for_export
 from bevstack.deploy.predictor import align_near_ties, split_outputs
-from deploy_helpers import IMG_HW, ROOT, fixture_batches, small_model
+from deploy_helpers import ROOT, fixture_batches, small_model
 
 ATOL = 1e-4
 TEMPORAL = os.path.join(ROOT, 'configs', 'quantify', 'quantify_r18_synthetic_tiny_temporal.py')
