@@ -47,6 +47,12 @@ def exported(scenes, tmp_path_factory):
     return model, manifest, os.path.join(str(out), 'model.onnx')
 
 
+def _tol(key: str, ref: torch.Tensor) -> torch.Tensor:
+    """ATOL; for trajectories ATOL per metre beyond 1 m: a box velocity within ATOL (the tracker refits it
+    from the graph's centres) moves a constant-velocity forecast by ATOL x its horizon (seconds)."""
+    return ATOL * ref.abs().clamp_min(1.0) if key in ('trajs',) else torch.full_like(ref, ATOL)
+
+
 def _assert_close(got: dict, ref: dict, what: str) -> None:
     got, _ = align_near_ties(ref, got)  # near-equal scores may swap rows
     assert list(got) == list(ref), what
@@ -54,7 +60,7 @@ def _assert_close(got: dict, ref: dict, what: str) -> None:
         if value.dtype in (torch.bool, torch.int64):
             assert torch.equal(got[key], value), (what, key)
         else:
-            assert (got[key] - value).abs().max().item() <= ATOL, (what, key)
+            assert ((got[key] - value).abs() <= _tol(key, value)).all(), (what, key, (got[key] - value).abs().max())
 
 
 def test_export_json_records_the_streaming_state(exported):
@@ -84,7 +90,7 @@ def test_streaming_export_equals_the_eager_stream_over_a_scene(exported, scenes)
         assert list(ort) == list(eager) and ort['sample_token'] == eager['sample_token']
         assert torch.equal(ort['labels'], eager['labels']) and ort['boxes'].shape == eager['boxes'].shape
         for key in ('boxes', 'scores', 'map_probs', 'trajs', 'traj_scores'):
-            assert (ort[key] - eager[key]).abs().max().item() <= ATOL, (t, key)
+            assert ((ort[key] - eager[key]).abs() <= _tol(key, eager[key])).all(), (t, key)
         outputs.append(got)
     # the state was carried: the last frame differs from a fresh start on it
     fresh = open_predictor(path).predict_tensors(frames[-1])
