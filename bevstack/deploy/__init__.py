@@ -1,7 +1,10 @@
 """Deployment: ONNX export of the models and an onnxruntime predictor with the eager ``predict`` output.
 
 ``export_model`` writes ``model.onnx`` + ``export.json`` (manifest.py); ``OnnxPredictor`` runs it with
-the eager model's per-sample prediction dicts (docs/deployment.md). onnx / onnxruntime are the
+the eager model's per-sample prediction dicts (docs/deployment.md). A temporal model exports in
+streaming form (stream_export.py: the history state as graph inputs and outputs, a motion graph after
+the tracker); ``StreamingOnnxPredictor`` carries the state (``StreamState``) frame by frame;
+``open_predictor`` picks the predictor of an export. onnx / onnxruntime are the
 ``deploy`` extra: ``pip install -e .[deploy]``.
 """
 from .manifest import ExportManifest, check_inputs, file_sha256, load_manifest
