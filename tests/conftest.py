@@ -6,7 +6,7 @@ import pytest
 os.environ.setdefault('OMP_NUM_THREADS', '2')
 
 # tests/ is on sys.path (pytest's default 'prepend' import mode): keep test file names unique.
-pytest_plugins = ['fixtures_world', 'fixtures_data', 'fixtures_robot']
+pytest_plugins = ['fixtures_world', 'fixtures_data', 'fixtures_robot', 'fixtures_indoor']
 
 
 @pytest.fixture(autouse=True)

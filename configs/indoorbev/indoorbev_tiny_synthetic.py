@@ -1,8 +1,7 @@
-# The tiny IndoorBEV model of issue 26: +-3.2 m at 5 cm (128 x 128 cells), depths (2, 2, 2, 2), dim 32, 20 queries.
-# Model only, like its base: the dataset, pipeline and schedule sections are not built yet (docs/indoorbev.md).
-from bevstack.config import ref
-
-_base_ = ['../_base_/models/indoorbev_swin.py']
+# The tiny IndoorBEV model of issue 26: +-3.2 m at 5 cm (128 x 128 cells), depths (2, 2, 2, 2), dim 32, 20 queries,
+# on the indoor world with true footprint polygons; a short schedule for 2 CPU cores (tools/demo.py --task indoorbev).
+_base_ = ['../_base_/models/indoorbev_swin.py', '../_base_/datasets/indoorbev_synthetic.py',
+          '../_base_/schedules/indoorbev_adamw_cosine.py', '../_base_/default_runtime.py']
 
 pc_range = (-3.2, -3.2, -0.35, 3.2, 3.2, 2.0)
 
@@ -11,3 +10,10 @@ model = dict(
     backbone=dict(in_channels=32, embed_dim=32, depths=(2, 2, 2, 2), heads=(1, 2, 4, 8), drop_path_rate=0.1),
     neck=dict(in_channels=(32, 64, 128, 256), out_channels=64),
     head=dict(in_channels=64, num_queries=20, heads=4))
+
+data = dict(samples_per_gpu=2)
+optimizer = dict(lr=5e-4)
+lr_config = dict(warmup_iters=50)
+runner = dict(max_epochs=24)
+val_interval = 24  # one evaluation, after the last epoch
+checkpoint_config = dict(interval=24, iter_interval=0)

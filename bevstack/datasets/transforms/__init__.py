@@ -18,3 +18,10 @@ __all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDist
 from .drivable import FormatSegSample, LoadDrivableSample, SegRandomFlip, SegResize  # noqa: E402
 
 __all__ += ['LoadDrivableSample', 'SegResize', 'SegRandomFlip', 'FormatSegSample']
+from .lidar_loading import LoadFootprints, LoadLidarPoints, PointsRangeFilter  # noqa: E402
+from .lidar_aug import ObjectPerturb, PointJitter, RangeDropout  # noqa: E402
+from .footprint_raster import RasterizeFootprints  # noqa: E402
+from .lidar_format import FormatLidarSample  # noqa: E402
+
+__all__ += ['LoadLidarPoints', 'LoadFootprints', 'PointsRangeFilter', 'RangeDropout', 'PointJitter', 'ObjectPerturb',
+            'RasterizeFootprints', 'FormatLidarSample']

@@ -7,7 +7,7 @@ from typing import Any, Dict
 import cv2
 import numpy as np
 
-from bevstack.geometry import bev_aug_matrix, boxes_bev_affine
+from bevstack.geometry import bev_aug_matrix, boxes_bev_affine, transform_points
 from bevstack.registry import TRANSFORMS
 
 from .image_aug import rand_uniform
@@ -34,8 +34,15 @@ def warp_bev_raster(raster: np.ndarray, aug: np.ndarray, bev_range, resolution: 
 
 def apply_bev_aug(results: Dict[str, Any], aug: np.ndarray) -> Dict[str, Any]:
     """Apply the 4x4 BEV augmentation ``aug`` (ego -> augmented ego) to boxes, velocities,
-    trajectories, ``ego2img`` and an already drawn ``gt_map``; compose it into ``bev_aug``."""
+    trajectories, ``ego2img``, LiDAR ``points`` (x, y, z first), footprint rings ``gt_polygons``
+    and an already drawn ``gt_map``; compose it into ``bev_aug``."""
     lin = aug[:2, :2]
+    if 'points' in results:
+        pts = np.array(results['points'], copy=True)
+        pts[:, :3] = transform_points(aug, pts[:, :3])
+        results['points'] = pts
+    if 'gt_polygons' in results:
+        results['gt_polygons'] = [[ring @ lin.T + aug[:2, 3] for ring in poly] for poly in results['gt_polygons']]
     if 'gt_boxes' in results:
         results['gt_boxes'] = boxes_bev_affine(results['gt_boxes'], aug)
     for key in ('gt_traj', 'gt_past'):

@@ -33,6 +33,10 @@ class LidarMaskBEVDetector(nn.Module):
 
     @torch.no_grad()
     def predict(self, batch: dict) -> List[dict]:
+        """Per sample the head's prediction; a scan with no point in range predicts nothing."""
         parts = self.head.predict(self.extract_bev(batch), batch, {})
         metas = batch.get('metas') or [{} for _ in parts]
+        for i, pts in enumerate(batch['points']):
+            if not self.point_encoder.cell_index(pts[:, :3].float())[3].any():
+                parts[i] = {k: v[:0] if k != 'panoptic' else torch.full_like(v, -1) for k, v in parts[i].items()}
         return [dict(sample_token=m.get('sample_token'), **p) for m, p in zip(metas, parts)]

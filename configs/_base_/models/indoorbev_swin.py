@@ -1,7 +1,7 @@
 # IndoorBEV (issue 26): one LiDAR scan -> AxisFusionPCCN -> SwinBEVBackbone (Swin-T-like, ours) -> BEVUpsampleNeck
 # -> MaskQueryBEVHead (100 queries, 4 layers). +-5.12 m at the seed's 2 cm = 512 x 512 cells. z range in the
 # LiDAR frame: the floor (sensor 0.45 m up) and the ceiling are left out, so clusters hold objects only.
-# Model only: the IndoorBEVDataset, its transforms and the schedule (AdamW, cosine + warm-up) are not built yet.
+# Model only: the data (configs/_base_/datasets/indoorbev_synthetic.py) and schedule come from the experiment configs.
 from bevstack.config import ref
 
 pc_range = (-5.12, -5.12, -0.35, 5.12, 5.12, 2.0)
