@@ -85,9 +85,12 @@ def leaderboard(results, metrics=()) -> str:
     (``metric.format_table(results)``), then any other key one per line."""
     known_keys = any(k.startswith(('det/', 'map/', 'motion/', 'semelev/')) for k in results)
     text = format_leaderboard(results) if known_keys else ''
-    tables = [t for t in (m.format_table(results) for m in metrics if hasattr(m, 'format_table')) if t]
+    formatted = [(m, m.format_table(results)) for m in metrics if hasattr(m, 'format_table')]
+    tables = [t for _, t in formatted if t]
+    per_class = tuple(f'{m.prefix}/' for m, t in formatted if t and getattr(m, 'per_class_table', False))
     known = ('det/', 'map/', 'motion/')
-    rest = [f'{k:32s} {v:.4f}' for k, v in results.items() if not k.startswith(known)]
+    rest = [f'{k:32s} {v:.4f}' for k, v in results.items()
+            if not k.startswith(known) and not (k.startswith(per_class) and k.count('/') > 1)]
     return '\n'.join(([text] if text.strip() else []) + tables + rest)
 
 

@@ -53,6 +53,8 @@ class BEVMaskMetric:
     ``batch['gt_labels'][i] (G,)``, optional ``batch['gt_void'][i] (H, W)`` and ``batch['gt_boxes'][i]``.
     """
 
+    per_class_table = True  # tools/test.py: format_table holds the per-class keys
+
     def __init__(self, dataset=None, classes: Sequence[str] = (), thresholds: Sequence[float] = (0.5, 0.75),
                  max_dets: int = 100, prefix: str = 'indoorbev'):
         self.classes = tuple(classes) or tuple(getattr(dataset, 'CLASSES', ()) or ())
@@ -119,6 +121,19 @@ class BEVMaskMetric:
             mean = np.mean(errs, axis=0)
             out[f'{p}/centre_err'], out[f'{p}/size_err'], out[f'{p}/yaw_err'] = (float(v) for v in mean)
         return out
+
+    def format_table(self, results: Dict[str, float]) -> str:
+        """Per class and overall: AP50, AP75, IoU, PQ, SQ, RQ (percent; '-' where a class has no figure)."""
+        p, cols = self.prefix, ('AP50', 'AP75', 'IoU', 'PQ', 'SQ', 'RQ')
+        if f'{p}/PQ' not in results:
+            return ''
+        fmt = lambda v: f'{100 * v:7.2f}' if v is not None and np.isfinite(v) else f'{"-":>7s}'  # noqa: E731
+        lines = [f'{p + " (%)":14s}' + ''.join(f' {c:>7s}' for c in cols)]
+        for c in self.classes:
+            lines.append(f'{c:14s}' + ''.join(fmt(results.get(f'{p}/{k}/{c}')) for k in cols))
+        overall = [results.get(f'{p}/{"mIoU" if k == "IoU" else k}') for k in cols]
+        lines.append(f'{"mean":14s}' + ''.join(fmt(v) for v in overall))
+        return '\n'.join(lines)
 
     def irregular_miou(self, names: Sequence[str]) -> Optional[float]:
         """Mean IoU over the named classes that occur (the issue's irregular-class figure)."""

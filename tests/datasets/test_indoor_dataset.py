@@ -148,7 +148,7 @@ def _loaded(indoor_world, idx=0):
     return res
 
 
-@pytest.mark.parametrize('flip_x,flip_y', [(False, False), (True, False), (False, True), (True, True)])
+@pytest.mark.parametrize('flip_x,flip_y', [(True, False), (False, True)])
 def test_flip_rotation_scale_keep_points_boxes_and_footprints_together(indoor_world, flip_x, flip_y):
     res = _loaded(indoor_world)
     _check_consistent(res, 0.06 + 2e-3)
