@@ -9,6 +9,8 @@ import numpy as np
 
 from bevstack.registry import METRICS
 
+from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings
+
 from .mask_ap import MaskAPAccumulator
 from .panoptic import PanopticAccumulator, segments_from_panoptic
 
@@ -34,6 +36,10 @@ def class_map(masks: np.ndarray, labels: np.ndarray, n_classes: int) -> np.ndarr
     return np.einsum('khw,kc->chw', masks.astype(np.int32), onehot.astype(np.int32)) > 0
 
 
+def _nan_if_none(v: Optional[float]) -> float:
+    return float('nan') if v is None else v
+
+
 def _box_errors(pb: np.ndarray, gb: np.ndarray) -> np.ndarray:
     """(N, 3): BEV centre distance (m), 1 - IoU of the yaw-aligned sizes, |yaw difference| (rad, wrapped)."""
     centre = np.linalg.norm(pb[:, :2] - gb[:, :2], axis=1)
@@ -56,11 +62,18 @@ class BEVMaskMetric:
     per_class_table = True  # tools/test.py: format_table holds the per-class keys
 
     def __init__(self, dataset=None, classes: Sequence[str] = (), thresholds: Sequence[float] = (0.5, 0.75),
-                 max_dets: int = 100, prefix: str = 'indoorbev'):
+                 max_dets: int = 100, prefix: str = 'indoorbev', irregular: Sequence[str] = (),
+                 point_cloud_range: Optional[Sequence[float]] = None, voxel_size: Optional[Sequence[float]] = None):
         self.classes = tuple(classes) or tuple(getattr(dataset, 'CLASSES', ()) or ())
         if not self.classes:
             raise ValueError('BEVMaskMetric needs classes= (or a dataset with CLASSES)')
+        unknown = [c for c in irregular if c not in self.classes]
+        if unknown:
+            raise ValueError(f'BEVMaskMetric irregular={unknown} are not among the classes {self.classes}')
         self.thresholds, self.max_dets, self.prefix = tuple(thresholds), max_dets, prefix
+        # irregular classes: mIoU of the masks and of the predicted boxes' footprints on the same grid
+        self.irregular = tuple(irregular)
+        self.grid = None if point_cloud_range is None else (tuple(point_cloud_range), tuple(voxel_size))
         self.reset()
 
     def reset(self) -> None:
@@ -69,6 +82,7 @@ class BEVMaskMetric:
         self.pq = PanopticAccumulator(n)
         self.inter, self.union = np.zeros(n), np.zeros(n)
         self.errors = [[] for _ in range(n)]
+        self.box_inter, self.box_union = np.zeros(n), np.zeros(n)
 
     def add(self, masks, labels, scores, gt_masks, gt_labels, panoptic=None, void=None, boxes=None,
             gt_boxes=None) -> None:
@@ -88,12 +102,25 @@ class BEVMaskMetric:
             pc, gc = pc & ~np.asarray(void, bool), gc & ~np.asarray(void, bool)
         self.inter += (pc & gc).reshape(n, -1).sum(1)
         self.union += (pc | gc).reshape(n, -1).sum(1)
+        if boxes is not None and self.grid is not None:
+            self._add_box_footprints(np.asarray(boxes, np.float64)[keep], labels[keep], gc, void)
         if boxes is not None and gt_boxes is not None:
             p_idx, g_idx = self.pq.matches[-1]
             p_idx = np.nonzero(keep)[0][p_idx]
             err = _box_errors(np.asarray(boxes, np.float64)[p_idx], np.asarray(gt_boxes, np.float64)[g_idx])
             for c, e in zip(gt_labels[g_idx], err):
                 self.errors[c].append(e)
+
+    def _add_box_footprints(self, boxes, labels, gc, void) -> None:
+        """Class IoU terms of the kept predictions' rotated-box footprints (in place of their masks)."""
+        n = len(self.classes)
+        fp = rasterize_rings(box_rings(boxes), range(len(boxes)), len(boxes), *self.grid)
+        if fp.shape[1:] != gc.shape[1:]:
+            raise ValueError(f'BEVMaskMetric: point_cloud_range / voxel_size give a {fp.shape[1:]} grid, the masks '
+                             f'are {gc.shape[1:]}; pass the model\'s range and cell size')
+        pc = class_map(fp, labels, n) & (True if void is None else ~np.asarray(void, bool))
+        self.box_inter += (pc & gc).reshape(n, -1).sum(1)
+        self.box_union += (pc | gc).reshape(n, -1).sum(1)
 
     def process(self, batch: dict, predictions) -> None:
         for i, pred in enumerate(predictions):
@@ -116,6 +143,11 @@ class BEVMaskMetric:
         for k in ('PQ', 'SQ', 'RQ'):
             out[f'{p}/{k}'] = pq[k]
             out.update({f'{p}/{k}/{c}': float(v) for c, v in zip(self.classes, pq[f'{k}_class']) if np.isfinite(v)})
+        if self.irregular:
+            out[f'{p}/mIoU_irregular_mask'] = _nan_if_none(self.irregular_miou(self.irregular))
+            if self.grid is not None:
+                out[f'{p}/mIoU_irregular_boxfootprint'] = _nan_if_none(
+                    self.irregular_miou(self.irregular, self.box_inter, self.box_union))
         errs = [e for per_class in self.errors for e in per_class]
         if errs:
             mean = np.mean(errs, axis=0)
@@ -135,8 +167,11 @@ class BEVMaskMetric:
         lines.append(f'{"mean":14s}' + ''.join(fmt(v) for v in overall))
         return '\n'.join(lines)
 
-    def irregular_miou(self, names: Sequence[str]) -> Optional[float]:
-        """Mean IoU over the named classes that occur (the issue's irregular-class figure)."""
+    def irregular_miou(self, names: Sequence[str], inter=None, union=None) -> Optional[float]:
+        """Mean IoU over the named classes that occur (the issue's irregular-class figure); ``inter`` /
+        ``union`` default to the masks' (the box footprints' are ``box_inter`` / ``box_union``)."""
+        inter = self.inter if inter is None else inter
+        union = self.union if union is None else union
         idx = [self.classes.index(n) for n in names if n in self.classes]
-        sel = [i for i in idx if self.union[i] > 0]
-        return float(np.mean(self.inter[sel] / self.union[sel])) if sel else None
+        sel = [i for i in idx if union[i] > 0]
+        return float(np.mean(inter[sel] / union[sel])) if sel else None

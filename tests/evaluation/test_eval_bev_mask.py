@@ -133,3 +133,22 @@ def test_perfect_predictions_and_miou_by_hand():
 def test_unknown_labels_list_the_classes():
     with pytest.raises(ValueError, match="'a', 'b', 'c'"):
         BEVMaskMetric(classes=CLASSES).add(_strip((0, 3)), [5], [0.5], _strip((0, 3)), [0])
+
+
+def test_irregular_classes_score_masks_against_their_box_footprints():
+    from bevstack.datasets.transforms.footprint_raster import rasterize_rings
+    pr, voxel = (-1.6, -1.6, -1.0, 1.6, 1.6, 1.0), (0.1, 0.1)
+    ell = [np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 0.0], [-1.0, 0.0]]),
+           np.array([[-1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [-1.0, 1.0]])]  # an L of 3 m^2 in a 2 x 2 m box
+    gt = rasterize_rings(ell, [0, 0], 1, pr, voxel)
+    box = np.array([[0.0, 0.0, 0.0, 2.0, 2.0, 1.0, 0.0]])
+    metric = BEVMaskMetric(classes=('chair', 'wall'), irregular=('chair',), point_cloud_range=pr, voxel_size=voxel)
+    metric.add(gt, [0], [0.9], gt, [0], boxes=box, gt_boxes=box)
+    r = metric.compute()
+    assert r['indoorbev/mIoU_irregular_mask'] == pytest.approx(1.0)
+    assert r['indoorbev/mIoU_irregular_boxfootprint'] == pytest.approx(0.75)
+    table = metric.format_table(r).splitlines()
+    assert table[0].split()[2:] == ['AP50', 'AP75', 'IoU', 'PQ', 'SQ', 'RQ']
+    assert table[1].split() == ['chair'] + ['100.00'] * 6 and table[2].split() == ['wall'] + ['-'] * 6
+    with pytest.raises(ValueError, match=r"irregular=\['sofa'\]"):
+        BEVMaskMetric(classes=('chair',), irregular=('sofa',))

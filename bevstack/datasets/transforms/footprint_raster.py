@@ -58,7 +58,8 @@ def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, p
 
 def box_rings(boxes: np.ndarray) -> list:
     """(G, >= 7) boxes -> G rings (4, 2): the rotated rectangles of their ground footprints."""
-    return list(box_corners(np.asarray(boxes, np.float64).reshape(len(boxes), -1))[:, :4, :2])
+    boxes = np.asarray(boxes, np.float64)
+    return list(box_corners(boxes)[:, :4, :2]) if len(boxes) else []
 
 
 @TRANSFORMS.register_module()

@@ -40,4 +40,7 @@ data = dict(
     test=dict(type='IndoorBEVDataset', data_root=ref('data_root'), version=ref('version'), split='mini_val',
               classes=ref('class_names'), pipeline=ref('test_pipeline'), test_mode=True),
 )
-evaluation = dict(metrics=[dict(type='BEVMaskMetric', classes=ref('class_names'))], save_best='indoorbev/PQ')
+# irregular classes: mIoU of the masks vs of the predicted boxes' footprints (issue 26, section 5)
+evaluation = dict(metrics=[dict(type='BEVMaskMetric', classes=ref('class_names'), irregular=('table', 'chair', 'person', 'misc'),
+                                point_cloud_range=ref('pc_range'), voxel_size=ref('model.point_encoder.voxel_size'))],
+                  save_best='indoorbev/PQ')
