@@ -64,6 +64,10 @@ def parse_args(argv=None):
                         'and peak RSS on a rendered off-road pair (docs/drivable.md)')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='config overrides, e.g. model.bev_encoder.bev_h=100')
+    p.add_argument('--train-step', action='store_true',
+                   help='IndoorBEV configs: peak memory of one loss + backward (train_peak_mem_mb) instead of timing')
+    p.add_argument('--with-cp', action='store_true',
+                   help='IndoorBEV configs: the backbone with activation checkpointing (model.backbone.with_cp)')
     from bevstack.deploy.backend import add_backend_args
     add_backend_args(p)  # --backend onnxruntime --onnx DIR/model.onnx: time the exported model
     add_debug_flag(p)
@@ -336,12 +340,30 @@ def pipeline(args) -> int:
     return 0
 
 
+def indoorbev(args, cfg, note) -> int:
+    """A LidarMaskBEVDetector config: per-stage medians and backbone GFLOPs (bevstack/benchmarks/indoorbev.py)."""
+    from bevstack.benchmarks.indoorbev import run_indoorbev_benchmark
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.with_cp:
+        cfg['model']['backbone']['with_cp'] = True
+    result = dict(config=args.config, config_note=note, **run_indoorbev_benchmark(
+        MODELS.build(cfg['model']), cfg, args.samples, args.warmup, args.device, args.train_step, args.flops_only))
+    for key, value in result.items():
+        print(f'{key:>22}: {value}')
+    print(json.dumps(result))
+    return 0
+
+
 @tool_main
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     if args.pipeline:
         return pipeline(args)
+    cfg, note = load_config(args.config, args.cfg_options)
+    if (cfg.get('model') or {}).get('type') == 'LidarMaskBEVDetector':
+        return indoorbev(args, cfg, note)
     result = compare(args, argv) if args.compare else measure(args)
     for key in ('params_m', 'gflops', 'latency_ms_median', 'fps', 'peak_mem_mb', 'input'):
         print(f'{key:>18}: {result.get(key)}')

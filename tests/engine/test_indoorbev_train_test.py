@@ -7,6 +7,7 @@ import os
 import pytest
 import torch
 
+from bevstack.demos.indoorbev import KEYS, render_pngs, verdict
 from engine_helpers import ROOT, call_tool
 
 CONFIGS = os.path.join(ROOT, 'configs', 'indoorbev')
@@ -30,9 +31,21 @@ def test_two_iterations_of_the_tiny_config_then_test(indoor_world, tmp_path, cap
     assert header.split()[2:] == ['AP50', 'AP75', 'IoU', 'PQ', 'SQ', 'RQ']
     assert any(line.startswith('chair') for line in printed.splitlines())
     metrics = json.loads((out / 'metrics.json').read_text())
-    for key in ('AP50', 'AP75', 'mIoU', 'PQ', 'SQ', 'RQ'):
-        value = metrics[f'indoorbev/{key}']
+    for key in KEYS:  # the demo's flat keys: fractions (None where a figure has no instance)
+        value = metrics[key]
         assert value is None or 0.0 <= value <= 1.0, key
+    pngs = render_pngs(str(wd / 'config.py'), str(wd / 'latest.pth'), str(tmp_path / 'vis'), n=1)
+    assert len(pngs) == 1 and os.path.getsize(pngs[0]) > 10_000
+
+
+def test_demo_verdict_names_every_floor():
+    good = {'indoorbev/AP50': 0.6, 'indoorbev/PQ': 0.45, 'indoorbev/mIoU_irregular_mask': 0.7,
+            'indoorbev/mIoU_irregular_boxfootprint': 0.6}
+    lines, ok = verdict(good, 12.0)
+    assert ok and len(lines) == 4 and all(line.endswith('ok') for line in lines)
+    lines, ok = verdict(dict(good, **{'indoorbev/mIoU_irregular_boxfootprint': 0.68}), 25.0)
+    assert not ok and [line.endswith('NOT MET') for line in lines] == [False, False, True, True]
+    assert not verdict({}, 1.0)[1]
 
 
 @pytest.mark.parametrize('name,grid,footprint', [('indoorbev_swin_indoor.py', (512, 512), 'polygon'),
@@ -49,3 +62,18 @@ def test_configs_build_their_data_on_the_model_grid(indoor_world, name, grid, fo
     assert sample['gt_masks'].shape[1:] == grid
     raster = [t for t in cfg.data['test']['pipeline'] if t['type'] == 'RasterizeFootprints'][0]
     assert raster['footprint'] == footprint
+
+
+def _benchmark_json(capsys, *args):
+    capsys.readouterr()
+    assert call_tool('benchmark', os.path.join(CONFIGS, 'indoorbev_tiny_synthetic.py'), '--threads', '1', *args) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_benchmark_backbone_flops_grow_linearly_with_the_cells(capsys):
+    base = _benchmark_json(capsys, '--flops-only')
+    wide = _benchmark_json(capsys, '--flops-only', '--cfg-options', 'pc_range=(-6.4,-3.2,-0.35,6.4,3.2,2.0)')
+    assert base['grid'] == [128, 128] and wide['grid'] == [256, 128]
+    assert abs(wide['backbone_gflops'] / base['backbone_gflops'] - 2.0) <= 0.1  # the issue's floor
+    step = _benchmark_json(capsys, '--train-step', '--with-cp')
+    assert step['with_cp'] and step['train_peak_mem_mb'] > 0

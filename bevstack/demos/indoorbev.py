@@ -1,0 +1,121 @@
+"""``python tools/demo.py --task indoorbev`` (issue 26): indoor world -> train the tiny IndoorBEV config ->
+test -> PNGs (scan, GT and predicted footprints) -> verdict on the learning floor.
+
+Floors (issue 26 section 5): AP50 >= 0.5, PQ >= 0.4, on the irregular classes the masks beat the
+predicted boxes' footprints by >= 0.05 IoU, the whole demo <= 20 min on a 2-core AVX2-only host.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from typing import Callable, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+CONFIG = 'configs/indoorbev/indoorbev_tiny_synthetic.py'
+WORK_DIR = 'work_dirs/demo_indoorbev'
+WORLD = ('--rooms', '10', '--scans-per-room', '10', '--seed', '0')  # 8 mini_train rooms, 2 mini_val
+MINUTES = 20.0
+KEYS = ('indoorbev/AP50', 'indoorbev/AP75', 'indoorbev/mIoU', 'indoorbev/PQ', 'indoorbev/SQ', 'indoorbev/RQ',
+        'indoorbev/mIoU_irregular_mask', 'indoorbev/mIoU_irregular_boxfootprint')
+
+
+def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]:
+    """Lines of the verdict and whether every floor is met."""
+    get = metrics.get
+    mask, box = get('indoorbev/mIoU_irregular_mask'), get('indoorbev/mIoU_irregular_boxfootprint')
+    checks = [
+        ('mask AP50 (val)', get('indoorbev/AP50'), '>= 0.50', lambda v: v >= 0.5),
+        ('PQ (val)', get('indoorbev/PQ'), '>= 0.40', lambda v: v >= 0.4),
+        ('irregular classes: mask - box-footprint IoU', None if mask is None or box is None else mask - box,
+         '>= +0.05', lambda v: v >= 0.05),
+        ('demo minutes', minutes, f'<= {MINUTES:.0f}', lambda v: v <= MINUTES),
+    ]
+    lines, ok = [], True
+    for name, value, bar, test in checks:
+        good = value is not None and test(value)
+        ok &= good
+        shown = 'n/a' if value is None else f'{value:.4f}'
+        lines.append(f'  {name:44s} {shown:>8}  ({bar})  {"ok" if good else "NOT MET"}')
+    return lines, ok
+
+
+def _label_rgb(index_map: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(H, W) segment indices (-1 none) -> RGB by the segment's class (tab10), white background."""
+    from matplotlib import colormaps
+    colours = np.asarray(colormaps['tab10'].colors)
+    rgb = np.ones(index_map.shape + (3,))
+    seg = index_map >= 0
+    rgb[seg] = colours[np.asarray(labels)[index_map[seg]] % len(colours)]
+    return rgb
+
+
+def render_pngs(cfg_path: str, ckpt: str, out_dir: str, n: int = 3) -> List[str]:
+    """Per val sample: the scan's points, the GT footprints and the predicted (merged) masks, side by side."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from bevstack.config import Config
+    from bevstack.engine import build_dataset, build_model, load_checkpoint, load_model_weights
+    from bevstack.engine.build import register_builtins
+    from bevstack.evaluation.bev_mask import paint_by_score
+    register_builtins()
+    cfg = Config.fromfile(cfg_path)
+    model = build_model(cfg.model).eval()
+    load_model_weights(model, load_checkpoint(ckpt), strict=True, source=ckpt)
+    dataset = build_dataset(cfg.data, 'test')
+    x0, y0, _, x1, y1, _ = cfg.pc_range
+    extent = (y0, y1, x0, x1)  # rows along +x, columns along +y
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for idx in range(min(n, len(dataset))):
+        sample = dataset.collate_fn([dataset[idx]])
+        pred = model(sample, mode='predict')[0]
+        gt = paint_by_score(sample['gt_masks'][0].numpy(), np.ones(len(sample['gt_labels'][0])))
+        fig, axes = plt.subplots(1, 3, figsize=(13, 4.5))
+        pts = sample['points'][0].numpy()
+        axes[0].scatter(pts[:, 1], pts[:, 0], s=0.3, c=pts[:, 2], cmap='viridis')
+        axes[0].set_xlim(y0, y1), axes[0].set_ylim(x0, x1)
+        axes[1].imshow(_label_rgb(gt, sample['gt_labels'][0].numpy()), origin='lower', extent=extent)
+        axes[2].imshow(_label_rgb(pred['panoptic'].numpy(), pred['labels'].numpy()), origin='lower', extent=extent)
+        for ax, title in zip(axes, ('scan (colour: z)', 'GT footprints', f'prediction ({len(pred["labels"])} masks)')):
+            ax.set_title(title), ax.set_xlabel('y (m)'), ax.set_ylabel('x (m)'), ax.set_aspect('equal')
+        path = os.path.join(out_dir, f'indoorbev_{idx:02d}.png')
+        fig.savefig(path, dpi=80, bbox_inches='tight')
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, work_dir: str = WORK_DIR,
+             cfg_options: Sequence[str] = ()) -> int:
+    """The steps, each through ``run(cmd, log)`` (tools/demo.py's tee-and-stop runner)."""
+    start = time.time()
+    work = os.path.join(root, work_dir)
+    world = os.path.join(work, 'world')
+    os.makedirs(work, exist_ok=True)
+    log = os.path.join(work, 'demo_log.txt')
+    times = {}
+    if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
+        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'indoor', '--out', world,
+                                    '--version', 'v1.0-mini'] + list(WORLD), log)
+    opts = ['--cfg-options', f'data_root={world}'] + list(cfg_options)
+    times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work, '--resume', 'auto'] + opts, log)
+    ckpt, trained_cfg = os.path.join(work, 'latest.pth'), os.path.join(work, 'config.py')
+    test_dir = os.path.join(work, 'test')
+    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
+    t0 = time.time()
+    pngs = render_pngs(trained_cfg, ckpt, os.path.join(work, 'vis'))
+    times['pngs'] = time.time() - t0
+    with open(os.path.join(test_dir, 'metrics.json')) as f:
+        metrics = {k: v for k, v in json.load(f).items() if v is not None}
+    minutes = (time.time() - start) / 60
+    lines, ok = verdict(metrics, minutes)
+    with open(os.path.join(work, 'demo_summary.json'), 'w') as f:
+        json.dump(dict(minutes=minutes, steps_s=times, metrics={k: metrics.get(k) for k in KEYS}, pngs=pngs,
+                       floors_met=ok), f, indent=2)
+    print(f'\ndemo --task indoorbev: {minutes:.1f} min ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())})')
+    print('did it learn? (synthetic val rooms)\n' + '\n'.join(lines))
+    print(f'outputs: {work} (per-class table in demo_log.txt, vis/*.png, test/metrics.json)')
+    return 0 if ok else 1
