@@ -88,6 +88,12 @@ class RobotBEVDataset(Dataset):
             raise DataError(f'RobotBEVDataset: split {split!r} selects no key frame of {root}/{version}')
         self.pipeline = Compose(pipeline)
 
+    def median_elevation(self, split: str = 'train', label_dir: str = 'bev_labels') -> np.ndarray:
+        """(H, W) per-cell median max ground over ``split``'s labels (cached): the MAE baseline."""
+        from .bev_labels.median import cached_median_elevation
+        tokens = [r['token'] for r in RobotBEVDataset(self.data_root, self.version, split).infos]
+        return cached_median_elevation(str(Path(self.data_root) / label_dir), tokens, split)
+
     def __len__(self) -> int:
         return len(self.infos)
 

@@ -43,9 +43,17 @@ def format_leaderboard(metrics: Dict[str, float]) -> str:
                                              'off_road_rate')])
         out.append(_table('Table III: motion forecasting', head, rows))
     if 'semelev/frames_in' in metrics:
-        rows = [[name, str(int(metrics.get(f'semelev/frames_{r}', 0)))] +
-                [_fmt(metrics.get(f'semelev/{k}_{r}')) for k in ('mIoU', 'FWIoU', 'MAE')]
-                for r, name in (('in', 'in train'), ('out', 'not in train'))]
-        out.append(_table('Semantic + elevation BEV (seed 000 Table II)', ['test frames', 'frames', 'mIoU', 'FWIoU',
-                                                                           'MAE (m)'], rows))
+        out.append(_semelev_table(metrics))
     return '\n\n'.join(out) if out else '(no leaderboard metrics)'
+
+
+def _semelev_table(metrics: Dict[str, float]) -> str:
+    """Seed 000 Table II: rows in train / not in train; frames, mIoU, FWIoU, MAE (and the train-median MAE)."""
+    keys = ['mIoU', 'FWIoU', 'MAE']
+    header = ['test frames', 'frames', 'mIoU', 'FWIoU', 'MAE (m)']
+    if any(k.startswith('semelev/MAE_median_baseline_') for k in metrics):
+        keys.append('MAE_median_baseline')
+        header.append('MAE median (m)')
+    rows = [[name, str(int(metrics.get(f'semelev/frames_{r}', 0)))] + [_fmt(metrics.get(f'semelev/{k}_{r}')) for k in keys]
+            for r, name in (('in', 'in train'), ('out', 'not in train'))]
+    return _table('Semantic + elevation BEV (seed 000 Table II)', header, rows)

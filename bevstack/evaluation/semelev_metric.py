@@ -17,14 +17,22 @@ ROWS = {True: 'in', False: 'out'}
 @METRICS.register_module()
 class SemanticElevationMetric:
     """``process(batch, predictions)``: batch ``gt_sem`` (B, H, W), ``gt_elev`` (B, H, W) NaN = invalid,
-    ``metas[i]['in_train']``; predictions ``sem_labels`` (H, W), ``elev`` (H, W).  ``median_baseline``
-    (H, W): a per-cell train-median elevation scored beside the model (``MAE_median_baseline``)."""
+    ``metas[i]['in_train']``; predictions ``sem_labels`` (H, W), ``elev`` (H, W).  ``median_baseline``:
+    a per-cell train-median elevation (H, W) scored beside the model (``MAE_median_baseline``), or a
+    split name (``'train'``) whose labels under ``label_dir`` the dataset reduces to that map (cached)."""
 
     def __init__(self, dataset=None, classes: Sequence[str] = (), num_classes: Optional[int] = None,
-                 ignore_index: int = 255, prefix: str = 'semelev', median_baseline=None):
+                 ignore_index: int = 255, prefix: str = 'semelev', median_baseline=None,
+                 label_dir: str = 'bev_labels'):
         self.rows = {r: BEVSemanticMetric(classes=classes, num_classes=num_classes, ignore_index=ignore_index)
                      for r in ROWS.values()}
         self.prefix = prefix
+        if isinstance(median_baseline, str):
+            if not hasattr(dataset, 'median_elevation'):
+                raise ValueError(f'SemanticElevationMetric: median_baseline={median_baseline!r} needs a dataset '
+                                 f'with median_elevation() (RobotBEVDataset); got {type(dataset).__name__}. '
+                                 'Pass the (H, W) map itself or median_baseline=None')
+            median_baseline = dataset.median_elevation(median_baseline, label_dir)
         self.baseline = None if median_baseline is None else np.asarray(median_baseline, np.float64)
         self.reset()
 
