@@ -16,6 +16,10 @@ configs): N consecutive key frames of one fake scene (timestamps 0.5 s apart, eg
 at 5 m/s) are fed in order; the frames before the cache holds its full history are warm-up and
 the latency is the median over the rest (``stream`` in the JSON says how many). The same frames
 work for a single-frame config, so ``--stream N --compare`` gives a side-by-side per-frame ratio.
+
+A CoarseFineBEVDetector config with ``--compare`` (its dense twin) runs bevstack/benchmarks/semelev.py:
+the JSON adds ``view_transform_peak_mem_mb``, ``view_transform_ms_median``, ``train_step_ms_median`` and
+``train_peak_mem_mb`` for both configs (docs/semelev.md).
 """
 from __future__ import annotations
 
@@ -342,6 +346,13 @@ def main(argv=None):
     args = parse_args(argv)
     if args.pipeline:
         return pipeline(args)
+    from bevstack.benchmarks import semelev
+    if args.compare and semelev.is_coarse_fine_config(args.config):  # sparse vs dense twin (docs/semelev.md)
+        args.img_size = args.img_size or (240, 320)
+        result = semelev.flat_result(semelev.compare(args))
+        print(f'{"ratios":>18}: {result["ratios"]}')
+        print(json.dumps(result))
+        return 0
     result = compare(args, argv) if args.compare else measure(args)
     for key in ('params_m', 'gflops', 'latency_ms_median', 'fps', 'peak_mem_mb', 'input'):
         print(f'{key:>18}: {result.get(key)}')

@@ -127,10 +127,12 @@ def check_targets(metrics):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=cli.epilog('python tools/demo.py --work-dir work_dirs/demo',
-                                                  'python tools/demo.py --task drivable')
+                                                  'python tools/demo.py --task drivable',
+                                                  'python tools/demo.py --task semelev')
                                 + '; 1 also when a bar (mAP, mIoU, minADE, time, memory) is missed')
-    p.add_argument('--task', choices=('driving', 'drivable'), default='driving',
-                   help='driving: the multi-task BEV demo (default); drivable: issue 25 (docs/drivable.md)')
+    p.add_argument('--task', choices=('driving', 'drivable', 'semelev'), default='driving',
+                   help='driving: the multi-task BEV demo (default); drivable: issue 25 (docs/drivable.md); '
+                        'semelev: issue 24 (docs/semelev.md)')
     p.add_argument('--work-dir', default=None, help='output folder (default work_dirs/demo; drivable: work_dirs/demo_drivable)')
     p.add_argument('--data-root', default=DATA_ROOT, help=f'the synthetic world, made if absent (default {DATA_ROOT})')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
@@ -139,6 +141,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.task == 'drivable':
         from bevstack.demos.drivable import WORK_DIR, run_demo
+        return run_demo(run, sys.executable, ROOT, args.work_dir or WORK_DIR, args.cfg_options)
+    if args.task == 'semelev':
+        from bevstack.demos.semelev import WORK_DIR, run_demo
         return run_demo(run, sys.executable, ROOT, args.work_dir or WORK_DIR, args.cfg_options)
     args.work_dir = args.work_dir or 'work_dirs/demo'
     missing = missing_parts()

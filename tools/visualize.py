@@ -3,7 +3,8 @@
 ``python tools/visualize.py CONFIG CHECKPOINT [--samples 0 5 9] [--split val] [--out-dir DIR]``
 writes per sample ``<token>_bev.png`` (boxes with velocity arrows, map segmentation vs GT,
 trajectories: all modes, the best thick, vs GT futures) and ``<token>_cams.png`` (the six images
-with projected GT and predicted boxes).
+with projected GT and predicted boxes); for a semantic + elevation config (samples with ``gt_sem``)
+``<token>_semelev.png`` (navigability clusters and max ground, prediction beside GT).
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from bevstack.engine.build import register_builtins  # noqa: E402
 from bevstack.engine.data import collate_for  # noqa: E402
 from bevstack.engine.evaluator import to_cpu, to_device  # noqa: E402
 from bevstack.geometry import box_corners, project_points  # noqa: E402
+from bevstack.postprocess.semelev_panels import draw_semelev  # noqa: E402
 
 GT_COLOR, PRED_COLOR = '#2ca02c', '#d62728'
 MAP_COLORS = np.array([[1.0, 0.6, 0.0], [0.1, 0.5, 1.0], [0.6, 0.6, 0.6]])  # divider, ped, boundary
@@ -160,6 +162,15 @@ def map_range_of(cfg):
     return tuple((heads.get('map') or {}).get('map_range', (-30.0, -15.0, 30.0, 15.0)))
 
 
+def draw_semelev_sample(sample, pred, path, cfg):
+    """Clusters and max ground beside their GT (seed 000), over the config's ``pc_range``."""
+    pc = cfg.get('pc_range') or (-10.0, -10.0, -3.0, 10.0, 10.0, 3.0)
+    meta = sample.get('meta', {})
+    row = 'in train' if meta.get('in_train') else 'not in train'
+    draw_semelev(_np(sample['gt_sem']), _np(sample['gt_elev']), _np(pred['sem_labels']), _np(pred['elev']), path,
+                 extent=(pc[0], pc[1], pc[3], pc[4]), title=f"{meta.get('environment', '')} ({row})")
+
+
 @tool_main
 def main(argv=None) -> int:
     register_builtins()
@@ -186,14 +197,17 @@ def main(argv=None) -> int:
     dataset = build_dataset(cfg.data, args.split)
     collate = collate_for(dataset)
     for idx in args.samples:
-        if not 0 <= idx < len(dataset):
+        if not -len(dataset) <= idx < len(dataset):
             raise ConfigValueError(f'--samples {idx}: data.{args.split} has {len(dataset)} samples')
+        idx %= len(dataset)
         sample = dataset[idx]
         with torch.no_grad():
             pred = to_cpu(model(to_device(collate([sample]), device), mode='predict'))[0]
         token = str(sample.get('meta', {}).get('sample_token', idx))
-        for kind, fn in (('bev', lambda pth: draw_bev(sample, pred, pth, map_range_of(cfg), args.score_thr)),
-                         ('cams', lambda pth: draw_cameras(sample, pred, pth, args.score_thr))):
+        drawers = (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg)),) if 'gt_sem' in sample else \
+            (('bev', lambda pth: draw_bev(sample, pred, pth, map_range_of(cfg), args.score_thr)),
+             ('cams', lambda pth: draw_cameras(sample, pred, pth, args.score_thr)))
+        for kind, fn in drawers:
             path = os.path.join(out_dir, f'{idx:04d}_{token[:12]}_{kind}.png')
             fn(path)
             print(f'wrote {path}')

@@ -1,7 +1,9 @@
 """Sparse (coarse / fine) against dense BEV sampling for two semantic-elevation configs (issue 24
-section 6): view-transform (sampling + feature pulling, as in training) and training-step latency
-and peak memory, each config and part in a fresh subprocess, alternated over `--rounds`.
+section 6): view-transform (sampling + feature pulling, as in training), training-step and
+inference (``val_mode``: dense in both by default) latency and peak memory, each config and part in a
+fresh subprocess, alternated over `--rounds`.  One implementation behind both commands:
 
+    python tools/benchmark.py CONFIG --compare CONFIG_DENSE [--rounds 3] [--samples 3] [--img-size 240 320]
     python tools/benchmark_parts.py semelev CONFIG --compare CONFIG_DENSE [--rounds 3] [--samples 3]
         [--img-size 240 320] [--threads 2]
 
@@ -20,7 +22,7 @@ import time
 import numpy as np
 import torch
 
-PARTS = ('view', 'train')
+PARTS = ('view', 'train', 'predict')
 
 
 def _rss_mb() -> float:
@@ -73,6 +75,12 @@ def measure_part(config: str, part: str, hw, samples: int) -> dict:
             feats = model.image_features(batch).detach()
         feats.requires_grad_(True)
         step = lambda: _view_step(model, feats, batch)  # noqa: E731
+    elif part == 'predict':
+        model.eval()
+
+        def step():
+            with torch.no_grad():
+                model(batch, mode='predict')
     else:
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
@@ -94,7 +102,8 @@ def measure_part(config: str, part: str, hw, samples: int) -> dict:
         times.append((time.perf_counter() - t0) * 1000)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if cuda else _rss_mb()) - base
     return dict(ms_median=round(statistics.median(times), 2), peak_mem_mb=round(max(peak, 0.0), 1),
-                device='cuda' if cuda else 'cpu', threads=torch.get_num_threads())
+                device='cuda' if cuda else 'cpu', threads=torch.get_num_threads(),
+                params_m=round(sum(p.numel() for p in model.parameters()) / 1e6, 3))
 
 
 def _run(config, part, args) -> dict:
@@ -114,21 +123,40 @@ def compare(args) -> dict:
         for config in runs:
             for part in PARTS:
                 runs[config][part].append(_run(config, part, args))
-            print(f'round {r + 1}/{args.rounds} {config}: view {runs[config]["view"][-1]["ms_median"]} ms, '
-                  f'train {runs[config]["train"][-1]["ms_median"]} ms', flush=True)
+            print(f'round {r + 1}/{args.rounds} {config}: ' + ', '.join(
+                f'{p} {runs[config][p][-1]["ms_median"]} ms' for p in PARTS), flush=True)
     out = {}
     for config, parts in runs.items():
-        view, train = parts['view'], parts['train']
+        view, train, pred = parts['view'], parts['train'], parts['predict']
+        latency = statistics.median(x['ms_median'] for x in pred)
         out[config] = dict(view_transform_ms_median=statistics.median(x['ms_median'] for x in view),
                            view_transform_peak_mem_mb=max(x['peak_mem_mb'] for x in view),
                            train_step_ms_median=statistics.median(x['ms_median'] for x in train),
                            train_peak_mem_mb=max(x['peak_mem_mb'] for x in train),
+                           latency_ms_median=latency, fps=round(1000 / latency, 3),
+                           peak_mem_mb=max(x['peak_mem_mb'] for x in pred), params_m=view[0]['params_m'],
                            device=view[0]['device'], threads=view[0]['threads'])
     a, b = out[args.config], out[args.compare]
-    keys = ('view_transform_ms_median', 'view_transform_peak_mem_mb', 'train_step_ms_median', 'train_peak_mem_mb')
+    keys = ('view_transform_ms_median', 'view_transform_peak_mem_mb', 'train_step_ms_median', 'train_peak_mem_mb',
+            'latency_ms_median', 'peak_mem_mb', 'params_m')
     ratios = {k: round(a[k] / b[k], 4) for k in keys if b[k]}
     return dict(config=args.config, compare=args.compare, results=out, ratios=ratios,
                 ratio_definition=f'{args.config} / {args.compare}', img_size=list(args.img_size), rounds=args.rounds)
+
+
+def is_coarse_fine_config(config: str) -> bool:
+    """Whether ``config``'s model is a CoarseFineBEVDetector (tools/benchmark.py hands it to ``compare``)."""
+    from bevstack.config import Config
+    return (Config.fromfile(config).to_dict().get('model') or {}).get('type') == 'CoarseFineBEVDetector'
+
+
+def flat_result(result: dict) -> dict:
+    """``compare``'s result in tools/benchmark.py's shape: this config's keys at the top, the twin's
+    under ``compare``, plus ``ratios``."""
+    main, other = result['results'][result['config']], result['results'][result['compare']]
+    return dict(main, config=result['config'], compare=dict(other, config=result['compare']), ratios=result['ratios'],
+                ratio_definition=result['ratio_definition'], input=f"random input {result['img_size']} x 4 cams",
+                rounds=result['rounds'], parts=list(PARTS))
 
 
 def main(argv=None):

@@ -5,7 +5,8 @@ from typing import Any, Dict, List, Sequence
 
 import torch
 
-STACKED_KEYS = ('img', 'ego2img', 'gt_map', 'gt_depth', 'gt_sem', 'gt_elev', 'gt_min_ground', 'gt_ceiling')
+STACKED_KEYS = ('img', 'ego2img', 'gt_map', 'gt_depth', 'gt_sem', 'gt_elev', 'gt_min_ground', 'gt_ceiling',
+                'lidar_bev')
 LIST_KEYS = ('gt_boxes', 'gt_labels', 'gt_attrs', 'gt_traj', 'gt_traj_mask', 'gt_past',
              'gt_past_mask')
 

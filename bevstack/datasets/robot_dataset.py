@@ -52,9 +52,11 @@ def robot_records(nusc, root: Path, scenes: Sequence[str], train_scenes: Sequenc
 
 
 def _record(nusc, sample, scene, env, in_train, idx) -> dict:
-    cams, ego2global = {}, None
+    cams, ego2global, lidar = {}, None, None
     for ch in sorted(sample['data']):
         sd = nusc.get('sample_data', sample['data'][ch])
+        if sd['sensor_modality'] == 'lidar':
+            lidar = sd
         if sd['sensor_modality'] != 'camera':
             continue
         cs = nusc.get('calibrated_sensor', sd['calibrated_sensor_token'])
@@ -67,7 +69,18 @@ def _record(nusc, sample, scene, env, in_train, idx) -> dict:
     for cam in cams.values():
         cam['ego2img'] = camera_ego2img(cam['intrinsic'], cam['cam2ego']) @ invert_transform(cam['cam_ego2global']) @ ego2global
     return dict(token=sample['token'], scene_token=scene['token'], scene_name=scene['name'], environment=env,
-                in_train=bool(in_train), timestamp=sample['timestamp'], frame_idx=idx, ego2global=ego2global, cams=cams)
+                in_train=bool(in_train), timestamp=sample['timestamp'], frame_idx=idx, ego2global=ego2global, cams=cams,
+                **_lidar_record(nusc, lidar, ego2global))
+
+
+def _lidar_record(nusc, sd, ego2global) -> dict:
+    """``lidar_path`` and ``lidar2ego`` (LiDAR -> the frame's ego, through the LiDAR's own pose); None without one."""
+    if sd is None:
+        return dict(lidar_path=None, lidar2ego=None)
+    cs = nusc.get('calibrated_sensor', sd['calibrated_sensor_token'])
+    pose = nusc.get('ego_pose', sd['ego_pose_token'])
+    to_global = make_transform(pose['translation'], pose['rotation']) @ make_transform(cs['translation'], cs['rotation'])
+    return dict(lidar_path=sd['filename'], lidar2ego=invert_transform(ego2global) @ to_global)
 
 
 @DATASETS.register_module()
@@ -100,8 +113,9 @@ class RobotBEVDataset(Dataset):
     def get_results(self, idx: int) -> Dict[str, Any]:
         rec = self.infos[idx]
         names = list(rec['cams'])
+        lidar2ego = None if rec['lidar2ego'] is None else rec['lidar2ego'].copy()
         return dict(rec, sample_idx=idx, data_root=self.data_root, cam_names=names, test_mode=self.test_mode,
-                    location=rec['environment'], ego2global=rec['ego2global'].copy(), bev_aug=np.eye(4),
+                    location=rec['environment'], ego2global=rec['ego2global'].copy(), bev_aug=np.eye(4), lidar2ego=lidar2ego,
                     ego2img=np.stack([rec['cams'][c]['ego2img'] for c in names]))
 
     def __getitem__(self, idx: int) -> Dict[str, Any]:

@@ -9,12 +9,13 @@ from .motion_targets import MotionTargets
 from .formatting import FormatSample
 from .points_depth import PointsToDepth
 from .bev_labels import FormatSemElev, LoadBEVLabels, RotateFlipBEVLabels
+from .lidar_bev import LidarBEVMask
 
 __all__ = ['Compose', 'LoadMultiViewImages', 'NormalizeImages', 'PhotometricDistortion',
            'ResizeCropFlipImage', 'GlobalRotScaleFlipBEV', 'ObjectClassFilter',
            'ObjectRangeFilter', 'ObjectValidFilter', 'select_objects', 'MapRasterizer',
            'LocationGeometry', 'MotionTargets', 'FormatSample', 'PointsToDepth', 'FormatSemElev', 'LoadBEVLabels',
-           'RotateFlipBEVLabels']
+           'RotateFlipBEVLabels', 'LidarBEVMask']
 from .drivable import FormatSegSample, LoadDrivableSample, SegRandomFlip, SegResize  # noqa: E402
 
 __all__ += ['LoadDrivableSample', 'SegResize', 'SegRandomFlip', 'FormatSegSample']

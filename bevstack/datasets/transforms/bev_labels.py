@@ -96,8 +96,8 @@ class RotateFlipBEVLabels:
 
 @TRANSFORMS.register_module()
 class FormatSemElev:
-    """FormatSample, then ``gt_sem`` int64, ``gt_elev`` (+ min ground, ceiling) float32 tensors and
-    ``meta['in_train']`` / ``meta['environment']``."""
+    """FormatSample, then ``gt_sem`` int64, ``gt_elev`` (+ min ground, ceiling) float32 tensors,
+    ``lidar_bev`` bool (when LidarBEVMask ran) and ``meta['in_train']`` / ``meta['environment']``."""
 
     def __init__(self):
         self.base = FormatSample()
@@ -108,5 +108,7 @@ class FormatSemElev:
             if key in results:
                 dtype = torch.int64 if key == 'gt_sem' else torch.float32
                 sample[key] = torch.as_tensor(np.asarray(results[key]), dtype=dtype)
+        if 'lidar_bev' in results:  # LidarBEVMask: the coarse cells of the sampler's lidar mode
+            sample['lidar_bev'] = torch.as_tensor(np.asarray(results['lidar_bev']), dtype=torch.bool)
         sample['meta'].update(in_train=bool(results.get('in_train', False)), environment=results.get('environment'))
         return sample

@@ -1,0 +1,80 @@
+"""``python tools/demo.py --task semelev`` (issue 24): robot world -> BEV labels -> train the tiny
+PointBeV-style config -> test (seed 000 Table II) -> PNGs -> verdict on the learning floor.
+
+Floors (issue 24 section 6): in-distribution mIoU >= 0.30 and max-ground MAE <= 0.6x the per-cell
+train-median map's, the whole demo <= 20 min on a 2-core AVX2 host; the not-in-train row is reported.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from typing import Callable, Dict, List, Sequence, Tuple
+
+CONFIG = 'configs/semelev/pointbev_semelev_r18_synthetic_tiny.py'
+WORK_DIR = 'work_dirs/demo_semelev'
+WORLD = ('--environments', 'industrial', 'urban', 'natural', '--scenes', '2', '--samples-per-scene', '12',
+         '--image-size', '160x120', '--seed', '0')
+MINUTES = 20.0
+MIOU_FLOOR, MAE_RATIO = 0.30, 0.6
+KEYS = tuple(f'semelev/{k}_{row}' for row in ('in', 'out')
+             for k in ('frames', 'mIoU', 'FWIoU', 'MAE', 'MAE_median_baseline'))
+
+
+def _ratio(metrics: Dict[str, float], row: str):
+    mae, base = metrics.get(f'semelev/MAE_{row}'), metrics.get(f'semelev/MAE_median_baseline_{row}')
+    return None if mae is None or not base else mae / base
+
+
+def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]:
+    """Lines of the verdict and whether every floor is met (the not-in-train row is shown, not judged)."""
+    checks = [
+        ('mIoU, in train', metrics.get('semelev/mIoU_in'), f'>= {MIOU_FLOOR}', lambda v: v >= MIOU_FLOOR),
+        ('MAE / train-median MAE, in train', _ratio(metrics, 'in'), f'<= {MAE_RATIO}', lambda v: v <= MAE_RATIO),
+        ('demo minutes', minutes, f'<= {MINUTES:.0f}', lambda v: v <= MINUTES),
+    ]
+    lines, ok = [], True
+    for name, value, bar, test in checks:
+        good = value is not None and test(value)
+        ok &= good
+        shown = 'n/a' if value is None else f'{value:.4f}'
+        lines.append(f'  {name:36s} {shown:>8}  ({bar})  {"ok" if good else "NOT MET"}')
+    for name, value in (('mIoU, not in train', metrics.get('semelev/mIoU_out')),
+                        ('MAE / train-median MAE, not in train', _ratio(metrics, 'out'))):
+        lines.append(f'  {name:36s} {"n/a" if value is None else f"{value:.4f}":>8}  (reported)')
+    return lines, ok
+
+
+def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, work_dir: str = WORK_DIR,
+             cfg_options: Sequence[str] = ()) -> int:
+    """The steps, each through ``run(cmd, log)`` (tools/demo.py's tee-and-stop runner)."""
+    start = time.time()
+    work = os.path.join(root, work_dir)
+    world = os.path.join(work, 'world')
+    os.makedirs(work, exist_ok=True)
+    log = os.path.join(work, 'demo_log.txt')
+    times = {}
+    if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
+        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'robot', '--out', world,
+                                    '--version', 'v1.0-mini'] + list(WORLD), log)
+    if not os.path.isfile(os.path.join(world, 'bev_labels', 'params.json')):
+        times['labels'] = run([py, 'tools/create_bev_labels.py', '--dataroot', world, '--version', 'v1.0-mini'], log)
+    # val_interval=0: no val pass while training (the verdict is on the test split, scored next)
+    opts = ['--cfg-options', f'data_root={world}', 'val_interval=0'] + list(cfg_options)
+    times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work, '--resume', 'auto'] + opts, log)
+    ckpt, trained_cfg = os.path.join(work, 'latest.pth'), os.path.join(work, 'config.py')
+    test_dir = os.path.join(work, 'test')
+    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
+    times['visualize'] = run([py, 'tools/visualize.py', trained_cfg, ckpt, '--split', 'test', '--samples', '0', '-1',
+                              '--out-dir', os.path.join(work, 'vis')], log)
+    with open(os.path.join(test_dir, 'metrics.json')) as f:
+        metrics = {k: v for k, v in json.load(f).items() if v is not None}
+    minutes = (time.time() - start) / 60
+    lines, ok = verdict(metrics, minutes)
+    with open(os.path.join(work, 'demo_summary.json'), 'w') as f:
+        json.dump(dict(minutes=minutes, steps_s=times, metrics={k: metrics.get(k) for k in KEYS}, floors_met=ok),
+                  f, indent=2)
+    print(f'\ndemo --task semelev: {minutes:.1f} min ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())})')
+    print('did it learn? (robot world test split, seed 000 Table II rows)\n' + '\n'.join(lines))
+    print(f'outputs: {work} (Table II in demo_log.txt, vis/, test/metrics.json)')
+    return 0 if ok else 1
