@@ -30,7 +30,7 @@ from bevstack.engine.build import register_builtins  # noqa: E402
 from bevstack.engine.data import collate_for  # noqa: E402
 from bevstack.engine.evaluator import to_cpu, to_device  # noqa: E402
 from bevstack.geometry import box_corners, project_points  # noqa: E402
-from bevstack.postprocess.semelev_panels import draw_semelev  # noqa: E402
+from bevstack.postprocess.semelev_panels import draw_semelev, setup_bev_axis  # noqa: E402
 
 GT_COLOR, PRED_COLOR = '#2ca02c', '#d62728'
 MAP_COLORS = np.array([[1.0, 0.6, 0.0], [0.1, 0.5, 1.0], [0.6, 0.6, 0.6]])  # divider, ped, boundary
@@ -45,16 +45,6 @@ def keep_confident(pred, thr):
     keep = _np(pred.get('scores', np.zeros(0))) >= thr
     return {k: _np(v)[keep] for k, v in pred.items()
             if k in ('boxes', 'scores', 'labels', 'trajs', 'traj_scores')}
-
-
-def _setup_bev_axis(ax, title, extent):
-    x_min, y_min, x_max, y_max = extent
-    ax.set_xlim(y_max, y_min)  # +y (left) drawn on the left, +x (forward) up
-    ax.set_ylim(x_min, x_max)
-    ax.set_aspect('equal')
-    ax.set_title(title, fontsize=9)
-    ax.set_xlabel('y (m, left)')
-    ax.set_ylabel('x (m, forward)')
 
 
 def _draw_boxes_bev(ax, boxes, color, label):
@@ -82,7 +72,7 @@ def draw_bev(sample, pred, path, map_range, score_thr, det_range=50.0):
     ext = (-det_range, -det_range, det_range, det_range)
     _draw_boxes_bev(axes[0], gt_boxes, GT_COLOR, 'GT')
     _draw_boxes_bev(axes[0], conf.get('boxes', np.zeros((0, 9))), PRED_COLOR, f'pred >= {score_thr}')
-    _setup_bev_axis(axes[0], 'boxes + velocity (m/s x 1 s)', ext)
+    setup_bev_axis(axes[0], 'boxes + velocity (m/s x 1 s)', ext)
     axes[0].legend(loc='upper right', fontsize=7)
     x_min, y_min, x_max, y_max = map_range
     imshow_ext = (y_min, y_max, x_min, x_max)
@@ -90,9 +80,9 @@ def draw_bev(sample, pred, path, map_range, score_thr, det_range=50.0):
                              (axes[2], sample.get('gt_map'), 'map GT')):
         if masks is not None:
             ax.imshow(_map_rgb(_np(masks).astype(np.float32)), origin='lower', extent=imshow_ext)
-        _setup_bev_axis(ax, title + ': ' + ', '.join(MAP_CLASSES), map_range)
+        setup_bev_axis(ax, title + ': ' + ', '.join(MAP_CLASSES), map_range)
     _draw_trajectories(axes[3], sample, conf)
-    _setup_bev_axis(axes[3], 'futures: GT (green), modes (red, best thick)', ext)
+    setup_bev_axis(axes[3], 'futures: GT (green), modes (red, best thick)', ext)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)

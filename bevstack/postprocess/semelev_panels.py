@@ -22,7 +22,8 @@ def cluster_rgb(labels: np.ndarray, ignore_index: int = 255) -> np.ndarray:
     return out
 
 
-def _axis(ax, title: str, extent: Sequence[float]) -> None:
+def setup_bev_axis(ax, title: str, extent: Sequence[float]) -> None:
+    """A BEV axis over ``extent`` (x_min, y_min, x_max, y_max): forward up, left on the left, metres."""
     x_min, y_min, x_max, y_max = extent
     ax.set_xlim(y_max, y_min)  # +y (left) on the left, +x (forward) up
     ax.set_ylim(x_min, x_max)
@@ -50,14 +51,14 @@ def draw_semelev(gt_sem, gt_elev, pred_sem, pred_elev, path: str, extent=(-10.0,
     for ax, img, name in ((axes[0], cluster_rgb(pred_sem), f'clusters: prediction (cell acc {acc:.3f})'),
                           (axes[1], cluster_rgb(gt_sem), 'clusters: GT (black = ignore)')):
         ax.imshow(img, origin='lower', extent=im_ext, interpolation='nearest')
-        _axis(ax, name, extent)
+        setup_bev_axis(ax, name, extent)
     cmap = plt.get_cmap('viridis').copy()
     cmap.set_bad((0.7, 0.7, 0.7))
     for ax, img, name in ((axes[2], pred_elev, f'max ground: prediction (MAE {mae:.3f} m)'),
                           (axes[3], np.ma.masked_invalid(gt_elev), 'max ground: GT (grey = invalid)')):
         shown = ax.imshow(img, origin='lower', extent=im_ext, interpolation='nearest', cmap=cmap,
                           vmin=z_range[0], vmax=z_range[1])
-        _axis(ax, name, extent)
+        setup_bev_axis(ax, name, extent)
     fig.colorbar(shown, ax=axes[2:], fraction=0.03, label='m (from the camera height)')
     if title:
         fig.suptitle(title, fontsize=10)
