@@ -11,6 +11,8 @@ import os
 import time
 from typing import Callable, Dict, List, Sequence, Tuple
 
+from .report import demo_dirs, finish, judge, read_metrics
+
 CONFIG = 'configs/drivable/segformer_b0_offroad_synthetic_tiny.py'
 WORK_DIR = 'work_dirs/demo_drivable'
 WORLD = ('--scenes', '10', '--samples-per-scene', '12', '--image-size', '256x192', '--seed', '0')
@@ -32,13 +34,7 @@ def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]
          '<= 0.005', lambda v: v <= 0.005),
         ('demo minutes', minutes, f'<= {MINUTES:.0f}', lambda v: v <= MINUTES),
     ]
-    lines, ok = [], True
-    for name, value, bar, test in checks:
-        good = value is not None and test(value)
-        ok &= good
-        shown = 'n/a' if value is None else f'{value:.4f}'
-        lines.append(f'  {name:38s} {shown:>8}  ({bar})  {"ok" if good else "NOT MET"}')
-    return lines, ok
+    return judge(checks)
 
 
 def intrinsics_args(world: str) -> List[str]:
@@ -63,10 +59,7 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
              cfg_options: Sequence[str] = ()) -> int:
     """The steps, each through ``run(cmd, log)`` (tools/demo.py's tee-and-stop runner)."""
     start = time.time()
-    work = os.path.join(root, work_dir)
-    world = os.path.join(work, 'world')
-    os.makedirs(work, exist_ok=True)
-    log = os.path.join(work, 'demo_log.txt')
+    work, world, log = demo_dirs(root, work_dir)
     times = {}
     if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
         times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'offroad', '--stereo',
@@ -81,14 +74,9 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
     times['overlays'] = run([py, 'tools/drivable_demo.py', trained_cfg, ckpt, '--input', frames, '--out',
                              os.path.join(work, 'overlays'), '--depth-dir', sample_depth]
                             + intrinsics_args(world), log)
-    with open(os.path.join(test_dir, 'metrics.json')) as f:
-        metrics = {k: v for k, v in json.load(f).items() if v is not None}
+    metrics = read_metrics(test_dir)
     minutes = (time.time() - start) / 60
     lines, ok = verdict(metrics, minutes)
-    with open(os.path.join(work, 'demo_summary.json'), 'w') as f:
-        json.dump(dict(minutes=minutes, steps_s=times, metrics={k: metrics.get(k) for k in KEYS},
-                       floors_met=ok), f, indent=2)
-    print(f'\ndemo --task drivable: {minutes:.1f} min ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())})')
-    print('did it learn, and does the rejection help? (synthetic val split)\n' + '\n'.join(lines))
-    print(f'outputs: {work} (Table II in demo_log.txt, overlays/, test/metrics.json)')
-    return 0 if ok else 1
+    return finish('drivable', work, minutes, times, metrics, KEYS, lines, ok,
+                  'did it learn, and does the rejection help? (synthetic val split)',
+                  'Table II in demo_log.txt, overlays/, test/metrics.json')

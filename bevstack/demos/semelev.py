@@ -6,10 +6,11 @@ train-median map's, the whole demo <= 20 min on a 2-core AVX2 host; the not-in-t
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from typing import Callable, Dict, List, Sequence, Tuple
+
+from .report import demo_dirs, finish, judge, read_metrics
 
 CONFIG = 'configs/semelev/pointbev_semelev_r18_synthetic_tiny.py'
 WORK_DIR = 'work_dirs/demo_semelev'
@@ -33,12 +34,7 @@ def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]
         ('MAE / train-median MAE, in train', _ratio(metrics, 'in'), f'<= {MAE_RATIO}', lambda v: v <= MAE_RATIO),
         ('demo minutes', minutes, f'<= {MINUTES:.0f}', lambda v: v <= MINUTES),
     ]
-    lines, ok = [], True
-    for name, value, bar, test in checks:
-        good = value is not None and test(value)
-        ok &= good
-        shown = 'n/a' if value is None else f'{value:.4f}'
-        lines.append(f'  {name:36s} {shown:>8}  ({bar})  {"ok" if good else "NOT MET"}')
+    lines, ok = judge(checks, width=36)
     for name, value in (('mIoU, not in train', metrics.get('semelev/mIoU_out')),
                         ('MAE / train-median MAE, not in train', _ratio(metrics, 'out'))):
         lines.append(f'  {name:36s} {"n/a" if value is None else f"{value:.4f}":>8}  (reported)')
@@ -49,10 +45,7 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
              cfg_options: Sequence[str] = ()) -> int:
     """The steps, each through ``run(cmd, log)`` (tools/demo.py's tee-and-stop runner)."""
     start = time.time()
-    work = os.path.join(root, work_dir)
-    world = os.path.join(work, 'world')
-    os.makedirs(work, exist_ok=True)
-    log = os.path.join(work, 'demo_log.txt')
+    work, world, log = demo_dirs(root, work_dir)
     times = {}
     if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
         times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'robot', '--out', world,
@@ -67,14 +60,9 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
     times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
     times['visualize'] = run([py, 'tools/visualize.py', trained_cfg, ckpt, '--split', 'test', '--samples', '0', '-1',
                               '--out-dir', os.path.join(work, 'vis')], log)
-    with open(os.path.join(test_dir, 'metrics.json')) as f:
-        metrics = {k: v for k, v in json.load(f).items() if v is not None}
+    metrics = read_metrics(test_dir)
     minutes = (time.time() - start) / 60
     lines, ok = verdict(metrics, minutes)
-    with open(os.path.join(work, 'demo_summary.json'), 'w') as f:
-        json.dump(dict(minutes=minutes, steps_s=times, metrics={k: metrics.get(k) for k in KEYS}, floors_met=ok),
-                  f, indent=2)
-    print(f'\ndemo --task semelev: {minutes:.1f} min ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())})')
-    print('did it learn? (robot world test split, seed 000 Table II rows)\n' + '\n'.join(lines))
-    print(f'outputs: {work} (Table II in demo_log.txt, vis/, test/metrics.json)')
-    return 0 if ok else 1
+    return finish('semelev', work, minutes, times, metrics, KEYS, lines, ok,
+                  'did it learn? (robot world test split, seed 000 Table II rows)',
+                  'Table II in demo_log.txt, vis/, test/metrics.json')

@@ -52,8 +52,7 @@ def draw_semelev(gt_sem, gt_elev, pred_sem, pred_elev, path: str, extent=(-10.0,
                           (axes[1], cluster_rgb(gt_sem), 'clusters: GT (black = ignore)')):
         ax.imshow(img, origin='lower', extent=im_ext, interpolation='nearest')
         setup_bev_axis(ax, name, extent)
-    cmap = plt.get_cmap('viridis').copy()
-    cmap.set_bad((0.7, 0.7, 0.7))
+    cmap = plt.get_cmap('viridis').with_extremes(bad=(0.7, 0.7, 0.7))
     for ax, img, name in ((axes[2], pred_elev, f'max ground: prediction (MAE {mae:.3f} m)'),
                           (axes[3], np.ma.masked_invalid(gt_elev), 'max ground: GT (grey = invalid)')):
         shown = ax.imshow(img, origin='lower', extent=im_ext, interpolation='nearest', cmap=cmap,

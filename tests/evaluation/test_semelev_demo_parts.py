@@ -31,3 +31,12 @@ def test_panels_colour_the_clusters_and_write_a_png(tmp_path):
                  title='urban-00 (in train)')
     img = cv2.imread(str(path))
     assert img is not None and img.shape[1] > 2 * img.shape[0]  # four panels side by side
+
+
+def test_the_drivable_demo_judges_through_the_same_report_helpers():
+    from bevstack.demos.drivable import verdict as drivable_verdict
+    good = {'drivable/IoU_road': 0.8, 'drivable/IoU_road_nondrivable': 0.5, 'drivable/IoU_road_nondrivable_rejection': 0.6,
+            'drivable/IoU_road_flat': 0.9, 'drivable/IoU_road_flat_rejection': 0.9}
+    lines, ok = drivable_verdict(good, 10.0)
+    assert ok and len(lines) == 4 and all(ln.endswith('ok') for ln in lines)
+    assert not drivable_verdict(dict(good, **{'drivable/IoU_road': 0.6}), 10.0)[1]
