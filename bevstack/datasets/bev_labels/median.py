@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -53,7 +54,10 @@ def cached_median_elevation(label_dir: str, tokens: Sequence[str], split: str = 
             if str(data['tokens_sha1']) == digest:
                 return data['median'].copy()
     out = median_elevation([os.path.join(label_dir, f'{t}.npz') for t in tokens])
-    tmp = f'{cache}.tmp.npz'
-    np.savez(tmp, median=out, tokens_sha1=np.array(digest), frames=np.array(len(tokens)))
-    os.replace(tmp, cache)
+    tmp = f'{cache}.{os.getpid()}.tmp.npz'
+    try:
+        np.savez(tmp, median=out, tokens_sha1=np.array(digest), frames=np.array(len(tokens)))
+        os.replace(tmp, cache)
+    except OSError as err:  # a read-only label folder: the map is still returned, only not kept
+        warnings.warn(f'median_elevation: cannot write the cache {cache} ({err}); it is recomputed next time')
     return out
