@@ -11,7 +11,7 @@ import os
 import time
 from typing import Callable, Dict, List, Sequence, Tuple
 
-from .report import demo_dirs, finish, judge, read_metrics
+from .report import demo_dirs, finish, judge, make_world, read_metrics, train_then_test
 
 CONFIG = 'configs/drivable/segformer_b0_offroad_synthetic_tiny.py'
 WORK_DIR = 'work_dirs/demo_drivable'
@@ -61,14 +61,9 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
     start = time.time()
     work, world, log = demo_dirs(root, work_dir)
     times = {}
-    if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
-        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'offroad', '--stereo',
-                                    '--out', world, '--version', 'v1.0-mini'] + list(WORLD), log)
+    make_world(run, py, world, log, ('--world', 'offroad', '--stereo') + WORLD, times)
     opts = ['--cfg-options', f'data_root={world}'] + list(cfg_options)
-    times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work, '--resume', 'auto'] + opts, log)
-    ckpt, trained_cfg = os.path.join(work, 'latest.pth'), os.path.join(work, 'config.py')
-    test_dir = os.path.join(work, 'test')
-    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
+    ckpt, trained_cfg, test_dir = train_then_test(run, py, work, log, CONFIG, opts, times)
     frames = val_image_dir(world, os.path.join(work, 'frames'))
     sample_depth = os.path.join(world, 'depth', 'CAM_STEREO_LEFT')
     times['overlays'] = run([py, 'tools/drivable_demo.py', trained_cfg, ckpt, '--input', frames, '--out',

@@ -14,6 +14,23 @@ def demo_dirs(root: str, work_dir: str) -> Tuple[str, str, str]:
     return work, os.path.join(work, 'world'), os.path.join(work, 'demo_log.txt')
 
 
+def make_world(run, py: str, world: str, log: str, world_args: Sequence[str], times: Dict[str, float]) -> None:
+    """``tools/create_data.py synthetic`` into ``world`` unless it already holds a v1.0-mini world."""
+    if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
+        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--out', world, '--version', 'v1.0-mini']
+                                   + list(world_args), log)
+
+
+def train_then_test(run, py: str, work: str, log: str, config: str, opts: Sequence[str],
+                    times: Dict[str, float]) -> Tuple[str, str, str]:
+    """``tools/train.py`` (resumable) then ``tools/test.py --split test``: (checkpoint, trained config, test folder)."""
+    times['train'] = run([py, 'tools/train.py', config, '--work-dir', work, '--resume', 'auto'] + list(opts), log)
+    ckpt, trained_cfg = os.path.join(work, 'latest.pth'), os.path.join(work, 'config.py')
+    test_dir = os.path.join(work, 'test')
+    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
+    return ckpt, trained_cfg, test_dir
+
+
 def judge(checks: Iterable[tuple], width: int = 38) -> Tuple[List[str], bool]:
     """``(name, value, bar text, test)`` rows -> verdict lines and whether every test passed (None fails)."""
     lines, ok = [], True

@@ -10,7 +10,7 @@ import os
 import time
 from typing import Callable, Dict, List, Sequence, Tuple
 
-from .report import demo_dirs, finish, judge, read_metrics
+from .report import demo_dirs, finish, judge, make_world, read_metrics, train_then_test
 
 CONFIG = 'configs/semelev/pointbev_semelev_r18_synthetic_tiny.py'
 WORK_DIR = 'work_dirs/demo_semelev'
@@ -47,17 +47,12 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
     start = time.time()
     work, world, log = demo_dirs(root, work_dir)
     times = {}
-    if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
-        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'robot', '--out', world,
-                                    '--version', 'v1.0-mini'] + list(WORLD), log)
+    make_world(run, py, world, log, ('--world', 'robot') + WORLD, times)
     if not os.path.isfile(os.path.join(world, 'bev_labels', 'params.json')):
         times['labels'] = run([py, 'tools/create_bev_labels.py', '--dataroot', world, '--version', 'v1.0-mini'], log)
     # val_interval=0: no val pass while training (the verdict is on the test split, scored next)
     opts = ['--cfg-options', f'data_root={world}', 'val_interval=0'] + list(cfg_options)
-    times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work, '--resume', 'auto'] + opts, log)
-    ckpt, trained_cfg = os.path.join(work, 'latest.pth'), os.path.join(work, 'config.py')
-    test_dir = os.path.join(work, 'test')
-    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
+    ckpt, trained_cfg, test_dir = train_then_test(run, py, work, log, CONFIG, opts, times)
     times['visualize'] = run([py, 'tools/visualize.py', trained_cfg, ckpt, '--split', 'test', '--samples', '0', '-1',
                               '--out-dir', os.path.join(work, 'vis')], log)
     metrics = read_metrics(test_dir)
