@@ -169,11 +169,13 @@ def check_targets(metrics):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=cli.epilog('python tools/demo.py --work-dir work_dirs/demo',
-                                                  'python tools/demo.py --task drivable')
+                                                  'python tools/demo.py --task drivable',
+                                                  'python tools/demo.py --task semelev',
+                                                  'python tools/demo.py --task indoorbev')
                                 + '; 1 also when a bar (mAP, mIoU, minADE, time, memory) is missed')
-    p.add_argument('--task', choices=('driving', 'drivable', 'indoorbev'), default='driving',
+    p.add_argument('--task', choices=('driving', 'drivable', 'semelev', 'indoorbev'), default='driving',
                    help='driving: the multi-task BEV demo (default); drivable: issue 25 (docs/drivable.md); '
-                        'indoorbev: issue 26 (docs/indoorbev.md)')
+                        'semelev: issue 24 (docs/semelev.md); indoorbev: issue 26 (docs/indoorbev.md)')
     p.add_argument('--work-dir', default=None, help='output folder (default work_dirs/demo; drivable: work_dirs/demo_drivable)')
     p.add_argument('--data-root', default=DATA_ROOT, help=f'the synthetic world, made if absent (default {DATA_ROOT})')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
@@ -183,9 +185,9 @@ def main(argv=None) -> int:
     if args.task == 'drivable':
         from bevstack.demos.drivable import WORK_DIR, run_demo
         return run_demo(run, sys.executable, ROOT, args.work_dir or WORK_DIR, args.cfg_options)
-    if args.task == 'indoorbev':
-        from bevstack.demos.indoorbev import WORK_DIR, run_demo
-        return run_demo(run, sys.executable, ROOT, args.work_dir or WORK_DIR, args.cfg_options)
+    if args.task in ('semelev', 'indoorbev'):
+        demo = importlib.import_module(f'bevstack.demos.{args.task}')
+        return demo.run_demo(run, sys.executable, ROOT, args.work_dir or demo.WORK_DIR, args.cfg_options)
     args.work_dir = args.work_dir or 'work_dirs/demo'
     missing = missing_parts()
     if missing:
