@@ -10,6 +10,7 @@ import warnings
 import pytest
 
 from bevstack.config import Config, ConfigError, ConfigWarning, parse_cfg_options
+from bevstack.config.loading import load_with_bases
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TINY = os.path.join(ROOT, 'configs/quantify/quantify_r18_synthetic_tiny.py')
@@ -84,7 +85,10 @@ def test_root_configs_and_the_repository_configs_do_not_warn(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter('error', ConfigWarning)
         for path in paths:
-            Config.fromfile(path, import_custom=False)
+            if f'{os.sep}_base_{os.sep}' in path:  # a fragment may refer to keys its experiments give
+                load_with_bases(path)
+            else:
+                Config.fromfile(path, import_custom=False)
 
 
 @pytest.mark.parametrize('item, key', [('optimizer.lr=[1e-3', 'optimizer.lr'), ('a=[1e-3, 2', 'a'),
