@@ -28,5 +28,5 @@ def select_backend(backend: str, model: nn.Module, onnx_path: Optional[str] = No
     if not onnx_path:
         raise UsageError('--backend onnxruntime needs --onnx DIR/model.onnx (write it with tools/export.py CONFIG CKPT '
                          '--out DIR)')
-    from .predictor import open_predictor
+    from .dispatch import open_predictor
     return open_predictor(onnx_path, threads=threads)

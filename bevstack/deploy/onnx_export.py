@@ -21,7 +21,7 @@ from ..errors import BevstackError
 from .manifest import MANIFEST_NAME, ExportManifest
 from .runtime import ort_session, require
 
-__all__ = ['ExportError', 'ExportWrapper', 'export_model', 'locate_operator', 'max_abs_diff']
+__all__ = ['ExportError', 'ExportWrapper', 'export_single_frame', 'locate_operator', 'max_abs_diff']
 
 DEFAULT_OPSET = 17
 INPUT_NAMES = ('img', 'ego2img')
@@ -163,15 +163,9 @@ def check_parity(path: str, wrapper: nn.Module, inputs: Tuple[torch.Tensor, ...]
     return diffs
 
 
-def export_model(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str, opset: Optional[int] = None,
-                 dynamic_batch: bool = False, verify: bool = True, **provenance) -> ExportManifest:
-    """``model`` (prepared: ``prepare_for_export``) traced on ``sample`` (img, ego2img) ->
-    ``out_dir/model.onnx`` + ``out_dir/export.json``; ``provenance``: config/checkpoint fields of the manifest
-    (and ``tracker``, a streaming model's tracker config). ``opset``: 17 single-frame, 20 streaming."""
-    from .stream_export import STREAM_OPSET, export_streaming, is_streaming
-    if is_streaming(model):  # the temporal model: the history state as graph inputs and outputs
-        return export_streaming(model, sample, out_dir, STREAM_OPSET if opset is None else opset, dynamic_batch,
-                                verify, **provenance)
+def export_single_frame(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str, opset: Optional[int] = None,
+                        dynamic_batch: bool = False, verify: bool = True, **provenance) -> ExportManifest:
+    """A single-frame ``model`` (prepared) traced on ``sample`` -> ``out_dir/model.onnx`` + ``export.json``."""
     opset = DEFAULT_OPSET if opset is None else opset
     provenance.pop('tracker', None)  # a single-frame model has none
     onnx = require('onnx')

@@ -63,15 +63,6 @@ class OnnxPredictor(nn.Module):
         return self.predict(batch)
 
 
-def open_predictor(onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None) -> nn.Module:
-    """The predictor of an export: ``OnnxPredictor`` (single-frame) or ``StreamingOnnxPredictor``."""
-    manifest = load_manifest(onnx_path)
-    if manifest.kind == 'streaming':
-        from .stream_predictor import StreamingOnnxPredictor
-        return StreamingOnnxPredictor(onnx_path, threads, providers, manifest)
-    return OnnxPredictor(onnx_path, threads, providers, manifest)
-
-
 def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,
                     atol: float = 1e-4):
     """``got``'s per-box rows reordered where top-k ranked two near-equal scores (within ``score_tol``) the
