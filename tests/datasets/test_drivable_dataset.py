@@ -67,3 +67,29 @@ def test_bad_labels_and_depth_name_the_file_and_sample(tiny_offroad, tmp_path):
     cv2.imwrite(str(depth_path), np.zeros((5, 5), np.uint16))
     with pytest.raises(SampleLoadError, match=r'depth .* is \(5, 5\)'):
         ds[1]
+
+
+def test_cut_label_png_fails_through_the_pipeline_naming_file_and_sample(tiny_offroad, tmp_path):
+    """A label PNG cut short (a copy interrupted mid-file) must not decode silently: the shared
+    reader (datasets/file_io.py) sees no IEND chunk; a missing or 8-bit depth PNG names the file too."""
+    import shutil
+    root = tmp_path / 'cut'
+    shutil.copytree(tiny_offroad, root)
+    ds = OffroadSegDataset(str(root), split='mini_train', pipeline=PIPE)
+    rec = ds.infos[0]
+    lab_path = root / rec['label_path']
+    data = lab_path.read_bytes()
+    lab_path.write_bytes(data[:int(len(data) * 0.6)])
+    with pytest.raises(SampleLoadError, match=r'is a truncated PNG') as err:
+        ds[0]
+    assert rec['label_path'] in str(err.value) and rec['token'] in str(err.value)
+    assert err.value.path == str(lab_path)
+    depth_path = root / ds.infos[1]['depth_path']
+    cv2.imwrite(str(depth_path), np.zeros((64, 96), np.uint8))
+    with pytest.raises(SampleLoadError, match=r'expected a single-channel uint16 PNG') as err:
+        ds[1]
+    assert ds.infos[1]['token'] in str(err.value)
+    depth_path.unlink()
+    with pytest.raises(SampleLoadError, match=r'does not exist') as err:
+        ds[1]
+    assert str(depth_path) in str(err.value)

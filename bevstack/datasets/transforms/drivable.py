@@ -19,10 +19,10 @@ LABEL_VALUES = (0, 1, 2, 255)
 
 
 def read_label(path: str, token: str, image_hw: Tuple[int, int]) -> np.ndarray:
-    """uint8 label PNG; its shape must equal the image's and its values lie in {0, 1, 2, 255}."""
-    if not os.path.isfile(path):
-        raise SampleLoadError(f'label PNG {path} of sample {token} is missing or unreadable', token, path)
-    lab = read_png(path, token, np.uint8)  # a cut or corrupt file fails here
+    """uint8 label PNG through the shared checked reader (datasets/file_io.py: a missing, cut, corrupt
+    or non-8-bit file raises SampleLoadError naming the file and the token); its shape must equal the
+    image's and its values lie in {0, 1, 2, 255}."""
+    lab = read_png(path, token, np.uint8)
     if lab.shape != tuple(image_hw):
         raise SampleLoadError(f'label {path} is {lab.shape} but the image of sample {token} is '
                               f'{tuple(image_hw)}: labels must have the image size', token, path)
@@ -34,10 +34,10 @@ def read_label(path: str, token: str, image_hw: Tuple[int, int]) -> np.ndarray:
 
 
 def read_depth(path: str, token: str, image_hw: Tuple[int, int]) -> np.ndarray:
-    """float32 metres from a uint16 mm PNG (0 = none); shape checked against the image."""
-    if not os.path.isfile(path):
-        raise SampleLoadError(f'depth PNG {path} of sample {token} is missing or not 16-bit', token, path)
-    img = read_png16(path, token)  # a cut, corrupt or 8-bit file fails here
+    """float32 metres from a uint16 mm PNG (0 = none) through the shared checked reader
+    (``read_png16``: a missing, cut, corrupt or 8-bit file names the file and the token); shape
+    checked against the image."""
+    img = read_png16(path, token)
     if img.shape != tuple(image_hw):
         raise SampleLoadError(f'depth {path} is {img.shape} but the image of sample {token} is '
                               f'{tuple(image_hw)}: depth must have the image size', token, path)
