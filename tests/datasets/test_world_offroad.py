@@ -109,3 +109,62 @@ def test_sgbm_recovers_road_depth_from_the_rendered_pair():
     assert ok.mean() > 0.8 and ok.sum() > 500
     rel = np.abs(f * baseline / disp[v, u][ok] - depth[v, u][ok]) / depth[v, u][ok]
     assert np.median(rel) < 0.05
+
+
+def _rendered_frames(terrain, xs, size=(128, 96), sun_elevation=0.55):
+    """Left-camera frames (rgb, label, semantic, depth, intrinsic) at track positions `xs`, rendered
+    the way generate_offroad_world renders them."""
+    from bevstack.datasets.synthetic.core.render import render_view
+    from bevstack.datasets.synthetic.core.rig import stereo_rig
+    from bevstack.datasets.synthetic.offroad.generate import STEREO_MOUNT, _labels
+    from bevstack.datasets.synthetic.offroad.terrain import PALETTE
+    from bevstack.geometry import make_transform, yaw_to_quat
+    cal = stereo_rig(size, baseline=0.12, **STEREO_MOUNT)['CAM_STEREO_LEFT']
+    sun = np.array([0.3 * np.cos(sun_elevation), -np.cos(sun_elevation), np.sin(sun_elevation)])
+    sun /= np.linalg.norm(sun)
+    frames = []
+    for k, x in enumerate(xs):
+        y, yaw = terrain.track.centre(x), terrain.track.heading(x)
+        cam2global = make_transform([x, y, terrain.field.height(x, y)], yaw_to_quat(yaw)) @ cal['cam2ego']
+        view = render_view(terrain.scene, cam2global, cal['intrinsic'], size, PALETTE, sun,
+                           np.random.default_rng(k), gain=1.0)
+        frames.append(dict(rgb=view['rgb'], label=_labels(terrain, view, cam2global, cal['intrinsic'], size),
+                           semantic=view['semantic'], depth=view['depth'].astype(np.float64),
+                           intrinsic=cal['intrinsic']))
+    return frames
+
+
+def test_non_drivable_patches_look_like_the_road_beside_them_but_leave_its_plane():
+    """Issue 25: the road-textured mounds, steps and banks differ from the nearby road in geometry
+    only.  Over rendered frames of a non-drivable scene, patch pixels (road material, labelled
+    background) against road pixels within 5 % of the image width: per-channel means within 3 grey
+    levels, per-channel standard deviations and the mean |Laplacian| within 15 % (the world's
+    texture lives on the surface, so slopes seen more frontally keep a small shape-from-texture
+    difference), while the patch pixels lie > 0.15 m (median) off the road pixels' plane.  The
+    world before this check had patches 6-9 levels darker (Lambert shading of their slopes), R std
+    +22 % and texture -22 %."""
+    from bevstack.benchmarks.drivable_appearance import appearance_gap
+    terrain = build_terrain(np.random.default_rng(5), 4.0, flat=False)
+    gap = appearance_gap(_rendered_frames(terrain, xs=(2.0, 4.0, 6.0)))
+    assert gap['frames'] >= 2 and gap['patch_pixels'] > 1000, gap
+    assert max(gap['abs_mean_diff_rgb']) < 3.0, gap
+    assert max(abs(v) for v in gap['std_rel_diff_rgb']) < 0.15, gap
+    assert abs(gap['texture_rel_diff']) < 0.15, gap
+    assert gap['patch_plane_distance_m'] > 0.15, gap
+
+
+def test_wide_spots_are_flat_road_in_both_subsets():
+    """Flat road-textured footprints (wide spots) are road in flat and non-drivable scenes alike, so
+    a bulge of road texture is no hint of a patch; the margin band wraps around them."""
+    flat = build_terrain(np.random.default_rng(0), 20.0, flat=True)
+    rough = build_terrain(np.random.default_rng(0), 20.0, flat=False)
+    xs = flat.field.x0 + np.arange(flat.label.shape[0]) * flat.field.res
+    ys = flat.field.y0 + np.arange(flat.label.shape[1]) * flat.field.res
+    lateral = np.abs(ys[None, :] - flat.track.centre(xs)[:, None])
+    beyond = lateral > flat.track.half_width + 0.3  # clearly outside the road band
+    assert ((flat.label == ROAD) & beyond).sum() > 500  # wide spots
+    patch = (rough.field.material == rough.field.material[rough.label == ROAD][0]) & (rough.label == BACKGROUND)
+    wide = (flat.label == ROAD) & beyond & ~patch  # a relief patch wins where it overlaps a wide spot
+    assert (rough.label[wide] == ROAD).all()
+    np.testing.assert_array_equal(rough.field.shade_heights, flat.field.heights)  # shading ignores the relief
+    assert flat.field.shade_heights is None

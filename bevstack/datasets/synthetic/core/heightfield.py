@@ -23,6 +23,9 @@ class HeightField:
     heights: np.ndarray            # (nx, ny) float64, metres
     semantic: np.ndarray           # (nx, ny) uint8 semantic id per node
     material: np.ndarray | None = None  # (nx, ny) uint8 colour class (default: semantic)
+    # (nx, ny) heights whose normals shade the surface (default: `heights`): relief added on top of
+    # them is seen in depth but not in the shading (albedo that cancels the Lambert term)
+    shade_heights: np.ndarray | None = None
 
     def __post_init__(self):
         self.heights = np.asarray(self.heights, dtype=np.float64)
@@ -32,6 +35,10 @@ class HeightField:
             raise ValueError(f'HeightField semantic {self.semantic.shape} != heights {self.heights.shape}')
         if self.material is None:
             self.material = self.semantic
+        if self.shade_heights is not None:
+            self.shade_heights = np.asarray(self.shade_heights, dtype=np.float64)
+            if self.shade_heights.shape != self.heights.shape:
+                raise ValueError(f'HeightField shade_heights {self.shade_heights.shape} != heights {self.heights.shape}')
         self.h_min, self.h_max = float(self.heights.min()), float(self.heights.max())
         self._skip = None  # (radius m, max-filtered heights), built on first use
 
@@ -49,14 +56,18 @@ class HeightField:
         return (h[i, j] * (1 - fx) * (1 - fy) + h[i + 1, j] * fx * (1 - fy)
                 + h[i, j + 1] * (1 - fx) * fy + h[i + 1, j + 1] * fx * fy)
 
-    def normal(self, x, y) -> np.ndarray:
-        """Upward unit normals (P, 3) of the bilinear surface."""
+    def normal(self, x, y, heights: np.ndarray | None = None) -> np.ndarray:
+        """Upward unit normals (P, 3) of the bilinear surface (of `heights`, default the field's)."""
         i, j, fx, fy = self._cell(x, y)
-        h = self.heights
+        h = self.heights if heights is None else heights
         hx = ((h[i + 1, j] - h[i, j]) * (1 - fy) + (h[i + 1, j + 1] - h[i, j + 1]) * fy) / self.res
         hy = ((h[i, j + 1] - h[i, j]) * (1 - fx) + (h[i + 1, j + 1] - h[i + 1, j]) * fx) / self.res
         n = np.stack([-hx, -hy, np.ones_like(hx)], -1)
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+    def shading_normal(self, x, y) -> np.ndarray:
+        """Normals (P, 3) the renderer shades with: those of `shade_heights` where given."""
+        return self.normal(x, y, self.shade_heights)
 
     def lookup(self, layer: np.ndarray, x, y) -> np.ndarray:
         """Nearest-node value of a (nx, ny) layer at (x, y)."""

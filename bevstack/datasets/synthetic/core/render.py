@@ -1,7 +1,8 @@
 """Render one pinhole camera of a `Scene`: RGB, z-depth, semantic-id and instance-id images.
 
 Colours come from a per-id palette (terrain by its material layer, solids by semantic id) with
-Lambert shading from the sun, a world-space texture (the same in every view), a sky gradient, fog,
+Lambert shading from the sun (terrain by its shading normals, `HeightField.shade_heights`), a
+world-space texture (the same in every view), a sky gradient, fog,
 a gain (pass one per key frame to keep a stereo pair's exposure equal) and pixel noise.
 """
 from __future__ import annotations
@@ -34,7 +35,10 @@ def render_view(scene: Scene, cam2global: np.ndarray, intrinsic: np.ndarray, siz
         on_ground = ground[hit]
         color_id[ground & hit] = scene.terrain.lookup(scene.terrain.material, p[on_ground, 0], p[on_ground, 1])
     rgb = sky_colors(rays_cam, rot).astype(np.float64)
-    shade = AMBIENT + (1 - AMBIENT) * np.clip(hits.normal[hit] @ sun, 0, None)
+    normal = hits.normal[hit]
+    if ground.any() and getattr(scene.terrain, 'shade_heights', None) is not None:
+        normal[on_ground] = scene.terrain.shading_normal(p[on_ground, 0], p[on_ground, 1])
+    shade = AMBIENT + (1 - AMBIENT) * np.clip(normal @ sun, 0, None)
     contrast = np.where(ground[hit], TEXTURE[True], TEXTURE[False])
     rgb[hit] = palette[color_id[hit]] * (shade * (1 + contrast * grain(p)))[:, None]
     depth = np.where(hit, hits.t, 0.0)

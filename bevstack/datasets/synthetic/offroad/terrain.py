@@ -1,11 +1,13 @@
 """One off-road scene's terrain: a winding dirt or gravel track with a semi-road margin band on
-grass, optional road-textured but non-drivable patches (mounds, steps, steep banks) beside it, and
-trees, bushes, rocks and logs as solids.  Coordinates: the track runs along +x from x = 0."""
+grass, road-textured footprints at its edge (flat wide spots, or in non-drivable scenes mounds,
+steps and steep banks that only their geometry tells from the road), and trees, bushes, rocks and
+logs as solids.  Coordinates: the track runs along +x from x = 0."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from ..core.heightfield import HeightField
 from ..core.scene import Scene
@@ -59,27 +61,42 @@ def make_track(rng) -> Track:
                  half_width=float(rng.uniform(0.9, 1.3)), margin=float(rng.uniform(0.3, 0.5)))
 
 
-def build_terrain(rng, length: float, flat: bool, n_patches: int = 8) -> OffroadTerrain:
-    """The terrain of one scene along `length` m of track (plus 40 m seen ahead); `flat`: no
-    non-drivable patches (the flat-only subset)."""
+def build_terrain(rng, length: float, flat: bool, n_patches: int = 6, n_wide: int = 2) -> OffroadTerrain:
+    """The terrain of one scene along `length` m of track (plus 40 m seen ahead).
+
+    ``n_patches + n_wide`` road-textured footprints (mound, step and bank outlines) straddle the
+    road edge; the margin band wraps around road and footprints alike.  `n_wide` of them stay flat
+    and are road (wide spots of the track); the other `n_patches` carry relief and are labelled
+    background, or are absent from a `flat` scene (the flat-only subset).  The shading ignores the
+    relief (`HeightField.shade_heights`), so a patch differs from the road beside it in geometry
+    only.  The same rng gives the same footprints, relief and vegetation whether `flat` or not."""
     x0, y0 = -12.0, -30.0
     xs = x0 + np.arange(int((length + 60.0) / RES) + 1) * RES
     ys = y0 + np.arange(int(60.0 / RES) + 1) * RES
     gx, gy = np.meshgrid(xs, ys, indexing='ij')
     track = make_track(rng)
     lateral = np.abs(gy - track.centre(xs)[:, None]) * np.cos(track.heading(xs))[:, None]
-    heights = _undulation(rng, gx, gy)
+    base = _undulation(rng, gx, gy)
     road_mat = DIRT if rng.random() < 0.6 else GRAVEL
+    road = lateral <= track.half_width
+    prints = _footprints(rng, gx, gy, track, length, n_patches + n_wide)
+    relief_ids = set(rng.permutation(len(prints))[:n_patches].tolist())
+    if flat:
+        prints = [fp for k, fp in enumerate(prints) if k not in relief_ids]
+        relief_ids = set()
+    textured = road | np.any([m for _, _, _, m, _ in prints], axis=0) if prints else road
     material = np.full(gx.shape, GRASS, dtype=np.uint8)
     label = np.full(gx.shape, BACKGROUND, dtype=np.uint8)
-    margin = lateral <= track.half_width + track.margin
-    road = lateral <= track.half_width
+    margin = distance_transform_edt(~textured, sampling=RES) <= track.margin
     material[margin], label[margin] = MARGIN, SEMI_ROAD
-    material[road], label[road] = road_mat, ROAD
-    patches = []
-    if not flat:
-        patches = _add_patches(rng, heights, material, label, gx, gy, track, road_mat, length, n_patches)
-    field = HeightField(x0, y0, RES, heights, material)
+    material[textured], label[textured] = road_mat, ROAD
+    heights, patches = base.copy(), []
+    for k in sorted(relief_ids):  # after the flat footprints: relief wins where two overlap
+        kind, px, py, mask, bump = prints[k]
+        heights += bump
+        label[mask] = BACKGROUND
+        patches.append((kind, px, py))
+    field = HeightField(x0, y0, RES, heights, material, shade_heights=base if patches else None)
     scene = Scene(terrain=field)
     _add_vegetation(rng, scene, field, track, length)
     return OffroadTerrain(field, label, track, scene, patches)
@@ -94,38 +111,38 @@ def _undulation(rng, gx, gy):
     return h
 
 
-def _add_patches(rng, heights, material, label, gx, gy, track, road_mat, length, n_patches):
-    """Road-textured non-drivable relief beside the track, labelled background: mounds (Gaussian
-    bumps), steps (raised plateaus with vertical edges) and steep banks (30-45 deg)."""
+def _footprints(rng, gx, gy, track, length, n):
+    """`n` (kind, x, y, mask, relief) road-textured footprints beside the track: mound (a Gaussian
+    bump's outline), step (a raised plateau with vertical edges), steep bank (30-45 deg up to a
+    plateau).  Each starts `v0` inside the road (0.45 m from the centre line at least, so the ego's
+    path stays clear) and reaches past the road edge."""
     out = []
-    for k in range(n_patches):
+    for k in range(n):
         kind = PATCH_KINDS[k % len(PATCH_KINDS)]
         px = rng.uniform(4.0, length + 25.0)
         side = rng.choice([-1.0, 1.0])
-        inner = track.half_width + track.margin  # the patch starts where the margin band ends
+        v0 = rng.uniform(0.45, track.half_width)  # the inner edge, inside the road band
+        edge = track.half_width
         c = track.centre(px)
         u = (gx - px)  # along the track (approximately)
         v = side * (gy - track.centre(gx[:, :1]))  # signed lateral distance, > 0 on the patch side
         if kind == 'mound':
             sig, height = rng.uniform(0.8, 1.4), rng.uniform(0.5, 1.0)
-            dv = inner + 2.6 * sig
-            bump = height * np.exp(-(u ** 2 + (v - dv) ** 2) / (2 * sig ** 2)) * (v >= inner)
+            dv = v0 + 2.6 * sig
+            bump = height * np.exp(-(u ** 2 + (v - dv) ** 2) / (2 * sig ** 2)) * (v >= v0)
             mask = bump > 0.03
             py = c + side * dv
         elif kind == 'step':
             along, depth, height = rng.uniform(2.0, 4.0), rng.uniform(2.0, 3.5), rng.uniform(0.25, 0.5)
-            mask = (np.abs(u) <= along / 2) & (v >= inner) & (v <= inner + depth)
+            mask = (np.abs(u) <= along / 2) & (v >= v0) & (v <= edge + depth)
             bump = np.where(mask, height, 0.0)
-            py = c + side * (inner + depth / 2)
+            py = c + side * (v0 + edge + depth) / 2
         else:
             along, slope, top = rng.uniform(4.0, 8.0), np.tan(np.deg2rad(rng.uniform(30.0, 45.0))), rng.uniform(0.8, 1.5)
-            rise = np.clip((v - inner) * slope, 0.0, top)
-            mask = (np.abs(u) <= along / 2) & (v >= inner) & (v <= inner + top / slope + 2.0)
-            bump = np.where(mask, rise, 0.0)
-            py = c + side * (inner + top / slope / 2)
-        heights += bump
-        material[mask], label[mask] = road_mat, BACKGROUND
-        out.append((kind, float(px), float(py)))
+            mask = (np.abs(u) <= along / 2) & (v >= v0) & (v <= edge + top / slope + 2.0)
+            bump = np.where(mask, np.clip((v - v0) * slope, 0.0, top), 0.0)
+            py = c + side * (v0 + top / slope / 2)
+        out.append((kind, float(px), float(py), mask, bump))
     return out
 
 
