@@ -7,7 +7,9 @@
 
 ``attention``: Quantify vs standard attention FLOPs (meta device) and latency;
 ``temporal``: streaming per-frame latency of the temporal tiny config against its single-frame
-twin, frame by frame alternated; ``raycast``: the synthetic world's camera ray casters; ``semelev``: sparse vs dense view transform and training step (issue 24).
+twin, frame by frame alternated; ``raycast``: the synthetic world's camera ray casters; ``semelev``: sparse vs dense view transform and training step (issue 24);
+``drivable_rejection`` / ``drivable_appearance``: the rejection's gain under a texture oracle and
+the colour gap of the non-drivable patches to the road beside them (issue 25).
 ``python tools/benchmark_parts.py NAME --help`` lists a benchmark's options.
 """
 from __future__ import annotations
@@ -20,7 +22,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PARTS = {'attention': 'bevstack.benchmarks.attention', 'temporal': 'bevstack.benchmarks.temporal_stream',
          'raycast': 'bevstack.benchmarks.raycast', 'semelev': 'bevstack.benchmarks.semelev',
-         'drivable_rejection': 'bevstack.benchmarks.drivable_rejection'}
+         'drivable_rejection': 'bevstack.benchmarks.drivable_rejection',
+         'drivable_appearance': 'bevstack.benchmarks.drivable_appearance'}
 
 
 def main(argv=None):
