@@ -155,6 +155,8 @@ def main(argv=None):
     ap.add_argument('--agents-per-scene', type=int, default=230, help='agents per generated scene')
     ap.add_argument('--repeats', type=int, default=3, help='timed repetitions (median reported)')
     ap.add_argument('--skip-devkit', action='store_true', help='time bevstack only, not the devkit')
+    ap.add_argument('--skip-stdlib', action='store_true',
+                    help='leave out the stdlib json.load floors (the slowest floors; orjson is the target)')
     ap.add_argument('--out', default=None, help='write the numbers as JSON here')
     add_debug_flag(ap)
     args = ap.parse_args(argv)
@@ -172,12 +174,14 @@ def main(argv=None):
     def parse():
         with open(result_path) as f:
             return json.load(f)
-    _, t_parse, _, _ = timed(parse, args.repeats)
 
     def parse_gc_paused():
         with gc_paused():
             return parse()
-    _, t_parse_nogc, _, _ = timed(parse_gc_paused, args.repeats)
+    t_parse = t_parse_nogc = float('nan')
+    if not args.skip_stdlib:
+        _, t_parse, _, _ = timed(parse, args.repeats)
+        _, t_parse_nogc, _, _ = timed(parse_gc_paused, args.repeats)
     with open(result_path, 'rb') as f:
         raw = bytearray(f.read())
     overwrite_nan_literals(raw)

@@ -63,8 +63,9 @@ def tp_errors(gt: DetBoxes, pred: DetBoxes, gt_idx: np.ndarray, pred_idx: np.nda
               center_dist: np.ndarray, period: np.ndarray) -> Dict[str, np.ndarray]:
     """Per-match errors: ATE, ASE (1 - aligned IoU), AOE, AVE (NaN kept), AAE (NaN: no GT attr)."""
     g_size, p_size = gt.size[gt_idx], pred.size[pred_idx]
-    inter = np.prod(np.minimum(g_size, p_size), axis=1)
-    union = np.prod(g_size, axis=1) + np.prod(p_size, axis=1) - inter
+    low = np.minimum(g_size, p_size)
+    inter = low[:, 0] * low[:, 1] * low[:, 2]   # = np.prod(axis=1), without its slow short-axis reduce
+    union = g_size[:, 0] * g_size[:, 1] * g_size[:, 2] + p_size[:, 0] * p_size[:, 1] * p_size[:, 2] - inter
     dv = pred.velocity[pred_idx] - gt.velocity[gt_idx]
     g_attr = gt.attrs[gt_idx]
     attr_err = np.where(g_attr < 0, np.nan, (g_attr != pred.attrs[pred_idx]).astype(float))

@@ -79,6 +79,19 @@ class DetectionResult:
         return out
 
 
+def _all_tp_errors(gt: DetBoxes, pred: DetBoxes, names, order: np.ndarray, match_k: np.ndarray,
+                   dist_k: np.ndarray) -> Tuple[Dict[str, np.ndarray], np.ndarray]:
+    """TP errors of every class at one threshold in one vectorised pass -> (errors of the TPs in
+    processing order, (n_cls + 1,) bounds of each class's TPs in them)."""
+    m = match_k[order]
+    tp_pred = order[m >= 0]
+    pi_cls = np.array([c in ORIENTATION_PERIOD_PI for c in names])
+    labels = pred.labels[tp_pred]
+    period = np.where(pi_cls[labels], np.pi, 2 * np.pi)
+    errors = tp_errors(gt, pred, match_k[tp_pred], tp_pred, dist_k[tp_pred], period)
+    return errors, np.searchsorted(labels, np.arange(len(names) + 1))  # order is grouped by class
+
+
 def evaluate_detection(gt: DetBoxes, pred: DetBoxes, protocol: DetectionProtocol = None,
                        keep_curves: bool = False) -> DetectionResult:
     """Score already-filtered global-frame GT and predictions with the nuScenes protocol."""
@@ -91,6 +104,8 @@ def evaluate_detection(gt: DetBoxes, pred: DetBoxes, protocol: DetectionProtocol
     npos = np.bincount(gt.labels, minlength=len(names))
     sorted_labels = pred.labels[order]
     bounds = np.searchsorted(sorted_labels, np.arange(len(names) + 1))
+    all_errors = {k: _all_tp_errors(gt, pred, names, order, match[k], dist[k])
+                  for k in range(len(ths)) if k == k_tp or keep_curves}
     label_aps, label_tp = {}, {}
     curves = {}
     for ci, cname in enumerate(names):
@@ -98,13 +113,11 @@ def evaluate_detection(gt: DetBoxes, pred: DetBoxes, protocol: DetectionProtocol
         scores = pred.scores[seg]
         label_aps[cname] = {}
         for k, th in enumerate(ths):
-            m = match[k, seg]
-            is_tp = m >= 0
+            is_tp = match[k, seg] >= 0
             errors = None
-            if k == k_tp or keep_curves:
-                tp_pred = seg[is_tp]
-                period = np.full(len(tp_pred), np.pi if cname in ORIENTATION_PERIOD_PI else 2 * np.pi)
-                errors = tp_errors(gt, pred, m[is_tp], tp_pred, dist[k, tp_pred], period)
+            if k in all_errors:
+                err, tb = all_errors[k]
+                errors = {name: v[tb[ci]:tb[ci + 1]] for name, v in err.items()}
             curve = class_curve(is_tp, scores, int(npos[ci]), errors)
             label_aps[cname][th] = calc_ap(curve, protocol.min_recall, protocol.min_precision)
             if keep_curves:

@@ -23,7 +23,10 @@ def prediction_order(pred: DetBoxes) -> np.ndarray:
     """Indices of predictions grouped by class, then by descending score, ties later-box-first."""
     rev = np.arange(len(pred))[::-1]
     by_score = rev[np.argsort(-pred.scores[::-1], kind='stable')]  # ties: later box first
-    return by_score[np.argsort(pred.labels[by_score], kind='stable')]
+    labels = pred.labels[by_score]
+    if len(labels) and 0 <= labels.min() and labels.max() < 256:
+        labels = labels.astype(np.uint8)  # same stable order; numpy radix-sorts 8-bit keys
+    return by_score[np.argsort(labels, kind='stable')]
 
 
 def candidate_pairs(gt: DetBoxes, pred: DetBoxes, max_dist: float
