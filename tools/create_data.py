@@ -6,6 +6,8 @@
     python tools/create_data.py synthetic --world robot --environments industrial urban natural --out data/robot
         [--scenes 2 (trajectories per environment)] [--samples-per-scene 20] [--image-size 320x240]
     python tools/create_data.py nuscenes --dataroot data/nuscenes --version v1.0-mini [--out DIR]
+    python tools/create_data.py gt_database --root data/indoor [--version v1.0-mini] [--split mini_train]
+        [--load-dim 5] [--use-dims 0 1 2 3] [--footprint polygon|box] [--out FILE]   (ObjectInsert's database)
 """
 import argparse
 import os
@@ -72,7 +74,18 @@ def build_parser() -> argparse.ArgumentParser:
     nus.add_argument('--dataroot', required=True, help='folder holding VERSION/*.json, samples/, sweeps/, maps/')
     nus.add_argument('--version', required=True, help='v1.0-mini, v1.0-trainval or v1.0-test')
     nus.add_argument('--out', default=None, help='cache directory (default: the dataroot)')
-    for p in (syn, nus):
+    gtd = sub.add_parser('gt_database', help="IndoorBEV: the GT object database of ObjectInsert (training split)",
+                         epilog=epilog('python tools/create_data.py gt_database --root data/indoor'),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    gtd.add_argument('--root', required=True, help='an IndoorBEV root (the indoor world or a kitti_indoor cache)')
+    gtd.add_argument('--version', default='v1.0-mini', help='tables folder (v1.0-mini; kitti_indoor: v1.0-kitti)')
+    gtd.add_argument('--split', default='mini_train', help='the training split only (kitti_indoor: kitti_train)')
+    gtd.add_argument('--classes', nargs='+', default=None, help='categories kept (default: the 9 indoor classes)')
+    gtd.add_argument('--load-dim', type=int, default=5, help='floats per point in the scan files (5; KITTI 4)')
+    gtd.add_argument('--use-dims', type=int, nargs='+', default=[0, 1, 2, 3], help="LoadLidarPoints' use_dims")
+    gtd.add_argument('--footprint', choices=('polygon', 'box'), default='polygon', help='footprint rings kept')
+    gtd.add_argument('--out', default=None, help='default: ROOT/VERSION/indoor_gt_database_SPLIT.npz')
+    for p in (syn, nus, gtd):
         add_debug_flag(p)
     return parser
 
@@ -106,6 +119,12 @@ def main(argv=None) -> int:
         if args.preview and not args.no_render:
             from bevstack.datasets.synthetic.driving.preview import save_preview
             print('preview:', save_preview(args.out, args.version, Path(args.out) / 'preview.png'))
+    elif args.command == 'gt_database':
+        from bevstack.datasets.create_object_db import create_object_database
+        from bevstack.datasets.synthetic.indoor.objects import INDOOR_CLASSES
+        create_object_database(args.root, version=args.version, split=args.split,
+                               classes=tuple(args.classes or INDOOR_CLASSES), load_dim=args.load_dim,
+                               use_dims=tuple(args.use_dims), footprint=args.footprint, out=args.out)
     else:
         try:
             from bevstack.datasets.info_cache import create_info_cache

@@ -23,6 +23,7 @@ from .lidar_loading import LoadFootprints, LoadLidarPoints, PointsRangeFilter  #
 from .lidar_aug import ObjectPerturb, PointJitter, RangeDropout  # noqa: E402
 from .footprint_raster import RasterizeFootprints  # noqa: E402
 from .lidar_format import FormatLidarSample  # noqa: E402
+from .object_insert import ObjectInsert  # noqa: E402
 
 __all__ += ['LoadLidarPoints', 'LoadFootprints', 'PointsRangeFilter', 'RangeDropout', 'PointJitter', 'ObjectPerturb',
-            'RasterizeFootprints', 'FormatLidarSample']
+            'RasterizeFootprints', 'FormatLidarSample', 'ObjectInsert']
