@@ -125,3 +125,25 @@ def test_create_data_cli_writes_the_default_database(indoor_world, tmp_path):
     out = tmp_path / 'cli.npz'
     assert create_data.main(['gt_database', '--root', str(indoor_world), '--split', 'mini_val', '--out', str(out)]) == 0
     assert len(ObjectDatabase.load(str(out))) > 0
+
+
+def test_the_insert_config_pastes_objects_through_the_whole_train_pipeline(indoor_world, tmp_path):
+    import shutil
+    from bevstack.config import Config
+    from bevstack.engine import build_dataset
+    from bevstack.engine.build import register_builtins
+    register_builtins()
+    root = tmp_path / 'world'
+    shutil.copytree(indoor_world, root)
+    cfg = Config.fromfile(str(Path(__file__).parents[2] / 'configs/indoorbev/indoorbev_tiny_synthetic_insert.py'))
+    cfg.data.train.data_root = str(root)
+    ds = build_dataset(cfg.data, 'train')
+    with pytest.raises(DataError, match='indoor_gt_database_mini_train.npz does not exist'):
+        ds[0]
+    # the fixture's one training room only holds the scan's own instances: use the other room's objects
+    create_object_database(str(root), split='mini_val', out=str(root / 'v1.0-mini/indoor_gt_database_mini_train.npz'),
+                           progress=False)
+    np.random.seed(0)
+    sample = ds[0]
+    assert len(sample['gt_masks']) == len(sample['gt_labels']) == len(sample['gt_boxes'])
+    assert sample['meta']['objects_inserted'] >= 1

@@ -38,7 +38,8 @@ class FormatLidarSample:
             bev_aug=np.asarray(results.get('bev_aug', np.eye(4))).tolist(),
             instance_tokens=[str(t) for t in results.get('instance_tokens', [])],
             points_dropped=dict(results.get('points_dropped', {})),
-            footprints_dropped=int(results.get('footprints_dropped', 0)))
+            footprints_dropped=int(results.get('footprints_dropped', 0)),
+            objects_inserted=int(results.get('objects_inserted', 0)))
         return sample
 
     def __repr__(self) -> str:
