@@ -175,3 +175,30 @@ def ego_to_bev_pixels(points_xy: np.ndarray, bev_range, resolution: float) -> np
     points_xy = np.asarray(points_xy, dtype=np.float64)
     return np.stack([(points_xy[:, 0] - x_min) / resolution - 0.5,
                      (points_xy[:, 1] - y_min) / resolution - 0.5], axis=-1)
+
+
+# KITTI's rectified camera frame (x right, y down, z forward) -> a LiDAR frame (x forward, y left, z up) with the
+# two at one origin: the default when a KITTI-format folder has no calib/ (KITTI devkit readme, object labels).
+KITTI_CAM_TO_LIDAR = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
+
+
+def kitti_boxes_to_lidar(location: np.ndarray, hwl: np.ndarray, rotation_y: np.ndarray,
+                         cam2lidar: np.ndarray = KITTI_CAM_TO_LIDAR) -> np.ndarray:
+    """KITTI ``label_2`` boxes -> (G, 9) boxes ``(x, y, z, w, l, h, yaw, 0, 0)`` in the LiDAR frame.
+
+    KITTI (devkit readme): ``location`` is the bottom-face centre in the rectified camera frame, ``hwl`` the
+    height, width, length, ``rotation_y`` the turn about the camera's y (down) axis, 0 when the object's length
+    points along the camera's +x. ``cam2lidar`` (4x4) maps rectified-camera points to the LiDAR frame
+    (inv(Tr_velo_to_cam) @ inv(R0_rect) with a calib file). The centre moves up by h / 2 (-y in the camera);
+    the yaw is the heading vector (cos ry, 0, -sin ry) turned into the LiDAR frame (equal to -ry - pi / 2 for the
+    default axes, mmdet3d's rule)."""
+    loc = np.asarray(location, np.float64).reshape(-1, 3)
+    hwl = np.asarray(hwl, np.float64).reshape(-1, 3)
+    ry = np.asarray(rotation_y, np.float64).reshape(-1)
+    centre = loc - np.c_[np.zeros(len(loc)), hwl[:, 0] / 2, np.zeros(len(loc))]
+    heading = np.stack([np.cos(ry), np.zeros_like(ry), -np.sin(ry)], 1) @ np.asarray(cam2lidar)[:3, :3].T
+    boxes = np.zeros((len(loc), BOX_DIM))
+    boxes[:, :3] = transform_points(cam2lidar, centre)
+    boxes[:, W], boxes[:, L], boxes[:, H] = hwl[:, 1], hwl[:, 2], hwl[:, 0]
+    boxes[:, YAW] = wrap_angle(np.arctan2(heading[:, 1], heading[:, 0]))
+    return boxes

@@ -8,6 +8,7 @@
     python tools/create_data.py nuscenes --dataroot data/nuscenes --version v1.0-mini [--out DIR]
     python tools/create_data.py gt_database --root data/indoor [--version v1.0-mini] [--split mini_train]
         [--load-dim 5] [--use-dims 0 1 2 3] [--footprint polygon|box] [--out FILE]   (ObjectInsert's database)
+    python tools/create_data.py kitti_indoor --root R [--out DIR] [--val-fraction 0.2]   (KITTI-format scans)
 """
 import argparse
 import os
@@ -85,7 +86,15 @@ def build_parser() -> argparse.ArgumentParser:
     gtd.add_argument('--use-dims', type=int, nargs='+', default=[0, 1, 2, 3], help="LoadLidarPoints' use_dims")
     gtd.add_argument('--footprint', choices=('polygon', 'box'), default='polygon', help='footprint rings kept')
     gtd.add_argument('--out', default=None, help='default: ROOT/VERSION/indoor_gt_database_SPLIT.npz')
-    for p in (syn, nus, gtd):
+    kit = sub.add_parser('kitti_indoor', help='IndoorBEV: tables of a KITTI-format folder (velodyne/, label_2/)',
+                         epilog=epilog('python tools/create_data.py kitti_indoor --root data/my_scans'),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    kit.add_argument('--root', required=True, help='folder with velodyne/*.bin and label_2/*.txt (or training/ ...)')
+    kit.add_argument('--out', default=None, help='output root of the tables (default: ROOT)')
+    kit.add_argument('--version', default='v1.0-kitti', help='tables folder name (v1.0-kitti)')
+    kit.add_argument('--val-fraction', type=float, default=0.2,
+                     help='without ImageSets/{train,val}.txt: the last fraction of the scans (by id) is kitti_val')
+    for p in (syn, nus, gtd, kit):
         add_debug_flag(p)
     return parser
 
@@ -119,6 +128,11 @@ def main(argv=None) -> int:
         if args.preview and not args.no_render:
             from bevstack.datasets.synthetic.driving.preview import save_preview
             print('preview:', save_preview(args.out, args.version, Path(args.out) / 'preview.png'))
+    elif args.command == 'kitti_indoor':
+        from bevstack.datasets.kitti_indoor import convert_kitti_indoor
+        if not 0 <= args.val_fraction < 1:
+            parser.error(f'--val-fraction {args.val_fraction}: must lie in [0, 1)')
+        convert_kitti_indoor(args.root, out=args.out, version=args.version, val_fraction=args.val_fraction)
     elif args.command == 'gt_database':
         from bevstack.datasets.create_object_db import create_object_database
         from bevstack.datasets.synthetic.indoor.objects import INDOOR_CLASSES
