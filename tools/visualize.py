@@ -4,7 +4,9 @@
 writes per sample ``<token>_bev.png`` (boxes with velocity arrows, map segmentation vs GT,
 trajectories: all modes, the best thick, vs GT futures) and ``<token>_cams.png`` (the six images
 with projected GT and predicted boxes); for a semantic + elevation config (samples with ``gt_sem``)
-``<token>_semelev.png`` (navigability clusters and max ground, prediction beside GT).
+``<token>_semelev.png`` (navigability clusters and max ground, prediction beside GT); for an IndoorBEV config
+(samples with ``gt_masks``) ``<token>_footprints.png`` (the scan with GT boxes, GT and predicted BEV footprint
+masks by class, and a cell-wise prediction-vs-GT panel).
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from bevstack.engine.build import register_builtins  # noqa: E402
 from bevstack.engine.data import collate_for  # noqa: E402
 from bevstack.engine.evaluator import to_cpu, to_device  # noqa: E402
 from bevstack.geometry import box_corners, project_points  # noqa: E402
+from bevstack.postprocess.indoorbev_panels import draw_indoorbev  # noqa: E402
 from bevstack.postprocess.semelev_panels import draw_semelev, setup_bev_axis  # noqa: E402
 
 GT_COLOR, PRED_COLOR = '#2ca02c', '#d62728'
@@ -161,6 +164,25 @@ def draw_semelev_sample(sample, pred, path, cfg):
                  extent=(pc[0], pc[1], pc[3], pc[4]), title=f"{meta.get('environment', '')} ({row})")
 
 
+def draw_footprints_sample(sample, pred, path, cfg, classes):
+    """IndoorBEV: GT vs predicted BEV footprint masks over the config's ``pc_range``."""
+    pc = cfg.get('pc_range') or (-5.12, -5.12, -0.35, 5.12, 5.12, 2.0)
+    draw_indoorbev(_np(sample['points']), _np(sample['gt_masks']), _np(sample['gt_labels']), _np(sample['gt_boxes']),
+                   {k: _np(v) for k, v in pred.items() if k in ('panoptic', 'labels', 'masks', 'scores')}, path, pc,
+                   classes=tuple(classes), title=str(sample.get('meta', {}).get('sample_token', '')))
+
+
+def drawers_for(sample, pred, cfg, dataset, score_thr):
+    """(kind, draw(path)) pairs for one sample: IndoorBEV footprints, semantic + elevation, or driving."""
+    if 'gt_masks' in sample:
+        return (('footprints', lambda pth: draw_footprints_sample(sample, pred, pth, cfg,
+                                                                  getattr(dataset, 'CLASSES', ()))),)
+    if 'gt_sem' in sample:
+        return (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg)),)
+    return (('bev', lambda pth: draw_bev(sample, pred, pth, map_range_of(cfg), score_thr)),
+            ('cams', lambda pth: draw_cameras(sample, pred, pth, score_thr)))
+
+
 @tool_main
 def main(argv=None) -> int:
     register_builtins()
@@ -194,10 +216,7 @@ def main(argv=None) -> int:
         with torch.no_grad():
             pred = to_cpu(model(to_device(collate([sample]), device), mode='predict'))[0]
         token = str(sample.get('meta', {}).get('sample_token', idx))
-        drawers = (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg)),) if 'gt_sem' in sample else \
-            (('bev', lambda pth: draw_bev(sample, pred, pth, map_range_of(cfg), args.score_thr)),
-             ('cams', lambda pth: draw_cameras(sample, pred, pth, args.score_thr)))
-        for kind, fn in drawers:
+        for kind, fn in drawers_for(sample, pred, cfg, dataset, args.score_thr):
             path = os.path.join(out_dir, f'{idx:04d}_{token[:12]}_{kind}.png')
             fn(path)
             print(f'wrote {path}')

@@ -11,7 +11,6 @@ import os
 import time
 from typing import Callable, Dict, List, Sequence, Tuple
 
-import numpy as np
 
 CONFIG = 'configs/indoorbev/indoorbev_tiny_synthetic.py'
 WORK_DIR = 'work_dirs/demo_indoorbev'
@@ -41,50 +40,28 @@ def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]
     return lines, ok
 
 
-def _label_rgb(index_map: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """(H, W) segment indices (-1 none) -> RGB by the segment's class (tab10), white background."""
-    from matplotlib import colormaps
-    colours = np.asarray(colormaps['tab10'].colors)
-    rgb = np.ones(index_map.shape + (3,))
-    seg = index_map >= 0
-    rgb[seg] = colours[np.asarray(labels)[index_map[seg]] % len(colours)]
-    return rgb
-
-
 def render_pngs(cfg_path: str, ckpt: str, out_dir: str, n: int = 3) -> List[str]:
-    """Per val sample: the scan's points, the GT footprints and the predicted (merged) masks, side by side."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    """Per val sample: the scan with GT boxes, the GT footprints, the predicted (merged) masks and the cell-wise
+    comparison (``bevstack.postprocess.indoorbev_panels``, as tools/visualize.py draws them)."""
     from bevstack.config import Config
     from bevstack.engine import build_dataset, build_model, load_checkpoint, load_model_weights
     from bevstack.engine.build import register_builtins
-    from bevstack.evaluation.bev_mask import paint_by_score
+    from bevstack.postprocess.indoorbev_panels import draw_indoorbev
     register_builtins()
     cfg = Config.fromfile(cfg_path)
     model = build_model(cfg.model).eval()
     load_model_weights(model, load_checkpoint(ckpt), strict=True, source=ckpt)
     dataset = build_dataset(cfg.data, 'test')
-    x0, y0, _, x1, y1, _ = cfg.pc_range
-    extent = (y0, y1, x0, x1)  # rows along +x, columns along +y
     os.makedirs(out_dir, exist_ok=True)
     paths = []
     for idx in range(min(n, len(dataset))):
         sample = dataset.collate_fn([dataset[idx]])
-        pred = model(sample, mode='predict')[0]
-        gt = paint_by_score(sample['gt_masks'][0].numpy(), np.ones(len(sample['gt_labels'][0])))
-        fig, axes = plt.subplots(1, 3, figsize=(13, 4.5))
-        pts = sample['points'][0].numpy()
-        axes[0].scatter(pts[:, 1], pts[:, 0], s=0.3, c=pts[:, 2], cmap='viridis')
-        axes[0].set_xlim(y0, y1), axes[0].set_ylim(x0, x1)
-        axes[1].imshow(_label_rgb(gt, sample['gt_labels'][0].numpy()), origin='lower', extent=extent)
-        axes[2].imshow(_label_rgb(pred['panoptic'].numpy(), pred['labels'].numpy()), origin='lower', extent=extent)
-        for ax, title in zip(axes, ('scan (colour: z)', 'GT footprints', f'prediction ({len(pred["labels"])} masks)')):
-            ax.set_title(title), ax.set_xlabel('y (m)'), ax.set_ylabel('x (m)'), ax.set_aspect('equal')
-        path = os.path.join(out_dir, f'indoorbev_{idx:02d}.png')
-        fig.savefig(path, dpi=80, bbox_inches='tight')
-        plt.close(fig)
-        paths.append(path)
+        pred = {k: v.numpy() for k, v in model(sample, mode='predict')[0].items()
+                if k in ('panoptic', 'labels', 'masks', 'scores')}
+        paths.append(draw_indoorbev(sample['points'][0].numpy(), sample['gt_masks'][0].numpy(),
+                                    sample['gt_labels'][0].numpy(), sample['gt_boxes'][0].numpy(), pred,
+                                    os.path.join(out_dir, f'indoorbev_{idx:02d}.png'), cfg.pc_range,
+                                    classes=dataset.CLASSES))
     return paths
 
 
