@@ -20,7 +20,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PARTS = {'attention': 'bevstack.benchmarks.attention', 'temporal': 'bevstack.benchmarks.temporal_stream',
          'raycast': 'bevstack.benchmarks.raycast', 'semelev': 'bevstack.benchmarks.semelev',
-         'drivable_rejection': 'bevstack.benchmarks.drivable_rejection'}
+         'drivable_rejection': 'bevstack.benchmarks.drivable_rejection',
+         'indoorbev_insert': 'bevstack.benchmarks.indoorbev_insert'}
 
 
 def main(argv=None):
