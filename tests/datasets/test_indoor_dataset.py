@@ -193,6 +193,7 @@ def test_pipeline_collates_and_an_empty_scan_predicts_nothing(indoor_world, tmp_
     batch = lidar_collate([ds[0], ds[1]])
     assert len(batch['points']) == 2 and batch['gt_masks'][0].shape[1:] == (128, 128)
     assert batch['gt_masks'][0].dtype == torch.bool and len(batch['gt_masks'][0]) == len(batch['gt_labels'][0])
+    torch.manual_seed(0)  # random weights: a fixed draw whose masks cover cells
     det = DETECTORS.build(cfg.model)
     losses = det(batch, mode='loss')
     assert all(torch.isfinite(v) for v in losses.values())
