@@ -9,7 +9,8 @@
 ``temporal``: streaming per-frame latency of the temporal tiny config against its single-frame
 twin, frame by frame alternated; ``raycast``: the synthetic world's camera ray casters; ``semelev``: sparse vs dense view transform and training step (issue 24);
 ``drivable_rejection`` / ``drivable_appearance``: the rejection's gain under a texture oracle and
-the colour gap of the non-drivable patches to the road beside them (issue 25).
+the colour gap of the non-drivable patches to the road beside them (issue 25); ``indoorbev_insert``:
+the IndoorBEV train pipeline's cost with and without ObjectInsert (issue 26).
 ``python tools/benchmark_parts.py NAME --help`` lists a benchmark's options.
 """
 from __future__ import annotations
