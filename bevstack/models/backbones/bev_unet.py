@@ -1,5 +1,10 @@
 """BEVUNet: a 3-level U-Net over BEV features (seed 000 Fig. 1: the unified BEV features before
-the task heads).  Any H, W: the decoder resizes to each skip's size."""
+the task heads).  Any H, W: the decoder resizes to each skip's size.
+
+Dense (a (B, C, H, W) tensor) or sparse (a SparseBEV: the same weights evaluated on the active
+cells only, PointBeV's sparse UNet in pure torch: submanifold 3x3 convs, strided convs onto the
+coarser cells whose window holds an active cell, bilinear up-sampling read at the skip's cells);
+with every cell active both give the same map."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -9,6 +14,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...registry import BACKBONES
+from ..utils import sparse_conv as sp
+from ..utils.sparse_bev import SparseBEV
 
 
 def _block(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
@@ -18,7 +25,8 @@ def _block(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
 
 @BACKBONES.register_module()
 class BEVUNet(nn.Module):
-    """(B, in_channels, H, W) -> (B, out_channels, H, W); `channels` per level (3 levels)."""
+    """(B, in_channels, H, W) -> (B, out_channels, H, W), or SparseBEV -> SparseBEV on the same
+    active cells; `channels` per level (3 levels)."""
 
     def __init__(self, in_channels: int, channels: Sequence[int] = (64, 128, 256), out_channels: int = 64):
         super().__init__()
@@ -34,8 +42,17 @@ class BEVUNet(nn.Module):
     def _up(x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         return torch.cat([F.interpolate(x, size=skip.shape[-2:], mode='bilinear', align_corners=False), skip], 1)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x):
+        if isinstance(x, SparseBEV):
+            return self.forward_sparse(x)
         e1 = self.enc1(x)
         e2 = self.enc2(e1)
         e3 = self.enc3(e2)
         return self.out(self.dec1(self._up(self.dec2(self._up(e3, e2)), e1)))
+
+    def forward_sparse(self, x: SparseBEV) -> SparseBEV:
+        e1 = sp.run(self.enc1, x)
+        e2 = sp.run(self.enc2, e1)
+        e3 = sp.run(self.enc3, e2)
+        d2 = sp.run(self.dec2, sp.cat([sp.upsample_bilinear(e3, e2), e2]))
+        return sp.run(self.out, sp.run(self.dec1, sp.cat([sp.upsample_bilinear(d2, e1), e1])))

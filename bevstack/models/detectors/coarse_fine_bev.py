@@ -6,7 +6,14 @@ then the pass over coarse + fine cells whose heads' losses count only the sample
 (``context['loss_mask']``).  Anchor score (PointBeV is binary; this is our multi-class choice): the
 largest probability among the classes other than `flat_class` (navigable_flat), so the fine pass
 densifies around obstacles, vegetation and rough ground.  Inference samples with the sampler's
-`val_mode` (dense by default: every cell, one pass).  Heads follow MultiTaskBEVDetector's protocol."""
+`val_mode` (dense by default: every cell, one pass).  Heads follow MultiTaskBEVDetector's protocol.
+
+``sparse_bev=True`` (PointBeV's sparse UNet and heads): whenever the sampled cells are not every
+cell, the BEV backbone and the heads run on the sampled cells only (a SparseBEV: submanifold convs
+by index gathers, bevstack/models/utils/sparse_conv.py) and the losses are taken there; the coarse
+pass's anchor scores too.  With every cell sampled (the dense twin, `val_mode='dense'` inference)
+the dense modules run: the same weights, the same map.  ``predict`` always returns dense maps: with a
+non-dense `val_mode` it runs the dense modules on the scattered sampled cells (unsampled = zero)."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional
@@ -15,6 +22,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import BACKBONES, DETECTORS, ENCODERS, HEADS, NECKS
+from ..utils.sparse_bev import SparseBEV, cell_mask
 from .modes import run_mode
 from .multitask_bev import order_heads
 
@@ -26,7 +34,7 @@ class CoarseFineBEVDetector(nn.Module):
 
     def __init__(self, img_backbone: dict, sampler: dict, pulling: dict, bev_backbone: dict, heads: dict,
                  img_neck: Optional[dict] = None, feat_level: int = 0, anchor_head: str = 'sem', flat_class: int = 0,
-                 task_weights: Optional[Dict[str, float]] = None):
+                 task_weights: Optional[Dict[str, float]] = None, sparse_bev: bool = False):
         super().__init__()
         self.img_backbone = BACKBONES.build(img_backbone)
         self.img_neck = NECKS.build(img_neck) if img_neck is not None else None
@@ -38,6 +46,7 @@ class CoarseFineBEVDetector(nn.Module):
         self.heads, self.head_order = nn.ModuleDict(built), order_heads(built)
         self.feat_level, self.anchor_head, self.flat_class = int(feat_level), anchor_head, int(flat_class)
         self.task_weights = {name: float((task_weights or {}).get(name, 1.0)) for name in built}
+        self.sparse_bev = bool(sparse_bev)
 
     def image_features(self, batch: dict) -> torch.Tensor:
         img = batch['img']
@@ -53,14 +62,29 @@ class CoarseFineBEVDetector(nn.Module):
         metas = batch.get('metas')
         return tuple(int(v) for v in metas[0]['img_shape'][:2]) if metas else tuple(batch['img'].shape[-2:])
 
-    def bev_at(self, feats: torch.Tensor, batch: dict, cells: torch.Tensor):
-        """BEV features (B, C, H, W) after the BEV backbone from the sampled `cells`, and their mask."""
-        bev, mask = self.pulling(feats, batch['ego2img'].to(feats), self._img_hw(batch), cells)
-        return self.bev_backbone(bev), mask
+    def bev_at(self, feats: torch.Tensor, batch: dict, cells: torch.Tensor, sparse: Optional[bool] = None):
+        """BEV features after the BEV backbone from the sampled `cells` (B, N), and the (B, H, W) mask
+        of the sampled cells a camera sees.  Dense: a (B, C, H, W) tensor; sparse (``sparse_bev`` and
+        not every cell sampled, or `sparse` given): a SparseBEV over the sampled cells."""
+        hw = self.sampler.bev_size
+        sampled = cell_mask(cells, hw)
+        if sparse is None:
+            sparse = self.sparse_bev and not bool(sampled.all())
+        if not sparse:
+            bev, mask = self.pulling(feats, batch['ego2img'].to(feats), self._img_hw(batch), cells)
+            return self.bev_backbone(bev), mask
+        cell_feats, seen = self.pulling.cell_features(feats, batch['ego2img'].to(feats), self._img_hw(batch), cells)
+        mask = torch.zeros_like(sampled).flatten(1).scatter_(1, cells, seen).view_as(sampled)
+        return self.bev_backbone(SparseBEV.from_cells(cells, cell_feats, hw)), mask
 
-    def anchor_scores(self, bev: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    def anchor_scores(self, bev, cells: torch.Tensor) -> torch.Tensor:
         """(B, N) the largest non-flat class probability of the anchor head at `cells`."""
-        probs = self.heads[self.anchor_head](bev).softmax(1).flatten(2)  # (B, K, HW)
+        logits = self.heads[self.anchor_head](bev)
+        if isinstance(logits, SparseBEV):
+            probs = logits.feats.softmax(1)  # (M, K)
+            probs[:, self.flat_class] = 0
+            return probs.amax(1)[logits.rows_of(cells)]  # every coarse cell is active
+        probs = logits.softmax(1).flatten(2)  # (B, K, HW)
         probs[:, self.flat_class] = 0
         return torch.gather(probs.amax(1), 1, cells)
 
@@ -91,7 +115,7 @@ class CoarseFineBEVDetector(nn.Module):
     @torch.no_grad()
     def predict(self, batch: dict) -> List[dict]:
         feats = self.image_features(batch)
-        bev, _ = self.bev_at(feats, batch, self.sample_cells(feats, batch))
+        bev, _ = self.bev_at(feats, batch, self.sample_cells(feats, batch), sparse=False)
         metas = batch.get('metas') or [{} for _ in range(bev.shape[0])]
         results = [dict(sample_token=m.get('sample_token')) for m in metas]
         context: dict = {}

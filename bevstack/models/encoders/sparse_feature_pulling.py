@@ -58,15 +58,21 @@ class SparseFeaturePulling(nn.Module):
         mean = sampled.sum(1) / count.clamp(min=1)[:, None].to(sampled)  # (B, C, P)
         return mean.transpose(1, 2).reshape(b, n, self.n_heights, c), (count > 0).view(b, n, self.n_heights)
 
-    def forward(self, feats: torch.Tensor, ego2img: torch.Tensor, img_hw, cells: torch.Tensor):
+    def cell_features(self, feats: torch.Tensor, ego2img: torch.Tensor, img_hw, cells: torch.Tensor):
+        """Per sampled cell: the height-compressed features (B, N, out) (zero where no camera sees
+        the pillar) and whether a camera sees it (B, N), before any scatter (the sparse BEV path)."""
         if feats.shape[2] != self.in_channels:
             raise ValueError(f'SparseFeaturePulling: features have {feats.shape[2]} channels, in_channels={self.in_channels}')
-        b, n = cells.shape
         point_feats, seen = self.pull(feats, ego2img, img_hw, cells)
-        cell_feats = self.compress(point_feats.flatten(2)) * seen.any(-1, keepdim=True).to(point_feats)
+        seen = seen.any(-1)
+        return self.compress(point_feats.flatten(2)) * seen[..., None].to(point_feats), seen
+
+    def forward(self, feats: torch.Tensor, ego2img: torch.Tensor, img_hw, cells: torch.Tensor):
+        b, n = cells.shape
+        cell_feats, seen = self.cell_features(feats, ego2img, img_hw, cells)
         h, w = self.bev_size
         bev = feats.new_zeros(b, h * w, self.out_channels)
         bev.scatter_(1, cells[..., None].expand(-1, -1, self.out_channels), cell_feats)
         mask = torch.zeros(b, h * w, dtype=torch.bool, device=feats.device)
-        mask.scatter_(1, cells, seen.any(-1))
+        mask.scatter_(1, cells, seen)
         return bev.transpose(1, 2).reshape(b, self.out_channels, h, w), mask.view(b, h, w)

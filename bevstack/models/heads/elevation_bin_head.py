@@ -2,7 +2,7 @@
 softmax, most likely bin); default 30 bins of 0.2 m over [-3, 3) m relative to the camera.
 Cross-entropy on valid cells (finite ``gt_elev``), GT outside the bins clamped to the end bins and
 counted (``n_clamped`` in the loss dict); prediction = the argmax bin's centre, or the expectation
-over bin centres with ``expectation=True``."""
+over bin centres with ``expectation=True``.  Dense or SparseBEV input as SemanticBEVHead."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence
@@ -12,7 +12,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...registry import HEADS
-from .semantic_bev_head import IGNORE, conv_tower, masked_target, stacked
+from ..utils import sparse_conv
+from ..utils.sparse_bev import SparseBEV
+from .semantic_bev_head import IGNORE, cell_scores, conv_tower, dense_only, masked_target, stacked
 
 
 @HEADS.register_module()
@@ -31,8 +33,8 @@ class ElevationBinHead(nn.Module):
                              persistent=False)
         self.tower = conv_tower(in_channels, mid_channels, self.n_bins)
 
-    def forward(self, bev: torch.Tensor) -> torch.Tensor:
-        return self.tower(bev)
+    def forward(self, bev):
+        return sparse_conv.run(self.tower, bev) if isinstance(bev, SparseBEV) else self.tower(bev)
 
     def bin_targets(self, elev: torch.Tensor):
         """(B, H, W) metres -> bin index (255 where NaN) and the number of valid cells clamped."""
@@ -48,17 +50,19 @@ class ElevationBinHead(nn.Module):
             return torch.einsum('bkhw,k->bhw', logits.softmax(1), self.centres)
         return self.centres[logits.argmax(1)]
 
-    def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+    def loss(self, bev, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
         logits = self(bev)
-        target, n_clamped = self.bin_targets(stacked(batch, 'gt_elev', 'ElevationBinHead').to(logits.device).float())
-        target = masked_target(target, context)
+        gt = stacked(batch, 'gt_elev', 'ElevationBinHead').to(bev.device)
+        target, n_clamped = self.bin_targets(gt.float())  # counted over the whole map
+        scores, target = cell_scores(logits, masked_target(target, context), 'ElevationBinHead (gt_elev)')
         out = {'n_clamped': torch.tensor(float(n_clamped))}
         if not (target != IGNORE).any():
-            out['loss_elev'] = logits.sum() * 0.0
+            out['loss_elev'] = scores.sum() * 0.0
             return out
-        out['loss_elev'] = F.cross_entropy(logits, target, ignore_index=IGNORE) * self.loss_weight
+        out['loss_elev'] = F.cross_entropy(scores, target, ignore_index=IGNORE) * self.loss_weight
         return out
 
     @torch.no_grad()
     def predict(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> List[dict]:
+        dense_only(bev, 'ElevationBinHead')
         return [{'elev': e} for e in self.decode(self(bev))]

@@ -1,6 +1,10 @@
 """SemanticBEVHead: per-cell navigability classes from BEV features (seed 000 Fig. 2: stacked
 convolutions, softmax, argmax).  Cross-entropy with ignore 255 and optional class weights, only on
-the cells of ``context['loss_mask']`` when the detector sets it (the sampled cells)."""
+the cells of ``context['loss_mask']`` when the detector sets it (the sampled cells).
+
+The BEV is a dense (B, C, H, W) tensor or a SparseBEV (the sampled cells only, PointBeV's sparse
+heads): the tower then runs on the active cells (bevstack.models.utils.sparse_conv) and the loss
+is taken on them; ``predict`` needs the dense map."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence
@@ -10,6 +14,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ...registry import HEADS
+from ..utils import sparse_conv
+from ..utils.sparse_bev import SparseBEV
 
 IGNORE = 255
 
@@ -31,6 +37,22 @@ def masked_target(target: torch.Tensor, context: Optional[dict], ignore: int = I
     if tuple(mask.shape) != tuple(target.shape):
         raise ValueError(f"context['loss_mask'] is {tuple(mask.shape)} but the target is {tuple(target.shape)}")
     return torch.where(mask.to(target.device), target, torch.full_like(target, ignore))
+
+
+def cell_scores(logits, target: torch.Tensor, head: str):
+    """Logits and target as the loss reads them: dense (B, K, H, W) / (B, H, W) unchanged, a
+    SparseBEV's rows (M, K) with the target at its active cells (M,)."""
+    if tuple(target.shape[-2:]) != tuple(logits.shape[-2:]):
+        raise ValueError(f'{head}: the GT is {tuple(target.shape)} but the BEV is {tuple(logits.shape[-2:])}')
+    if isinstance(logits, SparseBEV):
+        return logits.feats, logits.gather(target)
+    return logits, target
+
+
+def dense_only(bev, head: str) -> None:
+    if isinstance(bev, SparseBEV):
+        raise NotImplementedError(f'{head}.predict: a SparseBEV has no output at its inactive cells; predict from the '
+                                  'dense map (CoarseFineBEVDetector predicts with its dense path)')
 
 
 def stacked(batch: dict, key: str, head: str) -> torch.Tensor:
@@ -55,23 +77,23 @@ class SemanticBEVHead(nn.Module):
         self.register_buffer('class_weights', None if class_weights is None else torch.tensor(class_weights, dtype=torch.float32),
                              persistent=False)
 
-    def forward(self, bev: torch.Tensor) -> torch.Tensor:
-        return self.tower(bev)
+    def forward(self, bev):
+        return sparse_conv.run(self.tower, bev) if isinstance(bev, SparseBEV) else self.tower(bev)
 
-    def loss(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
+    def loss(self, bev, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:
         logits = self(bev)
-        target = masked_target(stacked(batch, 'gt_sem', 'SemanticBEVHead').to(logits.device).long(), context)
-        if tuple(target.shape[-2:]) != tuple(logits.shape[-2:]):
-            raise ValueError(f'SemanticBEVHead: gt_sem is {tuple(target.shape)} but the BEV is {tuple(logits.shape[-2:])}')
+        gt = stacked(batch, 'gt_sem', 'SemanticBEVHead').to(bev.device)
+        scores, target = cell_scores(logits, masked_target(gt.long(), context), 'SemanticBEVHead (gt_sem)')
         if not (target != IGNORE).any():
-            return {'loss_sem': logits.sum() * 0.0}
-        loss = F.cross_entropy(logits, target, weight=self.class_weights, ignore_index=IGNORE)
+            return {'loss_sem': scores.sum() * 0.0}
+        loss = F.cross_entropy(scores, target, weight=self.class_weights, ignore_index=IGNORE)
         if context is not None:
             context['sem_logits'] = logits
         return {'loss_sem': loss * self.loss_weight}
 
     @torch.no_grad()
     def predict(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> List[dict]:
+        dense_only(bev, 'SemanticBEVHead')
         logits = self(bev)
         if context is not None:
             context['sem_logits'] = logits
