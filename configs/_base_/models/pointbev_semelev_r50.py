@@ -3,8 +3,9 @@
 # 2500 fine cells, 100 anchors, 9 x 9 patches, dense at validation, 8 pillar heights) ->
 # SparseFeaturePulling -> 3-level BEVUNet -> SemanticBEVHead (5 navigability clusters) and
 # ElevationBinHead (30 bins of 0.2 m over [-3, 3) m).  Grid: 20 x 20 m at 0.1 m = 200 x 200 cells.
-# sparse_bev: in training the UNet, the heads and the losses run on the sampled cells only (PointBeV's
-# sparse UNet / heads, pure torch); inference is dense (val_mode) and uses the same weights densely.
+# The UNet and heads run densely on the scattered samples: the sparse option (sparse_bev=True, the UNet,
+# heads and losses on the sampled cells only) trains 0.41x faster but its dense inference does not learn yet
+# (tiny demo mIoU 0.067 against 0.39 dense; docs/benchmarks_semelev.md).
 from bevstack.config import ref
 
 bev_size = (200, 200)
@@ -25,5 +26,4 @@ model = dict(
                elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.0, 3.0), n_bins=30, mid_channels=64)),
     anchor_head='sem',
     flat_class=0,  # navigable_flat: anchors are the cells most likely something else
-    sparse_bev=True,
 )
