@@ -6,11 +6,11 @@ predicted boxes' footprints by >= 0.05 IoU, the whole demo <= 20 min on a 2-core
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from typing import Callable, Dict, List, Sequence, Tuple
 
+from .report import demo_dirs, finish, judge, make_world, read_metrics, train_then_test
 
 CONFIG = 'configs/indoorbev/indoorbev_tiny_synthetic.py'
 WORK_DIR = 'work_dirs/demo_indoorbev'
@@ -31,13 +31,7 @@ def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]
          '>= +0.05', lambda v: v >= 0.05),
         ('demo minutes', minutes, f'<= {MINUTES:.0f}', lambda v: v <= MINUTES),
     ]
-    lines, ok = [], True
-    for name, value, bar, test in checks:
-        good = value is not None and test(value)
-        ok &= good
-        shown = 'n/a' if value is None else f'{value:.4f}'
-        lines.append(f'  {name:44s} {shown:>8}  ({bar})  {"ok" if good else "NOT MET"}')
-    return lines, ok
+    return judge(checks, width=44)
 
 
 def render_pngs(cfg_path: str, ckpt: str, out_dir: str, n: int = 3) -> List[str]:
@@ -69,30 +63,16 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
              cfg_options: Sequence[str] = ()) -> int:
     """The steps, each through ``run(cmd, log)`` (tools/demo.py's tee-and-stop runner)."""
     start = time.time()
-    work = os.path.join(root, work_dir)
-    world = os.path.join(work, 'world')
-    os.makedirs(work, exist_ok=True)
-    log = os.path.join(work, 'demo_log.txt')
+    work, world, log = demo_dirs(root, work_dir)
     times = {}
-    if not os.path.isdir(os.path.join(world, 'v1.0-mini')):
-        times['create_data'] = run([py, 'tools/create_data.py', 'synthetic', '--world', 'indoor', '--out', world,
-                                    '--version', 'v1.0-mini'] + list(WORLD), log)
+    make_world(run, py, world, log, ('--world', 'indoor') + WORLD, times)
     opts = ['--cfg-options', f'data_root={world}'] + list(cfg_options)
-    times['train'] = run([py, 'tools/train.py', CONFIG, '--work-dir', work, '--resume', 'auto'] + opts, log)
-    ckpt, trained_cfg = os.path.join(work, 'latest.pth'), os.path.join(work, 'config.py')
-    test_dir = os.path.join(work, 'test')
-    times['test'] = run([py, 'tools/test.py', trained_cfg, ckpt, '--work-dir', test_dir, '--split', 'test'], log)
+    ckpt, trained_cfg, test_dir = train_then_test(run, py, work, log, CONFIG, opts, times)
     t0 = time.time()
-    pngs = render_pngs(trained_cfg, ckpt, os.path.join(work, 'vis'))
+    render_pngs(trained_cfg, ckpt, os.path.join(work, 'vis'))
     times['pngs'] = time.time() - t0
-    with open(os.path.join(test_dir, 'metrics.json')) as f:
-        metrics = {k: v for k, v in json.load(f).items() if v is not None}
+    metrics = read_metrics(test_dir)
     minutes = (time.time() - start) / 60
     lines, ok = verdict(metrics, minutes)
-    with open(os.path.join(work, 'demo_summary.json'), 'w') as f:
-        json.dump(dict(minutes=minutes, steps_s=times, metrics={k: metrics.get(k) for k in KEYS}, pngs=pngs,
-                       floors_met=ok), f, indent=2)
-    print(f'\ndemo --task indoorbev: {minutes:.1f} min ({", ".join(f"{k} {v / 60:.1f}" for k, v in times.items())})')
-    print('did it learn? (synthetic val rooms)\n' + '\n'.join(lines))
-    print(f'outputs: {work} (per-class table in demo_log.txt, vis/*.png, test/metrics.json)')
-    return 0 if ok else 1
+    return finish('indoorbev', work, minutes, times, metrics, KEYS, lines, ok, 'did it learn? (synthetic val rooms)',
+                  'per-class table in demo_log.txt, vis/*.png, test/metrics.json')
