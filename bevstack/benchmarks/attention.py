@@ -8,8 +8,6 @@ tokens is counted without forming its 40k x 40k matrix.  Prints one JSON line.
 """
 import argparse
 import json
-import statistics
-import time
 
 import numpy as np
 import torch
@@ -18,6 +16,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from bevstack.geometry import camera_ego2img
 from bevstack.registry import ATTENTION, ENCODERS
 from bevstack.models.attention.quantify import attention_flops
+from bevstack.benchmarks.timing import median_ms
 
 KINDS = {'standard': 'MultiheadAttention', 'quantify': 'QuantifyAttention'}
 PAPER_IMG_HW = (928, 1600)  # 1600 x 900 padded to a multiple of 32
@@ -79,19 +78,6 @@ def measure_encoder(kind: str, img_hw=PAPER_IMG_HW, device: str = 'meta', **enco
     return count_flops(enc, feats, ego2img, img_hw)
 
 
-def _median_ms(fn, runs: int, device: str) -> float:
-    times = []
-    for idx in range(runs + 1):
-        if device == 'cuda':
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        fn()
-        if device == 'cuda':
-            torch.cuda.synchronize()
-        if idx:  # the first run warms up
-            times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
-
 
 @torch.no_grad()
 def self_attention_latency_ms(kind: str, tokens: int, dims: int, heads: int, runs: int = 5,
@@ -99,7 +85,7 @@ def self_attention_latency_ms(kind: str, tokens: int, dims: int, heads: int, run
     """Median wall time (ms) of one self-attention forward."""
     attn = ATTENTION.build(dict(type=KINDS[kind], embed_dims=dims, num_heads=heads)).eval().to(device)
     query, pos = torch.randn(2, 1, tokens, dims, device=device)
-    return _median_ms(lambda: attn(query, query_pos=pos), runs, device)
+    return median_ms(lambda: attn(query, query_pos=pos), runs, device=device)[0]
 
 
 @torch.no_grad()
@@ -112,7 +98,7 @@ def encoder_latency_ms(kind: str, bev: int, dims: int, layers: int, img_hw, runs
                                                       num_heads=8, gather_hits=gather_hits)).to(device)
     feats, ego2img = _encoder_inputs(enc, img_hw)
     feats, ego2img = [f.to(device) for f in feats], ego2img.to(device)
-    return _median_ms(lambda: enc(feats, ego2img, img_hw), runs, device)
+    return median_ms(lambda: enc(feats, ego2img, img_hw), runs, device=device)[0]
 
 
 def main(argv=None) -> dict:

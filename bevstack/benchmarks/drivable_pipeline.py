@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import platform
 import resource
-import statistics
-import time
-from typing import Callable, Dict, Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 import torch
+
+from bevstack.benchmarks.timing import median_ms
 
 __all__ = ['render_pair', 'run_pipeline_benchmark']
 
@@ -40,17 +40,6 @@ def render_pair(size: Tuple[int, int], seed: int = 3, baseline: float = 0.12) ->
                 intrinsic=left['intrinsic'], baseline=baseline)
 
 
-def _median_ms(fn: Callable, samples: int, warmup: int, sync: Callable = lambda: None):
-    for _ in range(warmup):
-        out = fn()
-    times = []
-    for _ in range(samples):
-        start = time.perf_counter()
-        out = fn()
-        sync()
-        times.append((time.perf_counter() - start) * 1000)
-    return statistics.median(times), out
-
 
 def run_pipeline_benchmark(model: torch.nn.Module, size: Tuple[int, int], samples: int = 5, warmup: int = 1,
                            device: str = 'cpu', trained: bool = False, stereo_cfg: Optional[dict] = None,
@@ -61,21 +50,20 @@ def run_pipeline_benchmark(model: torch.nn.Module, size: Tuple[int, int], sample
     mean, std = np.array([123.675, 116.28, 103.53]), np.array([58.395, 57.12, 57.375])
     img = torch.from_numpy(((frame['left'] - mean) / std).transpose(2, 0, 1)).float()[None].to(device)
     model = model.to(device).eval()
-    sync = torch.cuda.synchronize if device == 'cuda' else (lambda: None)
 
     def seg():
         with torch.no_grad():
             return model({'img': img}, mode='tensor').argmax(1)[0].cpu().numpy()
-    seg_ms, pred = _median_ms(seg, samples, warmup, sync)
+    seg_ms, pred = median_ms(seg, samples, warmup, device)
     stereo = StereoDepth(**(stereo_cfg or {}))
-    stereo_ms, depth = _median_ms(lambda: stereo(frame['left'], frame['right'], frame['intrinsic'],
+    stereo_ms, depth = median_ms(lambda: stereo(frame['left'], frame['right'], frame['intrinsic'],
                                                  frame['baseline']), samples, warmup)
     labels = pred if trained else frame['labels']
     rejection = getattr(model, 'rejection', None) or DepthPlaneRejection()
-    rej_ms, rej = _median_ms(lambda: rejection(labels, depth, frame['intrinsic']), samples, warmup)
+    rej_ms, rej = median_ms(lambda: rejection(labels, depth, frame['intrinsic']), samples, warmup)
     contour = DrivableContour(**(contour_cfg or {}))
     mask = np.isin(rej['labels'], (1, 2))
-    con_ms, _ = _median_ms(lambda: contour(mask, frame['intrinsic'], rej['normal'], rej['offset']), samples, warmup)
+    con_ms, _ = median_ms(lambda: contour(mask, frame['intrinsic'], rej['normal'], rej['offset']), samples, warmup)
     return dict(input_wh=list(size), seg_ms_median=round(seg_ms, 2), stereo_ms_median=round(stereo_ms, 2),
                 rejection_ms_median=round(rej_ms, 2), contour_ms_median=round(con_ms, 2),
                 rejection_contour_ms_median=round(rej_ms + con_ms, 2),

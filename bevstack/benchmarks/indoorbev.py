@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import resource
 import statistics
-import time
 from typing import Dict, List
 
 import numpy as np
@@ -18,6 +17,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings
+from bevstack.benchmarks.timing import timed_ms
 
 
 def random_scan(pc_range, n_points: int, n_objects: int, voxel_size, seed: int = 0) -> dict:
@@ -36,15 +36,6 @@ def random_scan(pc_range, n_points: int, n_objects: int, voxel_size, seed: int =
                 metas=[dict(sample_token='random')])
 
 
-def _timed(fn, device: str) -> float:
-    if device == 'cuda':
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    fn()
-    if device == 'cuda':
-        torch.cuda.synchronize()
-    return (time.perf_counter() - start) * 1000
-
 
 def stage_times(model, batch: dict, samples: int, warmup: int, device: str) -> Dict[str, float]:
     """Median milliseconds of each stage (each timed on the previous stage's output) and of the whole predict."""
@@ -52,11 +43,11 @@ def stage_times(model, batch: dict, samples: int, warmup: int, device: str) -> D
     with torch.inference_mode():
         for i in range(warmup + samples):
             out = {}
-            t = dict(encoder=_timed(lambda: out.update(x=model.point_encoder(batch['points'])), device))
-            t['backbone'] = _timed(lambda: out.update(f=model.backbone(out['x'])), device)
-            t['neck'] = _timed(lambda: out.update(b=model.neck(out['f'])), device)
-            t['head'] = _timed(lambda: model.head.predict(out['b'], batch, {}), device)
-            t['total'] = _timed(lambda: model(batch, mode='predict'), device)
+            t = dict(encoder=timed_ms(lambda: out.update(x=model.point_encoder(batch['points'])), device))
+            t['backbone'] = timed_ms(lambda: out.update(f=model.backbone(out['x'])), device)
+            t['neck'] = timed_ms(lambda: out.update(b=model.neck(out['f'])), device)
+            t['head'] = timed_ms(lambda: model.head.predict(out['b'], batch, {}), device)
+            t['total'] = timed_ms(lambda: model(batch, mode='predict'), device)
             if i >= warmup:
                 for k, v in t.items():
                     stages[k].append(v)

@@ -25,6 +25,7 @@ from bevstack import geometry
 from bevstack.config import Config, parse_cfg_options
 from bevstack.models.temporal.streaming import reset_streaming
 from bevstack.registry import MODELS
+from bevstack.benchmarks.timing import timed_ms
 
 from .rig import ring_rig
 
@@ -62,15 +63,6 @@ def scene_frames(n: int, hw, device) -> list:
     return frames
 
 
-def _timed(model, batch, device) -> float:
-    if device == 'cuda':
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    model(dict(batch), mode='predict')
-    if device == 'cuda':
-        torch.cuda.synchronize()
-    return (time.perf_counter() - start) * 1000
-
 
 def time_rounds(models: dict, frames: list, device: str, rounds: int):
     """Frame by frame, the models alternate on the same frame (machine-load drift hits both alike);
@@ -85,7 +77,7 @@ def time_rounds(models: dict, frames: list, device: str, rounds: int):
                 for name, model in models.items():
                     if device == 'cuda':
                         torch.cuda.reset_peak_memory_stats()
-                    ms = _timed(model, batch, device)
+                    ms = timed_ms(lambda: model(dict(batch), mode='predict'), device)
                     if device == 'cuda':
                         peak[name] = max(peak.get(name, 0.0), round(torch.cuda.max_memory_allocated() / 2 ** 20, 1))
                     if i:
