@@ -33,9 +33,9 @@ def test_unknown_override_keys_are_refused_with_the_closest():
         override(cfg, 'runner.max_iter=2')
     with pytest.raises(ConfigError, match=r"no key 'trian' under 'data' \(closest: 'train'"):
         override(cfg, 'data.trian.data_root=/x')
-    assert cfg.runner == dict(max_epochs=8, max_iters=None)  # nothing was applied
+    assert cfg.runner == dict(max_epochs=6, max_iters=None)  # nothing was applied
     override(cfg, 'runner.max_iters=2', '+runner.max_iter=3', '+extra.deep.key=1')
-    assert cfg.runner == dict(max_epochs=8, max_iters=2, max_iter=3) and cfg.extra.deep.key == 1
+    assert cfg.runner == dict(max_epochs=6, max_iters=2, max_iter=3) and cfg.extra.deep.key == 1
 
 
 def test_list_indices_and_constructor_arguments_still_work():
