@@ -21,6 +21,7 @@ from .checkpoint import (get_rng_state, load_checkpoint, load_model_weights, rem
 from .dist import (all_gather_object, all_reduce_dict, any_across_ranks, barrier, get_rank,
                    get_world_size, is_dist, is_main_process)
 from .evaluator import build_metrics, run_inference, to_device
+from .host_memory import keep_freed_memory
 from .logger import RunLogger, peak_memory_mb
 from .optim import build_optimizer, clip_grads
 from .schedulers import build_scheduler
@@ -197,6 +198,8 @@ class Runner:
     # ------------------------------------------------------------- training
     def train(self) -> Dict[str, Any]:
         previous = self._install_signal_handlers()
+        if self.device.type == 'cpu':
+            keep_freed_memory()
         if is_main_process():
             for path in remove_stale_temp_files(self.work_dir):
                 self.log.info(f'removed {path}: a checkpoint write of a process that no longer runs')
