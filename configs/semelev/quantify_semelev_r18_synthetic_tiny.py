@@ -10,6 +10,7 @@ model = dict(
     bev_encoder=dict(num_cams=4, num_points_in_pillar=4),
     heads=dict(_delete_=True,
                sem=dict(type='SemanticBEVHead', in_channels=64, num_classes=5, mid_channels=32),
-               elev=dict(type='ElevationBinHead', in_channels=64, mid_channels=32)),
+               elev=dict(type='ElevationBinHead', in_channels=64, mid_channels=32,
+                         z_range=(-3.1, 3.1), n_bins=31)),  # bins centred on the floor (pointbev_semelev_r50.py)
     task_weights=dict(_delete_=True, sem=1.0, elev=1.0),
 )

@@ -1,8 +1,14 @@
 """ElevationBinHead: per-cell max-ground elevation as a class over height bins (seed 000 Fig. 2:
 softmax, most likely bin); default 30 bins of 0.2 m over [-3, 3) m relative to the camera.
 Cross-entropy on valid cells (finite ``gt_elev``), GT outside the bins clamped to the end bins and
-counted (``n_clamped`` in the loss dict); prediction = the argmax bin's centre, or the expectation
-over bin centres with ``expectation=True``.  Dense or SparseBEV input as SemanticBEVHead."""
+counted (``n_clamped`` in the loss dict).  Prediction (``decode``): ``'argmax'`` the most likely
+bin's centre (the seed), ``'expectation'`` the mean over bin centres, ``'median'`` the centre of the
+bin where the cumulative softmax reaches 1/2 (the point that minimises the expected absolute error,
+i.e. the MAE the seed's Table II reports).  Dense or SparseBEV input as SemanticBEVHead.
+
+Put the dominant height on a bin *centre*: the robot rig's floor is at -0.6 m (camera 0.6 m up), an
+edge of the default bins, so even a perfect argmax classifier is 0.1 m off on every floor cell
+(docs/experiments/semelev_elevation.md); the tiny configs use 31 bins over [-3.1, 3.1)."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence
@@ -16,22 +22,50 @@ from ..utils import sparse_conv
 from ..utils.sparse_bev import SparseBEV
 from .semantic_bev_head import IGNORE, cell_scores, conv_tower, dense_only, masked_target, stacked
 
+DECODES = ('argmax', 'expectation', 'median')
+
 
 @HEADS.register_module()
 class ElevationBinHead(nn.Module):
-    """bev (B, C, H, W) -> bin logits (B, n_bins, H, W); GT ``batch['gt_elev']`` (B, H, W) m, NaN = invalid."""
+    """bev (B, C, H, W) -> bin logits (B, n_bins, H, W); GT ``batch['gt_elev']`` (B, H, W) m, NaN = invalid.
+    ``expectation=True`` is the older spelling of ``decode='expectation'``.  ``prior_bias``: n_bins
+    bin frequencies (e.g. of the train labels) whose log initialises the classifier's bias, so the
+    untrained head predicts the label distribution instead of a uniform one."""
 
     def __init__(self, in_channels: int, z_range: Sequence[float] = (-3.0, 3.0), n_bins: int = 30,
-                 mid_channels: int = 64, expectation: bool = False, loss_weight: float = 1.0):
+                 mid_channels: int = 64, expectation: bool = False, loss_weight: float = 1.0,
+                 decode: Optional[str] = None, prior_bias: Optional[Sequence[float]] = None):
         super().__init__()
         lo, hi = float(z_range[0]), float(z_range[1])
         if not hi > lo or n_bins < 2:
             raise ValueError(f'ElevationBinHead: z_range={tuple(z_range)} must be increasing and n_bins={n_bins} >= 2')
+        decode = decode if decode is not None else ('expectation' if expectation else 'argmax')
+        if decode not in DECODES:
+            raise ValueError(f'ElevationBinHead: decode={decode!r}; use one of {DECODES}')
         self.lo, self.width, self.n_bins = lo, (hi - lo) / n_bins, int(n_bins)
-        self.expectation, self.loss_weight = bool(expectation), float(loss_weight)
+        self.decode_mode, self.loss_weight = decode, float(loss_weight)
         self.register_buffer('centres', lo + (torch.arange(n_bins, dtype=torch.float32) + 0.5) * self.width,
                              persistent=False)
         self.tower = conv_tower(in_channels, mid_channels, self.n_bins)
+        if prior_bias is not None:
+            self.init_prior_bias(prior_bias)
+
+    @property
+    def expectation(self) -> bool:
+        return self.decode_mode == 'expectation'
+
+    @expectation.setter
+    def expectation(self, value: bool) -> None:
+        self.decode_mode = 'expectation' if value else 'argmax'
+
+    def init_prior_bias(self, freqs: Sequence[float], eps: float = 1e-4) -> None:
+        """Classifier bias = log(frequency) (+ eps so empty bins stay finite), the weights as they are."""
+        f = torch.as_tensor(freqs, dtype=torch.float32).flatten()
+        if f.numel() != self.n_bins or not bool((f >= 0).all()) or not float(f.sum()) > 0:
+            raise ValueError(f'ElevationBinHead: prior_bias needs {self.n_bins} non-negative frequencies with a '
+                             f'positive sum, got {f.numel()} values {f.tolist()[:8]}...')
+        with torch.no_grad():
+            self.tower[-1].bias.copy_(torch.log(f / f.sum() + eps))
 
     def forward(self, bev):
         return sparse_conv.run(self.tower, bev) if isinstance(bev, SparseBEV) else self.tower(bev)
@@ -46,8 +80,11 @@ class ElevationBinHead(nn.Module):
 
     def decode(self, logits: torch.Tensor) -> torch.Tensor:
         """(B, n_bins, H, W) -> (B, H, W) metres."""
-        if self.expectation:
+        if self.decode_mode == 'expectation':
             return torch.einsum('bkhw,k->bhw', logits.softmax(1), self.centres)
+        if self.decode_mode == 'median':  # the first bin whose cumulative probability reaches 1/2
+            below = (logits.softmax(1).cumsum(1) < 0.5).sum(1)
+            return self.centres[below.clamp(max=self.n_bins - 1)]
         return self.centres[logits.argmax(1)]
 
     def loss(self, bev, batch: dict, context: Optional[dict] = None) -> Dict[str, torch.Tensor]:

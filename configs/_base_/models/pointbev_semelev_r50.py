@@ -2,7 +2,10 @@
 # ResNet-50 + FPN -> CoarseFineSampler (valeoai/PointBeV configs/model/PointBeV.yaml: 2500 coarse +
 # 2500 fine cells, 100 anchors, 9 x 9 patches, dense at validation, 8 pillar heights) ->
 # SparseFeaturePulling -> 3-level BEVUNet -> SemanticBEVHead (5 navigability clusters) and
-# ElevationBinHead (30 bins of 0.2 m over [-3, 3) m).  Grid: 20 x 20 m at 0.1 m = 200 x 200 cells.
+# ElevationBinHead (31 bins of 0.2 m over [-3.1, 3.1) m: the centres fall on -0.6 + k * 0.2, so the
+# rig's floor, 0.6 m below the camera, is a bin centre; over [-3, 3) it was a bin edge and a perfect argmax
+# classifier was 0.1 m off on every floor cell, docs/experiments/semelev_elevation.md).
+# Grid: 20 x 20 m at 0.1 m = 200 x 200 cells.
 # The UNet and heads run densely on the scattered samples: the sparse option (sparse_bev=True, the UNet,
 # heads and losses on the sampled cells only) trains 0.41x faster but its dense inference does not learn yet
 # (tiny demo mIoU 0.067 against 0.39 dense; docs/benchmarks_semelev.md).
@@ -23,7 +26,8 @@ model = dict(
                  out_channels=128, n_heights=8),
     bev_backbone=dict(type='BEVUNet', in_channels=128, channels=(128, 128, 256), out_channels=128),
     heads=dict(sem=dict(type='SemanticBEVHead', in_channels=128, num_classes=ref('num_clusters'), mid_channels=64),
-               elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.0, 3.0), n_bins=30, mid_channels=64)),
+               elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.1, 3.1), n_bins=31,
+                         mid_channels=64)),
     anchor_head='sem',
     flat_class=0,  # navigable_flat: anchors are the cells most likely something else
 )
