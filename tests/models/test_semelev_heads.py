@@ -78,3 +78,53 @@ def test_leaderboard_prints_the_seed_table_two_rows():
     text = format_leaderboard({'semelev/frames_in': 8.0, 'semelev/mIoU_in': 0.3, 'semelev/FWIoU_in': 0.6,
                                'semelev/MAE_in': 0.25, 'semelev/frames_out': 4.0, 'semelev/mIoU_out': 0.15})
     assert 'Table II' in text and 'not in train' in text and '0.3000' in text and '   n/a' in text
+
+
+def test_elevation_decodes_argmax_expectation_and_the_mae_optimal_median():
+    head = HEADS.build(dict(type='ElevationBinHead', in_channels=4, z_range=(-1.0, 1.0), n_bins=4))  # centres -.75 -.25 .25 .75
+    probs = torch.tensor([0.4, 0.05, 0.15, 0.4]).view(1, 4, 1, 1)  # argmax: the first 0.4; CDF reaches 1/2 in bin 2
+    logits = probs.log()
+    assert head.decode_mode == 'argmax' and head.decode(logits).item() == pytest.approx(-0.75)
+    head.decode_mode = 'median'
+    assert head.decode(logits).item() == pytest.approx(0.25)
+    # the median minimises the expected absolute error over the bin centres (brute force)
+    cands = head.centres
+    risk = (probs.view(4, 1) * (head.centres.view(4, 1) - cands.view(1, 4)).abs()).sum(0)
+    assert head.decode(logits).item() == pytest.approx(cands[risk.argmin()].item())
+    head.expectation = True
+    assert head.decode_mode == 'expectation'
+    assert head.decode(logits).item() == pytest.approx(float((probs.flatten() * head.centres).sum()), abs=1e-6)
+    assert HEADS.build(dict(type='ElevationBinHead', in_channels=4, expectation=True)).decode_mode == 'expectation'
+    with pytest.raises(ValueError, match="decode='mean'"):
+        HEADS.get('ElevationBinHead')(in_channels=4, decode='mean')
+
+
+def test_elevation_prior_bias_makes_the_untrained_head_predict_the_prior():
+    freqs = [0.0] * 31
+    freqs[12], freqs[13], freqs[25] = 90.0, 5.0, 5.0
+    head = HEADS.build(dict(type='ElevationBinHead', in_channels=4, z_range=(-3.1, 3.1), n_bins=31, prior_bias=freqs))
+    torch.nn.init.zeros_(head.tower[-1].weight)  # the bias alone
+    probs = head(torch.randn(1, 4, 3, 3)).softmax(1)
+    assert torch.allclose(probs[0, :, 1, 1], torch.tensor(freqs) / 100, atol=5e-3)
+    assert torch.allclose(head.decode(head(torch.randn(1, 4, 3, 3))), torch.full((1, 3, 3), -0.6), atol=1e-5)
+    with pytest.raises(ValueError, match='prior_bias needs 31'):
+        HEADS.get('ElevationBinHead')(in_channels=4, z_range=(-3.1, 3.1), n_bins=31, prior_bias=[1.0] * 30)
+
+
+def test_the_configs_bins_put_the_rigs_floor_on_a_bin_centre():
+    """The robot rig's camera is 0.6 m up (core.rig.robot_rig), so the floor label is -0.6 m; the
+    configs' bins must decode it (and its depth noise) exactly, unlike [-3, 3) / 30 bins (0.1 m off)."""
+    from bevstack.cli import load_config
+    from bevstack.datasets.synthetic.core.rig import ROBOT_CAMERA_HEIGHT
+    f = -ROBOT_CAMERA_HEIGHT
+    for path in ('configs/semelev/pointbev_semelev_r18_synthetic_tiny.py', 'configs/semelev/pointbev_semelev_r50_robot.py',
+                 'configs/semelev/quantify_semelev_r18_synthetic_tiny.py'):
+        cfg = dict(load_config(path).model.heads.elev)
+        cfg['in_channels'] = 4
+        head = HEADS.build(cfg)
+        floor = torch.tensor([f, f + 1e-4, f - 4e-4, f + 0.02]).view(1, 1, 4)
+        oracle = torch.nn.functional.one_hot(head.bin_targets(floor)[0], head.n_bins).permute(0, 3, 1, 2).float()
+        assert torch.allclose(head.decode(oracle), torch.full_like(floor, f), atol=1e-5), path
+    old = HEADS.build(dict(type='ElevationBinHead', in_channels=4))
+    oracle = torch.nn.functional.one_hot(old.bin_targets(torch.tensor([[[f + 1e-4]]]))[0], 30).permute(0, 3, 1, 2).float()
+    assert old.decode(oracle).item() == pytest.approx(f + 0.1)  # the edge the configs avoid
