@@ -99,18 +99,6 @@ def test_elevation_decodes_argmax_expectation_and_the_mae_optimal_median():
         HEADS.get('ElevationBinHead')(in_channels=4, decode='mean')
 
 
-def test_elevation_prior_bias_makes_the_untrained_head_predict_the_prior():
-    freqs = [0.0] * 31
-    freqs[12], freqs[13], freqs[25] = 90.0, 5.0, 5.0
-    head = HEADS.build(dict(type='ElevationBinHead', in_channels=4, z_range=(-3.1, 3.1), n_bins=31, prior_bias=freqs))
-    torch.nn.init.zeros_(head.tower[-1].weight)  # the bias alone
-    probs = head(torch.randn(1, 4, 3, 3)).softmax(1)
-    assert torch.allclose(probs[0, :, 1, 1], torch.tensor(freqs) / 100, atol=5e-3)
-    assert torch.allclose(head.decode(head(torch.randn(1, 4, 3, 3))), torch.full((1, 3, 3), -0.6), atol=1e-5)
-    with pytest.raises(ValueError, match='prior_bias needs 31'):
-        HEADS.get('ElevationBinHead')(in_channels=4, z_range=(-3.1, 3.1), n_bins=31, prior_bias=[1.0] * 30)
-
-
 def test_the_configs_bins_put_the_rigs_floor_on_a_bin_centre():
     """The robot rig's camera is 0.6 m up (core.rig.robot_rig), so the floor label is -0.6 m; the
     configs' bins must decode it (and its depth noise) exactly, unlike [-3, 3) / 30 bins (0.1 m off)."""

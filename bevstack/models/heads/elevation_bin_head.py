@@ -28,13 +28,11 @@ DECODES = ('argmax', 'expectation', 'median')
 @HEADS.register_module()
 class ElevationBinHead(nn.Module):
     """bev (B, C, H, W) -> bin logits (B, n_bins, H, W); GT ``batch['gt_elev']`` (B, H, W) m, NaN = invalid.
-    ``expectation=True`` is the older spelling of ``decode='expectation'``.  ``prior_bias``: n_bins
-    bin frequencies (e.g. of the train labels) whose log initialises the classifier's bias, so the
-    untrained head predicts the label distribution instead of a uniform one."""
+    ``expectation=True`` is the older spelling of ``decode='expectation'``."""
 
     def __init__(self, in_channels: int, z_range: Sequence[float] = (-3.0, 3.0), n_bins: int = 30,
                  mid_channels: int = 64, expectation: bool = False, loss_weight: float = 1.0,
-                 decode: Optional[str] = None, prior_bias: Optional[Sequence[float]] = None):
+                 decode: Optional[str] = None):
         super().__init__()
         lo, hi = float(z_range[0]), float(z_range[1])
         if not hi > lo or n_bins < 2:
@@ -47,8 +45,6 @@ class ElevationBinHead(nn.Module):
         self.register_buffer('centres', lo + (torch.arange(n_bins, dtype=torch.float32) + 0.5) * self.width,
                              persistent=False)
         self.tower = conv_tower(in_channels, mid_channels, self.n_bins)
-        if prior_bias is not None:
-            self.init_prior_bias(prior_bias)
 
     @property
     def expectation(self) -> bool:
@@ -57,15 +53,6 @@ class ElevationBinHead(nn.Module):
     @expectation.setter
     def expectation(self, value: bool) -> None:
         self.decode_mode = 'expectation' if value else 'argmax'
-
-    def init_prior_bias(self, freqs: Sequence[float], eps: float = 1e-4) -> None:
-        """Classifier bias = log(frequency) (+ eps so empty bins stay finite), the weights as they are."""
-        f = torch.as_tensor(freqs, dtype=torch.float32).flatten()
-        if f.numel() != self.n_bins or not bool((f >= 0).all()) or not float(f.sum()) > 0:
-            raise ValueError(f'ElevationBinHead: prior_bias needs {self.n_bins} non-negative frequencies with a '
-                             f'positive sum, got {f.numel()} values {f.tolist()[:8]}...')
-        with torch.no_grad():
-            self.tower[-1].bias.copy_(torch.log(f / f.sum() + eps))
 
     def forward(self, bev):
         return sparse_conv.run(self.tower, bev) if isinstance(bev, SparseBEV) else self.tower(bev)
