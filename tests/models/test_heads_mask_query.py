@@ -1,14 +1,17 @@
 """MaskQueryBEVHead and LidarMaskBEVDetector: shapes, losses on every layer, the no-NMS merge rule,
 an empty scan, and a few steps that fit one scan."""
+import pytest
 import torch
 
+from bevstack.errors import ConfigValueError
+from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
 from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, merge_segments
 from bevstack.registry import DETECTORS
 
 RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m
 
 
-def _detector():
+def _detector(**head):
     torch.manual_seed(0)
     return DETECTORS.build(dict(
         type='LidarMaskBEVDetector',
@@ -17,7 +20,8 @@ def _detector():
         backbone=dict(type='SwinBEVBackbone', in_channels=16, embed_dim=16, depths=(2, 2, 2, 2), heads=(2, 2, 4, 4),
                       window=4, drop_path_rate=0.0),
         neck=dict(type='BEVUpsampleNeck', in_channels=(16, 32, 64, 128), out_channels=32),
-        head=dict(type='MaskQueryBEVHead', num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4)))
+        head=dict(type='MaskQueryBEVHead', num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4,
+                  point_cloud_range=RANGE, **head)))
 
 
 def _batch():
@@ -68,4 +72,52 @@ def test_merge_keeps_argmax_cells_and_drops_mostly_covered_segments():
 
 def test_attribute_code_round_trip():
     boxes = torch.tensor([[1.0, -2.0, 0.4, 0.5, 1.5, 0.8, 2.5], [0.0, 0.0, 1.0, 2.0, 0.3, 1.0, -3.0]])
-    torch.testing.assert_close(decode_attrs(encode_attrs(boxes)), boxes)
+    torch.testing.assert_close(decode_attrs(encode_attrs(boxes, RANGE), RANGE), boxes)
+
+
+def test_attribute_code_normalises_centres_to_the_bev_range():
+    # DETR's normalised centres: the range's corners are 0 and 1, so metres do not outweigh the mask terms
+    boxes = torch.tensor([[-1.6, -1.6, -0.5, 1.0, 2.0, 3.0, 0.0], [1.6, 0.0, 2.5, 1.0, 1.0, 1.0, 0.0]])
+    code = encode_attrs(boxes, RANGE)
+    torch.testing.assert_close(code[:, 3:6], torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.5, 1.0]]))
+    torch.testing.assert_close(code[0, :3], torch.tensor([2.0, 1.0, 3.0]).log())  # log l, log w, log h
+
+
+def test_predicted_centres_lie_in_the_range_and_the_regression_loss_is_a_mean():
+    det, batch = _detector().eval(), _batch()
+    with torch.no_grad():
+        outs = det.head(det.extract_bev(batch))
+        centre = outs[-1]['attrs'][..., 3:6]
+        assert (centre > 0).all() and (centre < 1).all()
+        # a far-off box moves the L1 by its normalised, attribute-averaged error, not by metres summed
+        losses = det(batch, mode='loss')
+    assert float(losses['mask.loss_reg']) < 5.0 * 3  # weight 5 x a mean L1 that is O(1)
+
+
+def test_head_needs_the_point_cloud_range():
+    with pytest.raises(ConfigValueError, match='point_cloud_range'):
+        MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4)
+
+
+def test_masked_attention_supervises_the_queries_and_restricts_cross_attention():
+    det, batch = _detector(masked_attn=True).train(), _batch()
+    losses = det(batch)
+    assert set(losses) == {f'mask.loss_{k}{s}' for k in ('cls', 'mask', 'dice', 'reg') for s in ('', '_d0', '_d1')}
+    head = det.head
+    logits = torch.full((1, 2, 4, 4), -3.0)
+    logits[0, 0, 1, 1] = 3.0  # query 0 covers one cell; query 1 covers none -> sees every cell
+    m = head._attn_mask(logits)
+    assert m.shape == (head.heads, 2, 16)
+    assert m[:, 0].sum(-1).tolist() == [15] * head.heads and not m[:, 0, 5].any()
+    assert not m[:, 1].any()
+    # a query whose attention is blocked outside its footprint ignores features there
+    torch.manual_seed(0)
+    layer = head.layers[0].eval()
+    q, qpos = torch.randn(1, 2, 32), torch.randn(1, 2, 32)
+    mem, pos = torch.randn(1, 16, 32), torch.randn(1, 16, 32)
+    a = layer(q, qpos, mem, pos, m)
+    mem2 = mem.clone()
+    mem2[0, 7] += 5.0  # a blocked cell of query 0
+    b = layer(q, qpos, mem2, pos, m)
+    torch.testing.assert_close(a[0, 0], b[0, 0])
+    assert not torch.allclose(a[0, 1], b[0, 1])

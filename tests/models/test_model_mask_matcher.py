@@ -14,7 +14,7 @@ def _pair_cost(m, cls_logits, mask_logits, attrs, gt_labels, gt_masks, gt_attrs,
     bce = F.binary_cross_entropy_with_logits(mask_logits[q], gt_masks[g].float())
     s, t = mask_logits[q].sigmoid().flatten(), gt_masks[g].float().flatten()
     dice = 1 - (2 * (s * t).sum() + 1) / (s.sum() + t.sum() + 1)
-    l1 = (attrs[q] - gt_attrs[g]).abs().sum()
+    l1 = (attrs[q] - gt_attrs[g]).abs().mean()
     return -m.cls_weight * p + m.mask_weight * bce + m.dice_weight * dice + m.reg_weight * l1
 
 

@@ -1,6 +1,7 @@
 """MaskQueryBEVHead: N learnable queries decode class (K + 1), 3D attributes and a BEV footprint mask
 per query (mask logits = <mask embedding_q, F(x, y)>), 4 layers with auxiliary losses; Hungarian
-matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1; inference without NMS
+matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1 (the mean over the 8 attributes,
+centres normalised to the BEV range); optionally Mask2Former's masked attention; inference without NMS
 (foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule)."""
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
@@ -23,14 +25,26 @@ def _mlp(dim: int, out: int) -> nn.Sequential:
 
 @HEADS.register_module()
 class MaskQueryBEVHead(nn.Module):
-    """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W)."""
+    """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W).
+
+    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code.
+    ``masked_attn`` (Mask2Former): each layer's cross-attention sees only the cells the previous prediction
+    covers (mask probability >= 0.5; all cells where it covers none); the learnable queries then make a
+    prediction of their own before the first layer, supervised as ``_d0`` (the layers' follow as ``_d1``...)."""
 
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
-                 score_threshold: float = 0.5, overlap_threshold: float = 0.8):
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None,
+                 masked_attn: bool = False):
         super().__init__()
+        if point_cloud_range is None or len(point_cloud_range) != 6:
+            raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
+                                   f'x_max, y_max, z_max), got {point_cloud_range!r}; set model.head.point_cloud_range '
+                                   "(the configs pass ref('pc_range'))")
+        self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
+        self.heads, self.masked_attn = heads, masked_attn
         self.query = nn.Embedding(num_queries, in_channels)
         self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
@@ -44,17 +58,29 @@ class MaskQueryBEVHead(nn.Module):
         class_weight[-1] = no_object_weight
         self.register_buffer('class_weight', class_weight, persistent=False)
 
+    def _outputs(self, q: torch.Tensor, bev: torch.Tensor) -> Dict[str, torch.Tensor]:
+        attrs = self.attr_branch(q)
+        # the normalised centre through a sigmoid, as DETR's boxes
+        attrs = torch.cat([attrs[..., :3], attrs[..., 3:6].sigmoid(), attrs[..., 6:]], -1)
+        return dict(cls=self.cls_branch(q), attrs=attrs, masks=torch.einsum('bqd,bdhw->bqhw', self.mask_embed(q), bev))
+
+    def _attn_mask(self, mask_logits: torch.Tensor) -> torch.Tensor:
+        """(B, Q, H, W) -> (B * heads, Q, HW) bool, True outside the predicted footprint (Mask2Former)."""
+        blocked = mask_logits.detach().flatten(2) < 0  # sigmoid < 0.5
+        blocked[blocked.all(-1)] = False
+        return blocked.repeat_interleave(self.heads, 0)
+
     def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
         b, _, h, w = bev.shape
         memory = bev.flatten(2).transpose(1, 2)
         memory_pos = self.pos(h, w, bev.device).flatten(2).transpose(1, 2).to(bev.dtype)
         q = self.query.weight[None].expand(b, -1, -1)
         qpos = self.query_pos.weight[None].expand(b, -1, -1)
-        outs = []
+        outs = [self._outputs(q, bev)] if self.masked_attn else []
         for layer in self.layers:
-            q = layer(q, qpos, memory, memory_pos)
-            outs.append(dict(cls=self.cls_branch(q), attrs=self.attr_branch(q),
-                             masks=torch.einsum('bqd,bdhw->bqhw', self.mask_embed(q), bev)))
+            attn_mask = self._attn_mask(outs[-1]['masks']) if self.masked_attn else None
+            q = layer(q, qpos, memory, memory_pos, attn_mask)
+            outs.append(self._outputs(q, bev))
         return outs
 
     def _layer_loss(self, out, gt_labels, gt_masks, gt_attrs):
@@ -76,7 +102,7 @@ class MaskQueryBEVHead(nn.Module):
             bce = F.binary_cross_entropy_with_logits(logits, masks, reduction='none').mean(1).sum() / n
             p = logits.sigmoid()
             dice = (1 - (2 * (p * masks).sum(1) + 1) / (p.sum(1) + masks.sum(1) + 1)).sum() / n
-            reg = F.l1_loss(torch.cat(pred_attrs), torch.cat(attrs), reduction='sum') / n
+            reg = F.l1_loss(torch.cat(pred_attrs), torch.cat(attrs))  # mean over instances and the 8 attributes
         else:
             bce = dice = reg = out['masks'].sum() * 0
         return {'loss_cls': self.weights['cls'] * loss_cls, 'loss_mask': self.weights['mask'] * bce,
@@ -87,7 +113,7 @@ class MaskQueryBEVHead(nn.Module):
         outs = self.forward(bev)
         labels = [t.to(bev.device).long() for t in batch['gt_labels']]
         masks = [t.to(bev.device) for t in batch['gt_masks']]
-        attrs = [encode_attrs(t.to(bev.device).float()) for t in batch['gt_boxes']]
+        attrs = [encode_attrs(t.to(bev.device).float(), self.point_cloud_range) for t in batch['gt_boxes']]
         losses = {}
         for k, out in enumerate(outs):
             suffix = '' if k == len(outs) - 1 else f'_d{k}'
@@ -108,6 +134,6 @@ class MaskQueryBEVHead(nn.Module):
             if len(remap):
                 pan = torch.where(pan >= 0, remap[pan.clamp_min(0)], pan)
             results.append(dict(masks=(probs > 0.5).cpu()[alive], labels=label[keep].cpu()[alive],
-                                scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu())[alive],
+                                scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu(), self.point_cloud_range)[alive],
                                 panoptic=pan))
         return results

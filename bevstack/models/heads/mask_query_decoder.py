@@ -1,6 +1,7 @@
 """Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
-flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the
-no-NMS panoptic merge of Mask2Former's inference."""
+flattened BEV with sine positions, optionally masked to the previous prediction's footprint as in
+Mask2Former -> FFN, post-norms as DETR), the attribute code of a box and the no-NMS panoptic merge of
+Mask2Former's inference."""
 from __future__ import annotations
 
 import torch
@@ -20,23 +21,34 @@ class MaskDecoderLayer(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.ReLU(inplace=True), nn.Linear(ffn_ratio * dim, dim))
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
 
-    def forward(self, q, query_pos, memory, memory_pos):
+    def forward(self, q, query_pos, memory, memory_pos, attn_mask=None):
+        """attn_mask: None or (B * heads, Q, HW) bool, True where a query may not look (masked attention)."""
         k = q + query_pos
         q = self.norms[0](q + self.self_attn(k, k, q, need_weights=False)[0])
-        q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, need_weights=False)[0])
+        q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, attn_mask=attn_mask,
+                                              need_weights=False)[0])
         return self.norms[2](q + self.ffn(q))
 
 
-def encode_attrs(boxes: torch.Tensor) -> torch.Tensor:
-    """(G, >= 7) boxes x, y, z, w, l, h, yaw -> (G, 8) log l, log w, log h, x, y, z, sin, cos."""
+def _range(point_cloud_range, device):
+    r = torch.as_tensor(point_cloud_range, dtype=torch.float32, device=device)
+    return r[:3], r[3:6] - r[:3]
+
+
+def encode_attrs(boxes: torch.Tensor, point_cloud_range) -> torch.Tensor:
+    """(G, >= 7) boxes x, y, z, w, l, h, yaw (metres, LiDAR frame) -> (G, 8) log l, log w, log h, the centre
+    normalised to [0, 1] over the BEV range (DETR normalises box centres by the image size), sin, cos."""
+    lo, span = _range(point_cloud_range, boxes.device)
     size = boxes[:, 3:6].clamp_min(1e-3).log()
-    return torch.cat([size[:, [1, 0, 2]], boxes[:, :3], boxes[:, 6:7].sin(), boxes[:, 6:7].cos()], 1)
+    centre = (boxes[:, :3] - lo) / span
+    return torch.cat([size[:, [1, 0, 2]], centre, boxes[:, 6:7].sin(), boxes[:, 6:7].cos()], 1)
 
 
-def decode_attrs(attrs: torch.Tensor) -> torch.Tensor:
-    """(K, 8) -> (K, 7) x, y, z, w, l, h, yaw."""
+def decode_attrs(attrs: torch.Tensor, point_cloud_range) -> torch.Tensor:
+    """(K, 8) -> (K, 7) x, y, z, w, l, h, yaw in metres (the inverse of `encode_attrs`)."""
+    lo, span = _range(point_cloud_range, attrs.device)
     size = attrs[:, :3].exp()
-    return torch.cat([attrs[:, 3:6], size[:, [1, 0, 2]], torch.atan2(attrs[:, 6:7], attrs[:, 7:8])], 1)
+    return torch.cat([attrs[:, 3:6] * span + lo, size[:, [1, 0, 2]], torch.atan2(attrs[:, 6:7], attrs[:, 7:8])], 1)
 
 
 def merge_segments(scores: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):

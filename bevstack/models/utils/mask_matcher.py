@@ -1,6 +1,7 @@
 """Hungarian matching of mask queries to GT instances (Mask2Former's HungarianMatcher, all BEV cells
 instead of sampled points, plus an L1 cost on the 3D attributes): cost = cls_weight * (-p_class) +
-mask_weight * mean BCE + dice_weight * dice + reg_weight * L1(attributes); weights from
+mask_weight * mean BCE + dice_weight * dice + reg_weight * mean L1 over the attributes (the head's
+regression loss: centres normalised to the BEV range, so metres do not outweigh the masks); weights from
 facebookresearch/Mask2Former maskformer2_R50_bs16_50ep.yaml (2, 5, 5), reg_weight 5 ours."""
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ class MaskHungarianMatcher:
         cost = -self.cls_weight * prob + self.mask_weight * pairwise_mask_bce(logits, targets) \
             + self.dice_weight * pairwise_dice(logits, targets)
         if self.reg_weight:
-            cost = cost + self.reg_weight * torch.cdist(attrs.float(), gt_attrs.float(), p=1)
+            cost = cost + self.reg_weight * torch.cdist(attrs.float(), gt_attrs.float(), p=1) / attrs.shape[1]
         return cost
 
     def assign(self, cls_logits, mask_logits, attrs, gt_labels, gt_masks, gt_attrs) -> Tuple[torch.Tensor, torch.Tensor]:
