@@ -54,6 +54,8 @@ class ExportManifest:
     # internal (outputs that feed the motion graph), motion (its file, inputs, outputs, parity)
     stream: Dict[str, object] = dataclasses.field(default_factory=dict)
     parity: Dict[str, float] = dataclasses.field(default_factory=dict)  # max |onnxruntime - eager| at export
+    # the spatial cross-attention's baked per-camera query sets (static_hits.bake_hit_sets); {}: every query
+    hit_sets: Dict[str, object] = dataclasses.field(default_factory=dict)
     extra: Dict[str, object] = dataclasses.field(default_factory=dict)
 
     def save(self, path: str) -> None:

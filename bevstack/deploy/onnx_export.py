@@ -20,6 +20,7 @@ from torch.overrides import TorchFunctionMode
 from ..errors import BevstackError
 from .manifest import MANIFEST_NAME, ExportManifest
 from .runtime import ort_session, require
+from .static_hits import HIT_OVERFLOW, baked_summary, collect_overflow
 
 __all__ = ['ExportError', 'ExportWrapper', 'export_single_frame', 'locate_operator', 'max_abs_diff']
 
@@ -47,6 +48,9 @@ class ExportWrapper(nn.Module):
 
     def forward(self, img: torch.Tensor, ego2img: torch.Tensor) -> Tuple[torch.Tensor, ...]:
         out = self.model.decode_tensors(dict(img=img, ego2img=ego2img))
+        over = collect_overflow(self.model)  # baked hit sets: the hits they miss (0: exact)
+        if over is not None:
+            out[HIT_OVERFLOW] = over
         if not self.output_names:
             self.output_names = list(out)
         return tuple(out[k] for k in self.output_names)
@@ -184,7 +188,8 @@ def export_single_frame(model: nn.Module, sample: Dict[str, torch.Tensor], out_d
         inputs={n: _spec(t, dynamic_batch) for n, t in zip(INPUT_NAMES, inputs)},
         outputs={n: _spec(t, dynamic_batch) for n, t in zip(names, outputs)},
         torch_version=torch.__version__, onnx_version=onnx.__version__,
-        exporter='torch.onnx.export(dynamo=False) (TorchScript tracer)', **provenance)
+        exporter='torch.onnx.export(dynamo=False) (TorchScript tracer)', hit_sets=baked_summary(model) or {},
+        **provenance)
     if verify:
         manifest.parity = check_parity(path, wrapper, inputs, INPUT_NAMES, names)
     manifest.save(os.path.join(out_dir, MANIFEST_NAME))

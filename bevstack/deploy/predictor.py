@@ -9,6 +9,7 @@ import torch.nn as nn
 
 from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
 from .runtime import ort_session
+from .static_hits import check_overflow
 
 __all__ = ['OnnxPredictor', 'open_predictor', 'split_outputs', 'ROW_KEYS']
 
@@ -48,7 +49,8 @@ class OnnxPredictor(nn.Module):
         """Raw graph outputs (numpy) of the checked inputs."""
         check_inputs(self.manifest, arrays, self.path)
         names = self.manifest.output_names()
-        return dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        out = dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        return check_overflow(out, self.manifest.hit_sets, self.path)  # refuses hits outside the baked sets
 
     def predict_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
         arrays = {n: batch[n].detach().cpu().float().numpy() for n in self.manifest.inputs}

@@ -22,6 +22,7 @@ from ..models.utils.det_common import gather_rows
 from .manifest import MANIFEST_NAME, ExportManifest
 from .onnx_export import INPUT_NAMES, ExportError, _spec, _trace_export, check_parity
 from .runtime import require
+from .static_hits import HIT_OVERFLOW, baked_summary, collect_overflow
 
 __all__ = ['STREAM_OPSET', 'StreamingWrapper', 'MotionWrapper', 'export_streaming', 'is_streaming']
 
@@ -58,6 +59,9 @@ class StreamingWrapper(nn.Module):
         out['cur_bev'] = batch['temporal']['cur_bev']
         if self.folds:
             out['cur_values'] = batch['temporal']['cur_values']
+        over = collect_overflow(self.model)  # baked hit sets: the hits they miss (0: exact)
+        if over is not None:
+            out[HIT_OVERFLOW] = over
         if not self.output_names:
             self.output_names = list(out)
         return tuple(out[k] for k in self.output_names)
@@ -159,6 +163,7 @@ def export_streaming(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir:
         kind='streaming', opset=opset, dynamic_batch=False, inputs=ins, outputs=outs,
         state={k: v for k, v in STATE.items() if k in outs}, stream=stream, parity=parity,
         torch_version=torch.__version__, onnx_version=onnx.__version__,
-        exporter='torch.onnx.export(dynamo=False) (TorchScript tracer)', **provenance)
+        exporter='torch.onnx.export(dynamo=False) (TorchScript tracer)', hit_sets=baked_summary(model) or {},
+        **provenance)
     manifest.save(os.path.join(out_dir, MANIFEST_NAME))
     return manifest

@@ -18,6 +18,7 @@ from ..models.temporal.stream_tracking import track_decoded
 from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
 from .predictor import split_outputs
 from .runtime import ort_session
+from .static_hits import check_overflow
 from .stream_state import StreamState
 
 __all__ = ['StreamingOnnxPredictor']
@@ -68,6 +69,7 @@ class StreamingOnnxPredictor(nn.Module):
         check_inputs(self.manifest, arrays, self.path)
         names = self.manifest.output_names()
         raw = dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        check_overflow(raw, self.manifest.hit_sets, self.path)  # before the state moves on
         self.state.push(meta, {inp: raw[out][0] for out, inp in self.manifest.state.items()})
         res = {k: torch.from_numpy(v) for k, v in raw.items() if k not in self.hidden}
         if self.tracker is None:

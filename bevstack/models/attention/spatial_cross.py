@@ -47,6 +47,9 @@ class SpatialCrossAttention(nn.Module):
     shared by all cameras; anchors outside a camera get weight 0 there, and the result is the
     mean over the cameras hit (Eq. 3).  Returns (B, Nq, C) after the output projection.
     ``gather_hits`` samples, per camera, only the queries that hit it (same result, less work).
+    ``set_static_hits`` (the ONNX export, deploy/static_hits.py) fixes, per camera, the queries that
+    may hit it: those are gathered by constant indices (static shapes) and ``hit_overflow`` (B,) counts
+    the hits outside them (0 when the result equals the other forms).
     """
 
     def __init__(self, embed_dims: int = 256, num_cams: int = 6, num_levels: int = 4,
@@ -58,6 +61,9 @@ class SpatialCrossAttention(nn.Module):
         self.embed_dims, self.num_cams, self.num_levels = embed_dims, num_cams, num_levels
         self.num_points, self.num_heads, self.num_z_anchors = num_points, num_heads, num_z_anchors
         self.eps, self.gather_hits = eps, gather_hits
+        self.static_hits = None  # per camera (K_c,) int64 query indices; set_static_hits
+        self.static_mask = None  # (N_cam, Nq) bool: the same sets as a mask
+        self.hit_overflow = None  # (B,) int64 after a forward with static hits
         n_samples = num_heads * num_levels * num_z_anchors * num_points
         self.sampling_offsets = nn.Linear(embed_dims, n_samples * 2)
         self.attention_weights = nn.Linear(embed_dims, n_samples)
@@ -141,6 +147,35 @@ class SpatialCrossAttention(nn.Module):
         out = sampled.new_zeros(b, n_q, self.embed_dims)
         return out.scatter_add(1, index, sampled * keep[..., None].to(sampled.dtype))
 
+    def set_static_hits(self, mask) -> None:
+        """mask (N_cam, Nq) bool: the queries each camera may see (a superset of every input's hits);
+        None goes back to the data-dependent forms."""
+        if mask is None:
+            self.static_hits = self.static_mask = self.hit_overflow = None
+            return
+        if mask.dim() != 2 or mask.shape[0] != self.num_cams or mask.dtype != torch.bool:
+            raise ValueError(f'SpatialCrossAttention.set_static_hits: need a ({self.num_cams}, Nq) bool mask, '
+                             f'got {tuple(mask.shape)} {mask.dtype}')
+        self.static_mask = mask.clone()
+        self.static_hits = [m.nonzero().flatten() for m in mask]  # ascending query order, as gather_hits
+
+    def _read_static(self, values, ref_locs, valid, cam_weight, offsets, weights) -> torch.Tensor:
+        """Every camera's reads of its fixed query set, scattered to (B, Nq, C) (summed over cameras);
+        ``hit_overflow`` (B,): hits outside the sets (their reads are missing: the caller must refuse)."""
+        b, _, n_q, _ = valid.shape
+        if n_q != self.static_mask.shape[1]:
+            raise ValueError(f'SpatialCrossAttention: static hit sets for {self.static_mask.shape[1]} queries, '
+                             f'got {n_q}: bake them again for this BEV grid (deploy.bake_hit_sets)')
+        self.hit_overflow = (valid.any(-1) & ~self.static_mask).flatten(1).sum(1)
+        parts = []
+        for cam, idx in enumerate(self.static_hits):  # a loop over cameras; queries are vectorised
+            take = lambda x: x.index_select(1, idx)  # noqa: E731  (B, Nq, ...) -> (B, K_c, ...)
+            parts.append(self._sample([v[:, cam] for v in values], take(ref_locs[:, cam]),
+                                      take(cam_weight[:, cam]), take(offsets), take(weights)))
+        index = torch.cat(self.static_hits).view(1, -1, 1).expand(b, -1, self.embed_dims)
+        total = parts[0].new_zeros(b, n_q, self.embed_dims)
+        return total.scatter_add(1, index, torch.cat(parts, 1))
+
     def forward(self, query: torch.Tensor, mlvl_feats: Sequence[torch.Tensor],
                 ref_points_3d: torch.Tensor, ego2img: torch.Tensor, img_shape,
                 query_pos: torch.Tensor = None, depth: dict = None) -> torch.Tensor:
@@ -162,10 +197,13 @@ class SpatialCrossAttention(nn.Module):
         weights = self.attention_weights(q_in).view(b, n_q, m, n_lvl * n_z * n_p).softmax(-1)
         weights = weights.view(b, n_q, m, n_lvl, n_z, n_p)
         values = self._camera_values(mlvl_feats)
-        total = query.new_zeros(b, n_q, self.embed_dims)
-        for cam in range(ego2img.shape[1]):  # a loop over cameras; queries/points are vectorised
-            cam_values = [v[:, cam] for v in values]  # per level (B, M, d_h, H_l, W_l)
-            total = total + self._read_camera(cam_values, ref_locs[:, cam], valid[:, cam], cam_weight[:, cam],
-                                              offsets, weights)
+        if self.static_hits is not None:
+            total = self._read_static(values, ref_locs, valid, cam_weight, offsets, weights)
+        else:
+            total = query.new_zeros(b, n_q, self.embed_dims)
+            for cam in range(ego2img.shape[1]):  # a loop over cameras; queries/points are vectorised
+                cam_values = [v[:, cam] for v in values]  # per level (B, M, d_h, H_l, W_l)
+                total = total + self._read_camera(cam_values, ref_locs[:, cam], valid[:, cam],
+                                                  cam_weight[:, cam], offsets, weights)
         hits = valid.any(-1).sum(1).clamp(min=1).to(total.dtype)  # (B, Nq) cameras hit
         return self.dropout(self.output_proj(total / hits[..., None]))
