@@ -2,13 +2,16 @@
 
     python tools/benchmark_deploy.py [--configs C ...] [--checkpoint CKPT] [--world data/synthetic]
                                      [--threads 2] [--samples 10] [--work-dir work_dirs/deploy_bench]
+                                     [--hit-sets first|split|none] [--hit-margin 0.05]
 
 Per config: random weights (seed 0) or ``--checkpoint``; exported with tools/export.py's code; over every
 sample of the world's val split: decoded tensors within 1e-4, the same kept boxes, and the project's
 metrics (det / map / motion) of eager fp32 and onnxruntime; latency: onnxruntime (CPU provider,
 ``--threads``) against eager torch as configured and eager fp32, interleaved rounds, medians; the
 graph's node count and file size. A streaming (temporal) config is compared over whole scenes in time
-order (each runner from zeros, carrying its state) and timed on consecutive frames. The last line is JSON.
+order (each runner from zeros, carrying its state) and timed on consecutive frames. The export samples,
+per camera, only the BEV queries baked from the val calibrations (``--hit-sets``, deploy/static_hits.py),
+as the configured model's ``gather_hits`` does eagerly. The last line is JSON.
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ import torch  # noqa: E402
 from bevstack.cli import add_debug_flag, epilog, run, tool_main  # noqa: E402
 from bevstack.config import Config  # noqa: E402
 from bevstack.deploy import ExportError, export_model, open_predictor, prepare_for_export  # noqa: E402
+from bevstack.deploy.static_hits import DEFAULT_MARGIN  # noqa: E402
 from bevstack.deploy.bench import graph_stats, interleaved_latency, metric_parity, tensor_parity  # noqa: E402
 from bevstack.engine import (build_dataset, build_eval_dataloader, build_metrics, build_model,  # noqa: E402
                              load_checkpoint, load_model_weights, run_inference)
@@ -48,6 +52,11 @@ def parse_args(argv=None):
     p.add_argument('--threads', type=int, default=2, help='threads of both runners')
     p.add_argument('--samples', type=int, default=10, help='timed rounds per runner')
     p.add_argument('--work-dir', default='work_dirs/deploy_bench', help='where exports and results go')
+    p.add_argument('--hit-sets', choices=('first', 'split', 'none'), default='first',
+                   help="the export's static hit sets: from the first val frame's calibration (default), the union "
+                        "over the val split's, or none (every BEV query sampled masked)")
+    p.add_argument('--hit-margin', type=float, default=DEFAULT_MARGIN, help='grow the hit sets by this fraction of '
+                   f'the image on every side (default {DEFAULT_MARGIN})')
     add_debug_flag(p)
     return p.parse_args(argv)
 
@@ -60,10 +69,13 @@ def one_config(path: str, args, ckpt) -> dict:
     configured = build_model(cfg['model']).eval()
     if ckpt:
         load_model_weights(configured, load_checkpoint(ckpt, 'cpu'), strict=True, source=ckpt)
-    eager = prepare_for_export(copy.deepcopy(configured))
     dataset = build_dataset(cfg['data'], 'val')
-    loader = build_eval_dataloader(eager, dataset, 1, 0)
+    loader = build_eval_dataloader(configured, dataset, 1, 0)
     batches = list(loader)
+    calibrations = {'first': batches[0]['ego2img'], 'split': torch.cat([b['ego2img'] for b in batches]),
+                    'none': None}[args.hit_sets]
+    eager = prepare_for_export(copy.deepcopy(configured), calibrations, tuple(batches[0]['img'].shape[-2:]),
+                               args.hit_margin)
     out_dir = os.path.join(args.work_dir, os.path.splitext(os.path.basename(path))[0])
     try:
         manifest = export_model(eager, batches[0], out_dir, tracker=cfg['model'].get('history_velocity'))
@@ -95,6 +107,7 @@ def one_config(path: str, args, ckpt) -> dict:
                 metric_parity=metric_parity(metrics['eager_fp32'], metrics['onnxruntime']),
                 metrics={n: {k: m.get(k) for k in keys} for n, m in metrics.items()},
                 latency=latency, onnx_over_eager=ratio, graph=graph_stats(onnx_path), export_parity=manifest.parity,
+                hit_sets=manifest.hit_sets or 'none (every query sampled)',
                 **({'motion_graph': graph_stats(os.path.join(out_dir, manifest.stream['motion']['file']))}
                    if manifest.stream.get('motion') else {}))
 

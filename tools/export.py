@@ -36,6 +36,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--dynamic-batch', action='store_true', help='mark the batch axis dynamic')
     p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='input size (default: the config img_size)')
     p.add_argument('--random-weights', type=int, metavar='SEED', help='export a randomly initialised model (no CKPT)')
+    p.add_argument('--hit-sets', metavar='SPLIT', help="bake the spatial cross-attention's per-camera query sets "
+                   'from the calibrations (ego2img) of this data split of the config (e.g. val): the graph samples '
+                   'only those queries and refuses inputs whose cameras see others (docs/deployment.md); default: '
+                   'every query sampled, any calibration')
+    p.add_argument('--hit-margin', type=float, default=None,
+                   help='grow the baked hit sets by this fraction of the image on every side (default 0.05)')
     p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE',
                    help='override config keys, e.g. model.heads.det.num_query=100')
     add_debug_flag(p)
@@ -57,6 +63,21 @@ def export_sample(cfg, model, batch: int, img_size=None) -> dict:
     return dict(img=torch.randn(batch, n_cam, 3, *hw, generator=g), ego2img=rig[None].repeat(batch, 1, 1, 1))
 
 
+def split_calibrations(cfg, split: str, img_hw) -> torch.Tensor:
+    """(S, N_cam, 4, 4) the ego2img of every sample of the config's ``split`` (its test pipeline)."""
+    from bevstack.engine import build_dataset
+    data = cfg.to_dict().get('data') or {}
+    if split not in data:
+        raise UsageError(f'{cfg.filename}: --hit-sets {split}: the config has no data.{split} (has '
+                         f'{sorted(k for k in data if isinstance(data[k], dict))})')
+    dataset = build_dataset(data, split)
+    cal = torch.stack([torch.as_tensor(dataset[i]['ego2img'], dtype=torch.float32) for i in range(len(dataset))])
+    if tuple(dataset[0]['img'].shape[-2:]) != tuple(img_hw):
+        raise UsageError(f'--hit-sets {split}: its images are {tuple(dataset[0]["img"].shape[-2:])}, the export '
+                         f'{tuple(img_hw)}: drop --img-size or make them agree')
+    return cal
+
+
 @tool_main
 def main(argv=None) -> int:
     register_builtins()
@@ -71,8 +92,16 @@ def main(argv=None) -> int:
     model = build_model(cfg.get('model'))
     if args.checkpoint:
         load_model_weights(model, load_checkpoint(args.checkpoint, 'cpu'), strict=True, source=args.checkpoint)
-    prepare_for_export(model)
     sample = export_sample(cfg, model, args.batch, args.img_size)
+    if args.hit_sets:  # the deployed rig's calibrations; the sample takes the first of them
+        cal = split_calibrations(cfg, args.hit_sets, sample['img'].shape[-2:])
+        sample['ego2img'] = cal[:1].repeat(args.batch, 1, 1, 1)
+        margin = {} if args.hit_margin is None else dict(margin=args.hit_margin)
+        prepare_for_export(model, cal, sample['img'].shape[-2:], **margin)
+    else:
+        if args.hit_margin is not None:
+            raise UsageError('--hit-margin needs --hit-sets SPLIT')
+        prepare_for_export(model)
     provenance = dict(
         config=os.path.abspath(args.config), config_sha256=file_sha256(args.config),
         model_sha256=text_sha256(json.dumps(cfg.to_dict().get('model'), sort_keys=True, default=str)),

@@ -23,9 +23,12 @@ def test_test_py_onnxruntime_backend_gives_the_eager_metrics(synthetic_root, syn
     torch.save(dict(state_dict=small_model(seed=3).state_dict()), ckpt)
     export, test = load_tool('export'), load_tool('test')
     out = tmp_path / 'onnx'
-    assert export.main([TINY, str(ckpt), '--out', str(out), '--img-size', *map(str, IMG_HW),
-                        '--cfg-options', *SMALL]) == 0
     opts = SMALL + _data_options(synthetic_root, synthetic_info_path)
+    # the hit sets baked from the val split's calibrations: the graph samples only the queries they see
+    assert export.main([TINY, str(ckpt), '--out', str(out), '--img-size', *map(str, IMG_HW),
+                        '--hit-sets', 'val', '--cfg-options', *opts]) == 0
+    hit_sets = json.loads((out / 'export.json').read_text())['hit_sets']
+    assert hit_sets['calibrations'] >= 2 and hit_sets['sampled'] < hit_sets['every_query']
     metrics = {}
     for backend in ('torch', 'onnxruntime'):
         wd = tmp_path / backend
