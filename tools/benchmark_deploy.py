@@ -52,6 +52,7 @@ def parse_args(argv=None):
     p.add_argument('--threads', type=int, default=2, help='threads of both runners')
     p.add_argument('--samples', type=int, default=10, help='timed rounds per runner')
     p.add_argument('--work-dir', default='work_dirs/deploy_bench', help='where exports and results go')
+    p.add_argument('--frames', type=int, help='compare parity and metrics on the first N val frames (default: all)')
     p.add_argument('--hit-sets', choices=('first', 'split', 'none'), default='first',
                    help="the export's static hit sets: from the first val frame's calibration (default), the union "
                         "over the val split's, or none (every BEV query sampled masked)")
@@ -71,6 +72,8 @@ def one_config(path: str, args, ckpt) -> dict:
         load_model_weights(configured, load_checkpoint(ckpt, 'cpu'), strict=True, source=ckpt)
     dataset = build_dataset(cfg['data'], 'val')
     loader = build_eval_dataloader(configured, dataset, 1, 0)
+    if args.frames:  # the first N frames in the loader's order (whole scenes first for a streaming model)
+        loader = list(itertools.islice(loader, args.frames))
     batches = list(loader)
     calibrations = {'first': batches[0]['ego2img'], 'split': torch.cat([b['ego2img'] for b in batches]),
                     'none': None}[args.hit_sets]

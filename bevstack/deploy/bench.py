@@ -9,8 +9,9 @@ from typing import Callable, Dict, List, Sequence
 import torch
 import torch.nn as nn
 
-from .predictor import align_near_ties
+from .predictor import align_near_ties, near_tie_perm
 from .runtime import require
+from .stream_parity import FORECAST_KEYS, TrackerRecorder, decision_flips
 
 __all__ = ['graph_stats', 'tensor_parity', 'metric_parity', 'interleaved_latency']
 
@@ -28,22 +29,43 @@ def graph_stats(path: str) -> dict:
 def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
     """Over ``batches``: max |ORT - eager| of every decoded float output, the integer / mask outputs'
     mismatching elements, and whether every sample keeps the same boxes (valid mask and labels), after
-    reordering the rows of near-equal scores that top-k ranked the other way (counted)."""
+    reordering the rows of near-equal scores that top-k ranked the other way (counted). With a tracker
+    between the graphs (streaming), the forecasts are compared on the rows where both trackers decided
+    alike; the others are counted (``tracker_decision_rows``, stream_parity.py) with their largest
+    forecast difference."""
     worst: Dict[str, float] = {}
-    same_kept, swapped = True, 0
-    for batch in batches:
-        with torch.no_grad():
-            eager = model.decode_tensors(batch)
-        got, moved = align_near_ties(eager, predictor.predict_tensors(batch))
-        swapped += moved
-        for key, value in eager.items():
-            if value.dtype in (torch.bool, torch.int64):
-                diff = float((got[key] != value).sum())
-            else:
-                diff = float((got[key].double() - value.double()).abs().max()) if value.numel() else 0.0
-            worst[key] = max(worst.get(key, 0.0), diff)
-        same_kept &= bool(torch.equal(got['valid'], eager['valid']) and torch.equal(got['labels'], eager['labels']))
-    return dict(max_abs=worst, same_kept_boxes=same_kept, batches=len(batches), near_tie_rows_reordered=swapped)
+    same_kept, swapped, flips, flip_worst = True, 0, 0, 0.0
+    recorders = [TrackerRecorder(getattr(m, 'history_velocity', None) if m is model else getattr(m, 'tracker', None))
+                 for m in (model, predictor)]
+    try:
+        for batch in batches:
+            with torch.no_grad():
+                eager = model.decode_tensors(batch)
+            raw = predictor.predict_tensors(batch)
+            perm = near_tie_perm(eager, raw)
+            got, moved = align_near_ties(eager, raw)
+            swapped += moved
+            taken = [r.take() for r in recorders]
+            flip = (decision_flips(taken[0], taken[1], eager['valid'], raw['valid'], perm)
+                    if all(taken) else torch.zeros_like(eager['valid']))
+            flips += int(flip.sum())
+            for key, value in eager.items():
+                if value.dtype in (torch.bool, torch.int64):
+                    diff = float((got[key] != value).sum())
+                else:
+                    err = (got[key].double() - value.double()).abs()
+                    if key in FORECAST_KEYS and flip.any():
+                        rows = err.flatten(2).amax(-1)  # (B, K)
+                        flip_worst = max(flip_worst, float(rows[flip].max()))
+                        err = rows[~flip]
+                    diff = float(err.max()) if err.numel() else 0.0
+                worst[key] = max(worst.get(key, 0.0), diff)
+            same_kept &= bool(torch.equal(got['valid'], eager['valid']) and torch.equal(got['labels'], eager['labels']))
+    finally:
+        for r in recorders:
+            r.close()
+    return dict(max_abs=worst, same_kept_boxes=same_kept, batches=len(batches), near_tie_rows_reordered=swapped,
+                tracker_decision_rows=flips, tracker_decision_rows_max_abs=flip_worst)
 
 
 def metric_parity(eager: Dict[str, float], ort: Dict[str, float]) -> dict:

@@ -65,11 +65,9 @@ class OnnxPredictor(nn.Module):
         return self.predict(batch)
 
 
-def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,
-                    atol: float = 1e-4):
-    """``got``'s per-box rows reordered where top-k ranked two near-equal scores (within ``score_tol``) the
-    other way round: row i takes the row j whose score, label and box match reference row i (itself
-    when it does). Returns (aligned outputs, rows moved); other rows and outputs are left as they are."""
+def near_tie_perm(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,
+                  atol: float = 1e-4) -> torch.Tensor:
+    """(B, K) the row of ``got`` that each row of ``reference`` takes (``align_near_ties``)."""
     ref_s, got_s = reference['scores'], got['scores']  # (B, K)
     close = (ref_s[..., :, None] - got_s[..., None, :]).abs() <= score_tol
     close &= reference['labels'][..., :, None] == got['labels'][..., None, :]
@@ -78,7 +76,15 @@ def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Ten
     eye = torch.eye(k, dtype=torch.bool).expand_as(close)
     own = (close & eye).any(-1)  # the row already matches itself
     first = torch.where(close, torch.arange(k).expand_as(close), k).amin(-1)  # first matching row, k: none
-    perm = torch.where(own | (first == k), torch.arange(k).expand_as(own), first)
+    return torch.where(own | (first == k), torch.arange(k).expand_as(own), first)
+
+
+def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,
+                    atol: float = 1e-4):
+    """``got``'s per-box rows reordered where top-k ranked two near-equal scores (within ``score_tol``) the
+    other way round: row i takes the row j whose score, label and box match reference row i (itself
+    when it does). Returns (aligned outputs, rows moved); other rows and outputs are left as they are."""
+    perm = near_tie_perm(reference, got, score_tol, atol)
     aligned = {key: (torch.gather(v, 1, perm.view(*perm.shape, *([1] * (v.dim() - 2))).expand_as(v))
                      if key in ROW_KEYS + ('valid',) else v) for key, v in got.items()}
-    return aligned, int((perm != torch.arange(k)).sum())
+    return aligned, int((perm != torch.arange(perm.shape[-1])).sum())

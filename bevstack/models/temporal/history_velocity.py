@@ -50,6 +50,14 @@ def _frame2global(meta: dict) -> torch.Tensor:
     return aug_ego2global(meta_matrix(meta, 'ego2global', 'HistoryVelocity'), aug)
 
 
+def _rank(support: torch.Tensor, resid: torch.Tensor) -> torch.Tensor:
+    """A hypothesis' rank: more supporting frames first, then the smaller residual (m), in float64: packed
+    in float32, 2000 - 5.0 has a resolution of 1.2e-4 m, so residuals closer than that tied and the
+    tie went to the lower row index, i.e. to the detector's top-k order of the frames' boxes (which
+    another runtime's float noise can reorder: the streaming ONNX parity, docs/benchmarks_deploy.md)."""
+    return support.double() * 1e3 - resid.double()
+
+
 @TRACKERS.register_module()
 class HistoryVelocity(nn.Module):
     """Per-scene cache of past detections; ``forward(det_results, metas)`` rewrites ``boxes[:, 7:9]``."""
@@ -170,8 +178,9 @@ class HistoryVelocity(nn.Module):
         any_class = torch.arange(len(owner)) < n  # (P,): standing still is supported by any tracked class
         support, resid, match_xy, match_ok = self._support(xy[owner], labels[owner], hyp_v, pts, labs, dt, any_class)
         # per box: the best moving hypothesis (most frames, then tightest) against standing still
-        key = torch.where(torch.arange(len(owner)) < n, torch.full_like(resid, -1e9), support * 1e3 - resid)
-        best_key = torch.full((n,), -1e9).scatter_reduce(0, owner, key, 'amax')
+        rank = _rank(support, resid)
+        key = torch.where(torch.arange(len(owner)) < n, torch.full_like(rank, -1e9), rank)
+        best_key = torch.full((n,), -1e9, dtype=key.dtype).scatter_reduce(0, owner, key, 'amax')
         is_best = (key == best_key[owner]) & (key > -1e9)
         best = torch.arange(n).scatter_reduce(0, owner[is_best], torch.nonzero(is_best)[:, 0], 'amin',
                                               include_self=False)          # (N,) index into P (self: none)
@@ -188,13 +197,13 @@ class HistoryVelocity(nn.Module):
         ``alternative_gap`` apart from the ones before -> (N, alternatives, 2), NaN where none is left."""
         n, p_n = len(xy), len(owner)
         v_all = self._fit(xy[owner], match_xy, match_ok, dt)                         # (P, 2)
-        key, idx = support * 1e3 - resid, torch.arange(p_n)
+        key, idx = _rank(support, resid), torch.arange(p_n)
         cand = support >= MIN_SUPPORT                                          # (P,)
         taken, out = chosen.float(), []
         for _ in range(self.alternatives):  # a few ranks, vectorised over the boxes
             cand = cand & ~((v_all - taken[owner]).norm(dim=-1) < self.alternative_gap)  # NaN taken: no veto
             k = torch.where(cand, key, torch.full_like(key, -float('inf')))
-            top = torch.full((n,), -float('inf')).scatter_reduce(0, owner, k, 'amax')
+            top = torch.full((n,), -float('inf'), dtype=k.dtype).scatter_reduce(0, owner, k, 'amax')
             hit = cand & (k == top[owner])
             pick = torch.full((n,), p_n).scatter_reduce(0, owner[hit], idx[hit], 'amin')  # (N,), p_n: none
             taken = torch.where((pick < p_n)[:, None], v_all[pick.clamp(max=p_n - 1)], torch.full_like(taken, float('nan')))
