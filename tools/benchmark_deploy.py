@@ -90,7 +90,9 @@ def one_config(path: str, args, ckpt) -> dict:
     metrics = {}
     for name, runner in (('eager_fp32', eager), ('onnxruntime', predictor)):
         reset_streaming(runner)
-        metrics[name] = run_inference(runner, loader, build_metrics(METRICS, dataset), torch.device('cpu'))
+        cfgs = [dict(c, allow_missing=True) if c['type'] == 'NuScenesDetectionMetric' and args.frames else c
+                for c in METRICS]  # --frames: the detection metric scores the processed frames only
+        metrics[name] = run_inference(runner, loader, build_metrics(cfgs, dataset), torch.device('cpu'))
     fresh = copy.deepcopy(eager)
     for runner in (fresh, predictor):
         reset_streaming(runner)
