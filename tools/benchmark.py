@@ -263,6 +263,9 @@ def measure(args) -> dict:
         except (ValueError, ImportError, FileNotFoundError) as err:
             raise SystemExit(f'benchmark: {err}')
         result['backend'] = args.backend if args.backend == 'torch' else f'{args.backend} ({args.onnx})'
+        rig = (getattr(getattr(predictor, 'manifest', None), 'hit_sets', None) or {}).get('reference_ego2img')
+        if rig is not None:  # an export with baked hit sets refuses the ring rig: time it on its own rig
+            batch = dict(batch, ego2img=torch.tensor(rig, dtype=torch.float32)[None])
         times = time_predict(predictor, batch, args.device, args.samples, args.warmup)
     median = statistics.median(times)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if args.device == 'cuda'

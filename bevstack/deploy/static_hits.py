@@ -81,7 +81,8 @@ def bake_hit_sets(model: nn.Module, calibrations: torch.Tensor, img_hw: Sequence
         per_cam = mask.sum(1).tolist()
         summary = dict(per_camera=per_cam, sampled=int(sum(per_cam)), every_query=int(mask.numel()),
                        union_of_hits=exact.sum(1).tolist(), margin=float(margin),
-                       calibrations=int(calibrations.shape[0]), img_hw=list(hw), layers=len(attns))
+                       calibrations=int(calibrations.shape[0]), img_hw=list(hw), layers=len(attns),
+                       reference_ego2img=calibrations[0].tolist())  # a rig the graph accepts (tools/benchmark.py)
         encoder.hit_sets = summary  # read by the exporters (export.json)
     return summary
 
