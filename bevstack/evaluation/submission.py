@@ -17,8 +17,8 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from itertools import chain, repeat
-from operator import itemgetter
+from itertools import chain, repeat, tee
+from operator import itemgetter, pos
 from typing import List, Optional, Tuple
 
 import numpy as np
@@ -150,21 +150,25 @@ _NAN_OF = {json_io.NAN_MARK: math.nan}  # velocity item -> NaN where it is the N
 
 
 def _vectors(flat: list, exact: bool) -> dict:
-    """(N, len) float64 column of each vector field, each item converted as ``np.array(...,
-    float64)`` does, by C-level passes over the boxes (list lengths, then the items);
-    TypeError/ValueError when malformed.  ``exact=False``: the NaN mark of
-    json_io.load_json_fast in a velocity stands for NaN."""
+    """(N, len) float64 column of each vector field, by C-level passes over the boxes (list
+    lengths, then the items); TypeError/ValueError when malformed.  ``exact=False``: the NaN
+    mark of json_io.load_json_fast in a velocity stands for NaN.
+
+    Every item goes through ``operator.pos`` on its way into ``np.fromiter``: ``np.fromiter``
+    alone would read a string ``"1"`` as 1.0 and a null as NaN (numpy's float conversion calls
+    ``float()`` and maps None to NaN); unary ``+`` raises TypeError for both (and for a list or
+    an object), so a non-number is refused at the cost of one C call per item.  It also makes
+    ``len`` safe for the length pass: a string or object of the right length yields strings."""
     n, widths = len(flat), list(_LENGTHS.values())
-    lens = np.fromiter(map(list.__len__, chain.from_iterable(map(_VECTORS, flat))), np.int64,
-                       len(widths) * n)  # list.__len__ refuses anything but a list
+    lens = np.fromiter(map(len, chain.from_iterable(map(_VECTORS, flat))), np.int64, len(widths) * n)
     if (lens.reshape(n, len(widths)) != widths).any():
         raise ValueError('vector length')
-    fixed = np.fromiter(chain.from_iterable(chain.from_iterable(map(_FIXED, flat))), np.float64,
-                        sum(widths[:3]) * n).reshape(n, sum(widths[:3]))
-    velocity = chain.from_iterable(map(itemgetter('velocity'), flat))
+    fixed = np.fromiter(map(pos, chain.from_iterable(chain.from_iterable(map(_FIXED, flat)))),
+                        np.float64, sum(widths[:3]) * n).reshape(n, sum(widths[:3]))
+    velocity = map(pos, chain.from_iterable(map(itemgetter('velocity'), flat)))
     if not exact:  # the mark is a str, hashable: one dict lookup per item maps it to NaN
-        velocity = list(velocity)
-        velocity = map(_NAN_OF.get, velocity, velocity)
+        items, again = tee(chain.from_iterable(map(itemgetter('velocity'), flat)))
+        velocity = map(pos, map(_NAN_OF.get, items, again))
     out = {k: np.ascontiguousarray(v) for k, v in zip(_LENGTHS, np.split(fixed, np.cumsum(widths[:2]), axis=1))}
     out['velocity'] = np.fromiter(velocity, np.float64, 2 * n).reshape(n, 2)
     return out

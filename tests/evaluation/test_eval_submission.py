@@ -111,6 +111,44 @@ def test_non_list_vectors_of_the_right_length(world, tmp_path, field, value, pat
         _load(tmp_path, bad, gt)
 
 
+@pytest.mark.parametrize('with_nan_literal', [False, True])
+@pytest.mark.parametrize('field,value', [
+    ('translation', [1.0, '1', 0.5]), ('size', ['2', 1.0, 1.0]), ('rotation', [1.0, 0.0, 0.0, '0']),
+    ('velocity', ['1', 0.0]), ('translation', [1.0, None, 0.5]), ('size', [1.0, 1.0, None]),
+    ('rotation', [None, 0.0, 0.0, 1.0]), ('velocity', [None, 0.0]), ('velocity', [0.0, 'nan']),
+])
+def test_strings_and_nulls_in_vectors_are_refused(world, tmp_path, field, value, with_nan_literal):
+    """np.fromiter alone reads "1" as 1.0 and null as NaN (the devkit crashes on both): the
+    error names the sample token, the box index and the key, on both readings of the file
+    (orjson, and orjson with NaN literals marked)."""
+    gt, sub, _ = world
+    bad = copy.deepcopy(sub)
+    toks = [t for t, v in bad['results'].items() if len(v) >= 2]
+    tok = toks[-1]
+    bad['results'][tok][1][field] = value
+    if with_nan_literal:
+        bad['results'][toks[0]][0]['velocity'] = [math.nan, 0.0]
+    with pytest.raises(SubmissionError, match=rf"results\[{tok!r}\]\[1\]\.{field} must be "
+                                               rf"{len(value)} numbers, got") as err:
+        _load(tmp_path, bad, gt)
+    assert repr(value) in str(err.value)
+
+
+def test_integers_in_vectors_are_numbers(world, tmp_path):
+    gt, sub, _ = world
+    ok = copy.deepcopy(sub)
+    tok = _first_token(ok)
+    box = ok['results'][tok][0]
+    box.update(translation=[int(round(x)) for x in box['translation']], size=[1, 2, 3],
+               rotation=[1, 0, 0, 0], velocity=[0, -1])
+    ok['results'][tok][1]['velocity'] = [math.nan, 0.0]
+    pred, _ = _load(tmp_path, ok, gt)
+    row = [t for t in ok['results']].index(tok)
+    first = sum(len(ok['results'][t]) for t in list(ok['results'])[:row])
+    assert pred.size[first].tolist() == [1.0, 2.0, 3.0] and pred.velocity[first].tolist() == [0.0, -1.0]
+    assert pred.yaw[first] == 0.0 and math.isnan(pred.velocity[first + 1, 0])
+
+
 def test_empty_file_is_not_json(world, tmp_path):
     gt, _, _ = world
     path = tmp_path / 'empty.json'

@@ -7,7 +7,6 @@ from typing import Optional, Sequence
 import numpy as np
 
 from bevstack.constants import ATTRIBUTES, DETECTION_CLASSES
-from bevstack.geometry import quat_to_yaw
 
 CLASS_INDEX = {name: i for i, name in enumerate(DETECTION_CLASSES)}
 ATTR_INDEX = {name: i for i, name in enumerate(ATTRIBUTES)}
@@ -84,12 +83,22 @@ class DetBoxes:
 
 def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
     """(N, 4) -> (N,) yaw as the devkit's ``quaternion_yaw(Quaternion(q))``: pyquaternion leaves a
-    zero quaternion unnormalised, its rotation matrix is zero and ``arctan2(0, 0)`` gives yaw 0."""
+    zero quaternion unnormalised, its rotation matrix is zero and ``arctan2(0, 0)`` gives yaw 0.
+
+    ``arctan2(R[1, 0], R[0, 0])`` of the normalised quaternion's rotation matrix, the two entries
+    computed by the same expressions (and the same ``np.linalg.norm``) as
+    ``geometry.quat_to_matrix``, so equal bit for bit to ``geometry.quat_to_yaw`` without the
+    other seven entries."""
     if not len(rotation):
         return np.zeros(0)
-    zero = np.einsum('ij,ij->i', rotation, rotation) == 0
-    with np.errstate(invalid='ignore', divide='ignore'):
-        yaw = quat_to_yaw(np.where(zero[:, None], 1.0, rotation))
+    norm = np.linalg.norm(rotation, axis=-1, keepdims=True)
+    zero = norm[:, 0] == 0
+    if zero.any():
+        norm = np.where(zero[:, None], 1.0, norm)  # q = 0 there: yaw 0, overwritten below anyway
+    with np.errstate(invalid='ignore'):
+        q = rotation / norm
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        yaw = np.arctan2(2 * (x * y + z * w), 1 - 2 * (y * y + z * z))
     yaw[zero] = 0.0
     return yaw
 
