@@ -26,5 +26,6 @@ def test_freed_buffers_are_kept_instead_of_refaulted():
     out = subprocess.run([sys.executable, '-c', SCRIPT], capture_output=True, text=True, check=True).stdout
     applied, default, kept = out.split()
     assert applied == 'True'
-    # by default each 24 MB buffer is a fresh mmap (~6,000 page faults); kept, the heap reuses its pages
-    assert int(default) > 20000 and int(kept) < int(default) // 10, (default, kept)
+    # kept, the heap reuses the freed pages: no fresh faults. (The default depends on glibc's dynamic mmap
+    # threshold, which a first free may already have raised, so it is printed, not asserted.)
+    assert int(kept) < 1000, (default, kept)
