@@ -88,10 +88,10 @@ def one_config(path: str, args, ckpt) -> dict:
     predictor = open_predictor(onnx_path, threads=args.threads)
     streaming = is_streaming_model(eager)  # then every pass below starts each runner from zeros, in scene order
     metrics = {}
+    cfgs = [dict(c, allow_missing=True) if c['type'] == 'NuScenesDetectionMetric' and args.frames else c
+            for c in METRICS]  # --frames: the detection metric scores the processed frames only
     for name, runner in (('eager_fp32', eager), ('onnxruntime', predictor)):
         reset_streaming(runner)
-        cfgs = [dict(c, allow_missing=True) if c['type'] == 'NuScenesDetectionMetric' and args.frames else c
-                for c in METRICS]  # --frames: the detection metric scores the processed frames only
         metrics[name] = run_inference(runner, loader, build_metrics(cfgs, dataset), torch.device('cpu'))
     fresh = copy.deepcopy(eager)
     for runner in (fresh, predictor):

@@ -71,11 +71,12 @@ def split_calibrations(cfg, split: str, img_hw) -> torch.Tensor:
         raise UsageError(f'{cfg.filename}: --hit-sets {split}: the config has no data.{split} (has '
                          f'{sorted(k for k in data if isinstance(data[k], dict))})')
     dataset = build_dataset(data, split)
-    cal = torch.stack([torch.as_tensor(dataset[i]['ego2img'], dtype=torch.float32) for i in range(len(dataset))])
-    if tuple(dataset[0]['img'].shape[-2:]) != tuple(img_hw):
-        raise UsageError(f'--hit-sets {split}: its images are {tuple(dataset[0]["img"].shape[-2:])}, the export '
-                         f'{tuple(img_hw)}: drop --img-size or make them agree')
-    return cal
+    samples = [dataset[i] for i in range(len(dataset))]
+    hw = tuple(samples[0]['img'].shape[-2:])
+    if hw != tuple(img_hw):
+        raise UsageError(f'--hit-sets {split}: its images are {hw}, the export {tuple(img_hw)}: drop --img-size '
+                         'or make them agree')
+    return torch.stack([torch.as_tensor(s['ego2img'], dtype=torch.float32) for s in samples])
 
 
 @tool_main

@@ -78,7 +78,6 @@ def measure_encoder(kind: str, img_hw=PAPER_IMG_HW, device: str = 'meta', **enco
     return count_flops(enc, feats, ego2img, img_hw)
 
 
-
 @torch.no_grad()
 def self_attention_latency_ms(kind: str, tokens: int, dims: int, heads: int, runs: int = 5,
                               device: str = 'cpu') -> float:

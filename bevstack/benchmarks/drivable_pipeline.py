@@ -40,7 +40,6 @@ def render_pair(size: Tuple[int, int], seed: int = 3, baseline: float = 0.12) ->
                 intrinsic=left['intrinsic'], baseline=baseline)
 
 
-
 def run_pipeline_benchmark(model: torch.nn.Module, size: Tuple[int, int], samples: int = 5, warmup: int = 1,
                            device: str = 'cpu', trained: bool = False, stereo_cfg: Optional[dict] = None,
                            contour_cfg: Optional[dict] = None) -> Dict[str, object]:

@@ -36,7 +36,6 @@ def random_scan(pc_range, n_points: int, n_objects: int, voxel_size, seed: int =
                 metas=[dict(sample_token='random')])
 
 
-
 def stage_times(model, batch: dict, samples: int, warmup: int, device: str) -> Dict[str, float]:
     """Median milliseconds of each stage (each timed on the previous stage's output) and of the whole predict."""
     stages: Dict[str, List[float]] = {k: [] for k in ('encoder', 'backbone', 'neck', 'head', 'total')}

@@ -63,7 +63,6 @@ def scene_frames(n: int, hw, device) -> list:
     return frames
 
 
-
 def time_rounds(models: dict, frames: list, device: str, rounds: int):
     """Frame by frame, the models alternate on the same frame (machine-load drift hits both alike);
     the first frame of each round is dropped.  Returns per-model times and (CUDA) peak memory."""

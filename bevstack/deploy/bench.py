@@ -9,7 +9,7 @@ from typing import Callable, Dict, List, Sequence
 import torch
 import torch.nn as nn
 
-from .predictor import align_near_ties, near_tie_perm
+from .predictor import near_tie_perm, permute_rows
 from .runtime import require
 from .stream_parity import FORECAST_KEYS, TrackerRecorder, decision_flips
 
@@ -42,9 +42,9 @@ def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
             with torch.no_grad():
                 eager = model.decode_tensors(batch)
             raw = predictor.predict_tensors(batch)
-            perm = near_tie_perm(eager, raw)
-            got, moved = align_near_ties(eager, raw)
-            swapped += moved
+            perm = near_tie_perm(eager, raw)  # rows of near-equal scores top-k ranked the other way
+            got = permute_rows(raw, perm)
+            swapped += int((perm != torch.arange(perm.shape[-1])).sum())
             taken = [r.take() for r in recorders]
             flip = (decision_flips(taken[0], taken[1], eager['valid'], raw['valid'], perm)
                     if all(taken) else torch.zeros_like(eager['valid']))

@@ -79,12 +79,20 @@ def near_tie_perm(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tenso
     return torch.where(own | (first == k), torch.arange(k).expand_as(own), first)
 
 
+def take_rows(value: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
+    """(B, K, ...) rows taken in ``perm`` order ((B, K) row indices)."""
+    return torch.gather(value, 1, perm.view(*perm.shape, *([1] * (value.dim() - 2))).expand_as(value))
+
+
+def permute_rows(got: Dict[str, torch.Tensor], perm: torch.Tensor) -> Dict[str, torch.Tensor]:
+    """``got``'s per-box outputs with their rows taken in ``perm`` order ((B, K), ``near_tie_perm``)."""
+    return {key: take_rows(v, perm) if key in ROW_KEYS + ('valid',) else v for key, v in got.items()}
+
+
 def align_near_ties(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,
                     atol: float = 1e-4):
     """``got``'s per-box rows reordered where top-k ranked two near-equal scores (within ``score_tol``) the
     other way round: row i takes the row j whose score, label and box match reference row i (itself
     when it does). Returns (aligned outputs, rows moved); other rows and outputs are left as they are."""
     perm = near_tie_perm(reference, got, score_tol, atol)
-    aligned = {key: (torch.gather(v, 1, perm.view(*perm.shape, *([1] * (v.dim() - 2))).expand_as(v))
-                     if key in ROW_KEYS + ('valid',) else v) for key, v in got.items()}
-    return aligned, int((perm != torch.arange(perm.shape[-1])).sum())
+    return permute_rows(got, perm), int((perm != torch.arange(perm.shape[-1])).sum())

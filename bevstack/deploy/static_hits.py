@@ -99,12 +99,7 @@ def collect_overflow(model: nn.Module) -> Optional[torch.Tensor]:
     """(B,) the last forward's hits outside the baked sets, summed over the layers; None: none baked."""
     counts = [m.hit_overflow for m in model.modules()
               if isinstance(m, SpatialCrossAttention) and m.static_hits is not None and m.hit_overflow is not None]
-    if not counts:
-        return None
-    total = counts[0]
-    for c in counts[1:]:
-        total = total + c
-    return total
+    return sum(counts[1:], counts[0]) if counts else None
 
 
 def check_overflow(outputs: dict, summary: Optional[dict], source: str) -> dict:

@@ -18,6 +18,7 @@ import torch
 import torch.nn as nn
 
 from ..models.temporal.stream_tracking import TRACK_KEYS
+from .predictor import take_rows
 
 __all__ = ['TrackerRecorder', 'decision_flips', 'FORECAST_KEYS']
 
@@ -62,7 +63,7 @@ def decision_flips(eager: List[dict], ort: List[dict], eager_valid: torch.Tensor
     (``perm``: ``predictor.near_tie_perm``) by more than ``atol``: velocity, a masked past centre or
     runner-up velocity, or a mask element."""
     ref, got = _rows(eager, eager_valid), _rows(ort, ort_valid)
-    got = {k: torch.gather(v, 1, perm.view(*perm.shape, *([1] * (v.dim() - 2))).expand_as(v)) for k, v in got.items()}
+    got = {k: take_rows(v, perm) for k, v in got.items()}
     flip = (ref['boxes'][..., 7:9] - got['boxes'][..., 7:9]).abs().amax(-1) > atol
     for value, mask in (('track_past', 'track_past_mask'), ('velocity_alternatives', 'velocity_alternatives_mask')):
         if value not in ref:
