@@ -11,7 +11,7 @@ import torch.nn as nn
 
 from .predictor import near_tie_perm, permute_rows
 from .runtime import require
-from .stream_parity import FORECAST_KEYS, TrackerRecorder, decision_flips
+from .stream_parity import FORECAST_KEYS, TrackerRecorder, any_flip, decision_flips
 
 __all__ = ['graph_stats', 'tensor_parity', 'metric_parity', 'interleaved_latency']
 
@@ -34,11 +34,11 @@ def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
     alike; the others are counted (``tracker_decision_rows``, stream_parity.py) with their largest
     forecast difference."""
     worst: Dict[str, float] = {}
-    same_kept, swapped, flips, flip_worst = True, 0, 0, 0.0
+    same_kept, swapped, flips, flip_worst, where = True, 0, 0, 0.0, []
     recorders = [TrackerRecorder(getattr(m, 'history_velocity', None) if m is model else getattr(m, 'tracker', None))
                  for m in (model, predictor)]
     try:
-        for batch in batches:
+        for frame, batch in enumerate(batches):
             with torch.no_grad():
                 eager = model.decode_tensors(batch)
             raw = predictor.predict_tensors(batch)
@@ -46,9 +46,10 @@ def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
             got = permute_rows(raw, perm)
             swapped += int((perm != torch.arange(perm.shape[-1])).sum())
             taken = [r.take() for r in recorders]
-            flip = (decision_flips(taken[0], taken[1], eager['valid'], raw['valid'], perm)
-                    if all(taken) else torch.zeros_like(eager['valid']))
+            fields = decision_flips(taken[0], taken[1], eager['valid'], raw['valid'], perm) if all(taken) else {}
+            flip = any_flip(fields) if fields else torch.zeros_like(eager['valid'])
             flips += int(flip.sum())
+            where += flip_report(frame, fields, flip, eager, got)
             for key, value in eager.items():
                 if value.dtype in (torch.bool, torch.int64):
                     diff = float((got[key] != value).sum())
@@ -65,7 +66,18 @@ def tensor_parity(model: nn.Module, predictor, batches: Sequence[dict]) -> dict:
         for r in recorders:
             r.close()
     return dict(max_abs=worst, same_kept_boxes=same_kept, batches=len(batches), near_tie_rows_reordered=swapped,
-                tracker_decision_rows=flips, tracker_decision_rows_max_abs=flip_worst)
+                tracker_decision_rows=flips, tracker_decision_rows_max_abs=flip_worst, tracker_decision_where=where)
+
+
+def flip_report(frame: int, fields: Dict[str, torch.Tensor], flip: torch.Tensor, eager: dict, got: dict) -> List[dict]:
+    """Per flipped row: the frame (batch index), sample, row, which tracker outputs differ, and how far
+    apart that row's detector boxes (the tracker's input) and forecasts are."""
+    out = []
+    for b, k in flip.nonzero().tolist():
+        out.append(dict(frame=frame, sample=b, row=k, differs=[n for n, m in fields.items() if m[b, k]],
+                        boxes_max_abs=float((got['boxes'][b, k] - eager['boxes'][b, k]).abs().max()),
+                        trajs_max_abs=float((got['trajs'][b, k] - eager['trajs'][b, k]).abs().max())))
+    return out
 
 
 def metric_parity(eager: Dict[str, float], ort: Dict[str, float]) -> dict:

@@ -20,7 +20,7 @@ import torch.nn as nn
 from ..models.temporal.stream_tracking import TRACK_KEYS
 from .predictor import take_rows
 
-__all__ = ['TrackerRecorder', 'decision_flips', 'FORECAST_KEYS']
+__all__ = ['TrackerRecorder', 'decision_flips', 'any_flip', 'FORECAST_KEYS']
 
 FORECAST_KEYS = ('trajs', 'traj_scores')  # the outputs of the heads after the tracker
 
@@ -58,17 +58,23 @@ def _rows(results: List[dict], valid: torch.Tensor) -> Dict[str, torch.Tensor]:
 
 
 def decision_flips(eager: List[dict], ort: List[dict], eager_valid: torch.Tensor, ort_valid: torch.Tensor,
-                   perm: torch.Tensor, atol: float = 1e-3) -> torch.Tensor:
-    """(B, K) bool: the eager rows whose tracker output differs from the ORT row matched to them
-    (``perm``: ``predictor.near_tie_perm``) by more than ``atol``: velocity, a masked past centre or
-    runner-up velocity, or a mask element."""
+                   perm: torch.Tensor, atol: float = 1e-3) -> Dict[str, torch.Tensor]:
+    """Per tracker output, (B, K) bool: the eager rows whose output differs from the ORT row matched to
+    them (``perm``: ``predictor.near_tie_perm``) by more than ``atol``: ``velocity``, and where the
+    tracker keeps them ``track_past`` / ``velocity_alternatives`` (a masked value or a mask element).
+    ``any_flip`` of the result marks the rows whose decision differs."""
     ref, got = _rows(eager, eager_valid), _rows(ort, ort_valid)
     got = {k: take_rows(v, perm) for k, v in got.items()}
-    flip = (ref['boxes'][..., 7:9] - got['boxes'][..., 7:9]).abs().amax(-1) > atol
+    flips = {'velocity': ((ref['boxes'][..., 7:9] - got['boxes'][..., 7:9]).abs().amax(-1) > atol) & eager_valid}
     for value, mask in (('track_past', 'track_past_mask'), ('velocity_alternatives', 'velocity_alternatives_mask')):
         if value not in ref:
             continue
-        flip |= (ref[mask] != got[mask]).any(-1)
         both = ref[mask] & got[mask]
-        flip |= (((ref[value] - got[value]).abs().amax(-1) > atol) & both).any(-1)
-    return flip & eager_valid
+        differ = (ref[mask] != got[mask]).any(-1) | (((ref[value] - got[value]).abs().amax(-1) > atol) & both).any(-1)
+        flips[value] = differ & eager_valid
+    return flips
+
+
+def any_flip(flips: Dict[str, torch.Tensor]) -> torch.Tensor:
+    """(B, K) bool: rows where any tracker output of ``decision_flips`` differs."""
+    return torch.stack(list(flips.values())).any(0)

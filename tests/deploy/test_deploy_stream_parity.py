@@ -2,10 +2,11 @@
 1e-5 m change, another runtime's float noise, swaps an 8.5 m/s prior: a held-still box's prior modes move
 tens of metres over 6 s), and ``decision_flips`` marks exactly such rows, not the float noise of one pick."""
 import numpy as np
+import pytest
 import torch
 
 from bevstack.constants import DETECTION_CLASSES
-from bevstack.deploy.stream_parity import TrackerRecorder, decision_flips
+from bevstack.deploy.stream_parity import TrackerRecorder, any_flip, decision_flips
 from bevstack.models.temporal import HistoryVelocity
 
 CAR = DETECTION_CLASSES.index('car')
@@ -61,17 +62,33 @@ def test_the_residual_decides_not_the_row_order():
 
 
 def test_decision_flips_marks_the_other_pick_not_the_noise():
+    def flips(*args):
+        return any_flip(decision_flips(*args))
+
     a_wins, b_wins = _stream(0.0, 1e-5), _stream(1e-5, 0.0)
     valid, perm = torch.ones(1, 1, dtype=torch.bool), torch.zeros(1, 1, dtype=torch.long)
-    assert decision_flips(a_wins, b_wins, valid, valid, perm).tolist() == [[True]]
+    fields = decision_flips(a_wins, b_wins, valid, valid, perm)
+    assert [n for n, m in fields.items() if m.any()] == ['velocity_alternatives']  # the runner-up, not the winner
+    assert flips(a_wins, b_wins, valid, valid, perm).tolist() == [[True]]
     noisy = [{k: v + 2e-5 if v.is_floating_point() else v for k, v in a_wins[0].items()}]  # the same pick
-    assert decision_flips(a_wins, noisy, valid, valid, perm).tolist() == [[False]]
+    assert flips(a_wins, noisy, valid, valid, perm).tolist() == [[False]]
     # rows are matched through perm and only valid rows count
     two = torch.tensor([[True, True]])
     pair = [{k: torch.cat([v, v]) for k, v in a_wins[0].items()}]
     other = [{k: torch.cat([v, w]) for (k, v), w in zip(a_wins[0].items(), b_wins[0].values())}]
-    assert decision_flips(pair, other, two, two, torch.tensor([[0, 1]])).tolist() == [[False, True]]
-    assert decision_flips(pair, other, two, two, torch.tensor([[1, 0]])).tolist() == [[True, False]]
+    assert flips(pair, other, two, two, torch.tensor([[0, 1]])).tolist() == [[False, True]]
+    assert flips(pair, other, two, two, torch.tensor([[1, 0]])).tolist() == [[True, False]]
     one = torch.tensor([[True, False]])  # the eager side kept one box (its tracker saw one row)
-    assert decision_flips(a_wins, other, one, two, torch.tensor([[0, 1]])).tolist() == [[False, False]]
-    assert decision_flips(a_wins, other, one, two, torch.tensor([[1, 0]])).tolist() == [[True, False]]
+    assert flips(a_wins, other, one, two, torch.tensor([[0, 1]])).tolist() == [[False, False]]
+    assert flips(a_wins, other, one, two, torch.tensor([[1, 0]])).tolist() == [[True, False]]
+
+
+def test_flip_report_names_the_frame_row_and_the_output_that_differs():
+    from bevstack.deploy.bench import flip_report
+    eager = dict(boxes=torch.zeros(1, 3, 9), trajs=torch.zeros(1, 3, 6, 12, 2))
+    got = dict(boxes=eager['boxes'].clone(), trajs=eager['trajs'].clone())
+    got['boxes'][0, 2, 0], got['trajs'][0, 2, 1, 5, 0] = 1e-5, 45.0
+    fields = dict(velocity=torch.tensor([[False, False, False]]), velocity_alternatives=torch.tensor([[False, False, True]]))
+    (entry,) = flip_report(7, fields, any_flip(fields), eager, got)
+    assert (entry['frame'], entry['sample'], entry['row'], entry['differs']) == (7, 0, 2, ['velocity_alternatives'])
+    assert entry['boxes_max_abs'] == pytest.approx(1e-5) and entry['trajs_max_abs'] == 45.0
