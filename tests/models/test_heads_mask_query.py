@@ -121,24 +121,3 @@ def test_masked_attention_supervises_the_queries_and_restricts_cross_attention()
     b = layer(q, qpos, mem2, pos, m)
     torch.testing.assert_close(a[0, 0], b[0, 0])
     assert not torch.allclose(a[0, 1], b[0, 1])
-
-
-def test_heatmap_query_init_starts_the_queries_at_the_centre_peaks_and_learns_them():
-    det, batch = _detector(query_init=dict(type='HeatmapQueryInit')).train(), _batch()
-    assert not hasattr(det.head, 'query')  # no learned query embeddings beside the heatmap's
-    losses = det(batch)
-    assert {'mask.loss_heatmap', 'mask.loss_cls', 'mask.loss_cls_d0'} <= set(losses)
-    first = float(losses['mask.loss_heatmap'].detach())
-    opt = torch.optim.AdamW(det.parameters(), lr=2e-3)
-    for _ in range(30):
-        total = sum(det(batch).values())
-        opt.zero_grad()
-        total.backward()
-        opt.step()
-    with torch.no_grad():
-        assert float(det(batch)['mask.loss_heatmap']) < 0.5 * first
-        init = det.head.query_init(det.extract_bev(batch))
-    # the strongest peak is the scanned box's centre cell (the points cover box 0 only), with its class
-    best = init['peak_scores'][0].argmax()
-    centre = init['ref'][0, best, :2] * 3.2 - 1.6  # [0, 1] over the range -> metres
-    assert torch.dist(centre, batch['gt_boxes'][0][0, :2]) < 0.15 and int(init['peak_labels'][0, best]) == 0

@@ -5,7 +5,7 @@ centres normalised to the BEV range); optionally Mask2Former's masked attention;
 (foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule)."""
 from __future__ import annotations
 
-from typing import Dict, List, Optional
+from typing import Dict, List
 
 import torch
 import torch.nn.functional as F
@@ -13,9 +13,7 @@ from torch import nn
 
 from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
-from bevstack.registry import HEADS, MODELS
-
-from .heatmap_query_init import HeatmapQueryInit  # noqa: F401  (registers query_init's type)
+from bevstack.registry import HEADS
 
 from .mask_query_decoder import N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments
 
@@ -32,16 +30,13 @@ class MaskQueryBEVHead(nn.Module):
     ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code.
     ``masked_attn`` (Mask2Former): each layer's cross-attention sees only the cells the previous prediction
     covers (mask probability >= 0.5; all cells where it covers none); the learnable queries then make a
-    prediction of their own before the first layer, supervised as ``_d0`` (the layers' follow as ``_d1``...).
-    ``query_init=dict(type='HeatmapQueryInit')``: the queries start at the top peaks of a per-class BEV centre
-    heatmap (TransFusion; MaskDINO starts its queries from the encoder's top cells likewise) instead of learned
-    embeddings; the heatmap's focal loss is ``loss_heatmap``."""
+    prediction of their own before the first layer, supervised as ``_d0`` (the layers' follow as ``_d1``...)."""
 
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
                  score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None,
-                 masked_attn: bool = False, query_init: Optional[dict] = None):
+                 masked_attn: bool = False):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -50,14 +45,8 @@ class MaskQueryBEVHead(nn.Module):
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
         self.heads, self.masked_attn = heads, masked_attn
-        self.query_init = None
-        if query_init is not None:
-            self.query_init = MODELS.build(dict(dict(embed_dims=in_channels, num_classes=num_classes,
-                                                     num_query=num_queries, pc_range=self.point_cloud_range),
-                                                **query_init))
-        else:
-            self.query = nn.Embedding(num_queries, in_channels)
-            self.query_pos = nn.Embedding(num_queries, in_channels)
+        self.query = nn.Embedding(num_queries, in_channels)
+        self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
         self.layers = nn.ModuleList(MaskDecoderLayer(in_channels, heads, self_attn=self_attn) for _ in range(num_layers))
         self.cls_branch = nn.Linear(in_channels, num_classes + 1)
@@ -85,23 +74,14 @@ class MaskQueryBEVHead(nn.Module):
         b, _, h, w = bev.shape
         memory = bev.flatten(2).transpose(1, 2)
         memory_pos = self.pos(h, w, bev.device).flatten(2).transpose(1, 2).to(bev.dtype)
-        q, qpos, heat = self._queries(bev)
+        q = self.query.weight[None].expand(b, -1, -1)
+        qpos = self.query_pos.weight[None].expand(b, -1, -1)
         outs = [self._outputs(q, bev)] if self.masked_attn else []
         for layer in self.layers:
             attn_mask = self._attn_mask(outs[-1]['masks']) if self.masked_attn else None
             q = layer(q, qpos, memory, memory_pos, attn_mask)
             outs.append(self._outputs(q, bev))
-        if heat is not None:
-            outs[0]['heat_logits'] = heat
         return outs
-
-    def _queries(self, bev: torch.Tensor):
-        """Content and position of the queries (B, N, D) and the heatmap logits (None for learned queries)."""
-        if self.query_init is not None:
-            init = self.query_init(bev)
-            return init['query'], init['query_pos'], init['heat_logits']
-        b = bev.shape[0]
-        return self.query.weight[None].expand(b, -1, -1), self.query_pos.weight[None].expand(b, -1, -1), None
 
     def _layer_loss(self, out, gt_labels, gt_masks, gt_attrs):
         b = out['cls'].shape[0]
@@ -135,9 +115,6 @@ class MaskQueryBEVHead(nn.Module):
         masks = [t.to(bev.device) for t in batch['gt_masks']]
         attrs = [encode_attrs(t.to(bev.device).float(), self.point_cloud_range) for t in batch['gt_boxes']]
         losses = {}
-        if 'heat_logits' in outs[0]:
-            boxes = [t.to(bev.device).float() for t in batch['gt_boxes']]
-            losses['loss_heatmap'] = self.query_init.loss(outs[0]['heat_logits'], boxes, labels)
         for k, out in enumerate(outs):
             suffix = '' if k == len(outs) - 1 else f'_d{k}'
             losses.update({f'{name}{suffix}': v for name, v in self._layer_loss(out, labels, masks, attrs).items()})
