@@ -116,29 +116,3 @@ def test_the_configs_bins_put_the_rigs_floor_on_a_bin_centre():
     old = HEADS.build(dict(type='ElevationBinHead', in_channels=4))
     oracle = torch.nn.functional.one_hot(old.bin_targets(torch.tensor([[[f + 1e-4]]]))[0], 30).permute(0, 3, 1, 2).float()
     assert old.decode(oracle).item() == pytest.approx(f + 0.1)  # the edge the configs avoid
-
-
-def test_ordinal_elevation_edges_targets_decode_and_a_fit():
-    head = HEADS.build(dict(type='ElevationBinHead', in_channels=4, z_range=(-1.0, 1.0), n_bins=4, loss_type='ordinal'))
-    assert head.tower[-1].out_channels == 3 and head.decode_mode == 'ordinal'
-    # edge logits "above edge k": two edges passed -> bin 2 (centre 0.25); none -> bin 0; all -> bin 3
-    logits = torch.tensor([[3.0, 2.0, -1.0], [-2.0, -3.0, -4.0], [1.0, 1.0, 1.0]]).T.reshape(1, 3, 1, 3)
-    assert head.decode(logits).flatten().tolist() == pytest.approx([0.25, -0.75, 0.75])
-    # the loss is 0-ish for confident right edges, ignores NaN cells, and one fit step lowers it
-    gt = torch.tensor([[[0.3, -0.9, float('nan')]]])
-    from bevstack.models.heads.elevation_bin_head import ordinal_loss
-    target = head.bin_targets(gt)[0]
-    right = torch.tensor([[9.0, 9.0, -9.0], [-9.0, -9.0, -9.0], [-9.0, 9.0, 9.0]]).T.reshape(1, 3, 1, 3)
-    assert float(ordinal_loss(right, target)) < 1e-3
-    assert float(ordinal_loss(-right, target)) > 5.0
-    bev = torch.randn(1, 4, 1, 3)
-    opt = torch.optim.SGD(head.parameters(), lr=0.5)
-    before = head.loss(bev, dict(gt_elev=gt))['loss_elev'].item()
-    for _ in range(20):
-        loss = head.loss(bev, dict(gt_elev=gt))['loss_elev']
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.5 * before
-    with pytest.raises(ValueError, match='ordinal'):
-        HEADS.get('ElevationBinHead')(in_channels=4, loss_type='ordinal', decode='median')

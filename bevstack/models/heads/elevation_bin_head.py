@@ -5,10 +5,6 @@ counted (``n_clamped`` in the loss dict).  Prediction (``decode``): ``'argmax'``
 bin's centre (the seed), ``'expectation'`` the mean over bin centres, ``'median'`` the centre of the
 bin where the cumulative softmax reaches 1/2 (the point that minimises the expected absolute error,
 i.e. the MAE the seed's Table II reports).  Dense or SparseBEV input as SemanticBEVHead.
-``loss_type='ordinal'`` (DORN, Fu et al. CVPR 2018: depth as ordinal regression): n_bins - 1 binary
-logits "above the k-th bin edge", BCE on each, decoded as the centre of bin (number of edges with
-probability > 1/2); every obstacle cell then teaches "above the floor" whatever its height, where the
-softmax splits them over many height classes.
 
 Put the dominant height on a bin *centre*: the robot rig's floor is at -0.6 m (camera 0.6 m up), an
 edge of the default bins, so even a perfect argmax classifier is 0.1 m off on every floor cell
@@ -27,7 +23,6 @@ from ..utils.sparse_bev import SparseBEV
 from .semantic_bev_head import IGNORE, cell_scores, conv_tower, dense_only, masked_target, stacked
 
 DECODES = ('argmax', 'expectation', 'median')
-LOSSES = ('ce', 'ordinal')
 
 
 @HEADS.register_module()
@@ -37,25 +32,19 @@ class ElevationBinHead(nn.Module):
 
     def __init__(self, in_channels: int, z_range: Sequence[float] = (-3.0, 3.0), n_bins: int = 30,
                  mid_channels: int = 64, expectation: bool = False, loss_weight: float = 1.0,
-                 decode: Optional[str] = None, loss_type: str = 'ce'):
+                 decode: Optional[str] = None):
         super().__init__()
         lo, hi = float(z_range[0]), float(z_range[1])
         if not hi > lo or n_bins < 2:
             raise ValueError(f'ElevationBinHead: z_range={tuple(z_range)} must be increasing and n_bins={n_bins} >= 2')
-        if loss_type not in LOSSES:
-            raise ValueError(f'ElevationBinHead: loss_type={loss_type!r}; use one of {LOSSES}')
-        if loss_type == 'ordinal' and (decode is not None or expectation):
-            raise ValueError("ElevationBinHead: loss_type='ordinal' decodes by counting its edges; drop decode= / expectation=")
         decode = decode if decode is not None else ('expectation' if expectation else 'argmax')
         if decode not in DECODES:
             raise ValueError(f'ElevationBinHead: decode={decode!r}; use one of {DECODES}')
-        decode = 'ordinal' if loss_type == 'ordinal' else decode
         self.lo, self.width, self.n_bins = lo, (hi - lo) / n_bins, int(n_bins)
         self.decode_mode, self.loss_weight = decode, float(loss_weight)
         self.register_buffer('centres', lo + (torch.arange(n_bins, dtype=torch.float32) + 0.5) * self.width,
                              persistent=False)
-        self.loss_type = loss_type
-        self.tower = conv_tower(in_channels, mid_channels, self.n_bins - (loss_type == 'ordinal'))
+        self.tower = conv_tower(in_channels, mid_channels, self.n_bins)
 
     @property
     def expectation(self) -> bool:
@@ -77,9 +66,7 @@ class ElevationBinHead(nn.Module):
         return torch.where(valid, idx, torch.full_like(idx, IGNORE)), int(clamped.sum())
 
     def decode(self, logits: torch.Tensor) -> torch.Tensor:
-        """(B, n_bins, H, W) logits (n_bins - 1 edge logits for the ordinal loss) -> (B, H, W) metres."""
-        if self.decode_mode == 'ordinal':
-            return self.centres[(logits > 0).sum(1)]
+        """(B, n_bins, H, W) -> (B, H, W) metres."""
         if self.decode_mode == 'expectation':
             return torch.einsum('bkhw,k->bhw', logits.softmax(1), self.centres)
         if self.decode_mode == 'median':  # the first bin whose cumulative probability reaches 1/2
@@ -96,23 +83,10 @@ class ElevationBinHead(nn.Module):
         if not (target != IGNORE).any():
             out['loss_elev'] = scores.sum() * 0.0
             return out
-        if self.loss_type == 'ordinal':
-            out['loss_elev'] = ordinal_loss(scores, target) * self.loss_weight
-        else:
-            out['loss_elev'] = F.cross_entropy(scores, target, ignore_index=IGNORE) * self.loss_weight
+        out['loss_elev'] = F.cross_entropy(scores, target, ignore_index=IGNORE) * self.loss_weight
         return out
 
     @torch.no_grad()
     def predict(self, bev: torch.Tensor, batch: dict, context: Optional[dict] = None) -> List[dict]:
         dense_only(bev, 'ElevationBinHead')
         return [{'elev': e} for e in self.decode(self(bev))]
-
-
-def ordinal_loss(edge_logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean BCE of "bin index > k" over the K - 1 edges and the valid cells; logits (B, K-1, H, W) with
-    target (B, H, W), or rows (M, K-1) with (M,) (a SparseBEV's)."""
-    rows = edge_logits.movedim(1, -1) if edge_logits.dim() == 4 else edge_logits
-    keep = target != IGNORE
-    rows, target = rows[keep], target[keep]
-    above = target[:, None] > torch.arange(rows.shape[-1], device=rows.device)
-    return F.binary_cross_entropy_with_logits(rows, above.to(rows.dtype))
