@@ -12,7 +12,7 @@ model = dict(
     head=dict(in_channels=64, num_queries=20, heads=4))
 
 data = dict(samples_per_gpu=2)
-optimizer = dict(lr=5e-4)
+optimizer = dict(lr=1e-3)  # beat 5e-4 on the demo world and a held-out one (docs/experiments/indoorbev_r2_query_init_and_lr.md)
 lr_config = dict(warmup_iters=50)
 runner = dict(max_epochs=24)
 val_interval = 24  # one evaluation, after the last epoch
