@@ -11,9 +11,7 @@ import torch.nn as nn
 
 from .manifest import ExportManifest, load_manifest
 from .onnx_export import export_single_frame
-from .predictor import OnnxPredictor
 from .stream_export import STREAM_OPSET, export_streaming, is_streaming
-from .stream_predictor import StreamingOnnxPredictor
 
 __all__ = ['export_model', 'open_predictor']
 
@@ -30,8 +28,8 @@ def export_model(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str
 
 
 def open_predictor(onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None) -> nn.Module:
-    """The predictor of an export: ``OnnxPredictor`` (single-frame) or ``StreamingOnnxPredictor``."""
+    """The predictor of an export: its manifest ``kind``'s class (families.py: ``OnnxPredictor`` single-frame,
+    ``StreamingOnnxPredictor``, the map families' predictors)."""
+    from .families import predictor_class  # the family modules import this one
     manifest = load_manifest(onnx_path)
-    if manifest.kind == 'streaming':
-        return StreamingOnnxPredictor(onnx_path, threads, providers, manifest)
-    return OnnxPredictor(onnx_path, threads, providers, manifest)
+    return predictor_class(manifest.kind, onnx_path)(onnx_path, threads, providers, manifest)
