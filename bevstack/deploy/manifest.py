@@ -36,7 +36,7 @@ def text_sha256(text: str) -> str:
 class ExportManifest:
     """One exported graph. ``inputs`` / ``outputs``: name -> dict(shape, dtype) (``'B'`` for a dynamic
     batch); ``state``: streaming models' carried tensors, output name -> the input it feeds next frame."""
-    kind: str  # 'single_frame' or 'streaming'
+    kind: str  # 'single_frame', 'streaming' or a map family's ('semelev', 'drivable'): deploy/families.py
     inputs: Dict[str, dict]
     outputs: Dict[str, dict]
     opset: int
@@ -57,6 +57,8 @@ class ExportManifest:
     # the spatial cross-attention's baked per-camera query sets (static_hits.bake_hit_sets); {}: every query
     hit_sets: Dict[str, object] = dataclasses.field(default_factory=dict)
     extra: Dict[str, object] = dataclasses.field(default_factory=dict)
+    # the Python post-processing a predictor runs after the graph (the drivable rejection's config); {}: none
+    postprocess: Dict[str, object] = dataclasses.field(default_factory=dict)
 
     def save(self, path: str) -> None:
         tmp = f'{path}.tmp'
