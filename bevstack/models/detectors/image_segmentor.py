@@ -16,7 +16,7 @@ import torch.nn as nn
 from ...registry import BACKBONES, DETECTORS, HEADS, POSTPROCESSORS
 from .modes import run_mode
 
-__all__ = ['ImageSegmentor']
+__all__ = ['ImageSegmentor', 'reject']
 
 
 @DETECTORS.register_module()
@@ -55,9 +55,13 @@ class ImageSegmentor(nn.Module):
         for i, (meta, part) in enumerate(zip(metas, parts)):
             res = dict(sample_token=meta.get('sample_token'), seg_labels=part['seg_labels'].cpu())
             if self.rejection is not None and 'depth' in batch:
-                out = self.rejection(res['seg_labels'].numpy(), batch['depth'][i].cpu().numpy(),
-                                     batch['intrinsic'][i].cpu().numpy())
-                res.update(seg_labels_rejected=torch.from_numpy(out['labels'].astype(np.int64)),
-                           plane_found=out['plane_found'])
+                res.update(reject(self.rejection, res['seg_labels'], batch, i))
             results.append(res)
         return results
+
+
+def reject(rejection, seg_labels: torch.Tensor, batch: dict, i: int) -> dict:
+    """``seg_labels_rejected`` and ``plane_found`` of sample ``i``: ``rejection`` (DepthPlaneRejection) on its
+    labels with the batch's ``depth`` and ``intrinsic`` (also the ONNX predictor's Python step)."""
+    out = rejection(seg_labels.cpu().numpy(), batch['depth'][i].cpu().numpy(), batch['intrinsic'][i].cpu().numpy())
+    return dict(seg_labels_rejected=torch.from_numpy(out['labels'].astype(np.int64)), plane_found=out['plane_found'])
