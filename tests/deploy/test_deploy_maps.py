@@ -127,11 +127,16 @@ def _plane_depth(hw, intrinsic, height=0.8):
 
 
 def test_drivable_segmenter_exports_and_the_rejection_runs_after_it(tmp_path):
+    from bevstack.config import Config, parse_cfg_options
     from bevstack.deploy.drivable_export import export_drivable
-    from bevstack.config import Config
     hw = (64, 96)
-    model = prepare_for_export(_model(DRIVABLE, drop_counts=True))
-    rejection = Config.fromfile(DRIVABLE).to_dict()['model']['rejection']
+    from bevstack.models.detectors.image_segmentor import reject
+    # random weights label fewer drivable pixels than a trained model: a smaller RANSAC minimum, every pixel
+    options = ['model.rejection.n_points=20', 'model.rejection.pixel_stride=1']
+    model = prepare_for_export(_model(DRIVABLE, options, drop_counts=True))
+    cfg = Config.fromfile(DRIVABLE)
+    cfg.merge_from_dict(parse_cfg_options(options))
+    rejection = cfg.to_dict()['model']['rejection']
     g = torch.Generator().manual_seed(0)
     manifest = export_drivable(model, dict(img=torch.randn(1, 3, *hw, generator=g)), str(tmp_path), rejection)
     path = str(tmp_path / 'model.onnx')
@@ -142,6 +147,7 @@ def test_drivable_segmenter_exports_and_the_rejection_runs_after_it(tmp_path):
     k = torch.tensor([[80.0, 0, hw[1] / 2], [0, 80.0, hw[0] / 2], [0, 0, 1]])
     depth = _plane_depth(hw, k)
     depth[40:50, 30:60] *= 0.7  # a raised patch: off the plane, rejected where it is labelled drivable
+    rejected = 0
     for seed in (1, 2):
         img = torch.randn(1, 3, *hw, generator=torch.Generator().manual_seed(seed))
         batch = dict(img=img, depth=depth[None], intrinsic=k[None], metas=[dict(sample_token=f'd{seed}')])
@@ -149,11 +155,14 @@ def test_drivable_segmenter_exports_and_the_rejection_runs_after_it(tmp_path):
             probs = model.forward_tensor(batch).softmax(1)[0]
         eager, got = model.predict(batch)[0], predictor.predict(batch)[0]
         assert list(got) == list(eager) == ['sample_token', 'seg_labels', 'seg_labels_rejected', 'plane_found']
-        tie = _near_tie(probs, 0)
-        _assert_argmax_equal(got['seg_labels'], eager['seg_labels'], tie)
-        if not tie.any():  # the same labels give the same (seeded) RANSAC plane and rejection
-            assert torch.equal(got['seg_labels_rejected'], eager['seg_labels_rejected'])
-            assert got['plane_found'] == eager['plane_found']
+        _assert_argmax_equal(got['seg_labels'], eager['seg_labels'], _near_tie(probs, 0))
+        # the rejection of the graph's labels: eager's when they are the same (seeded RANSAC), else the same step
+        ref = eager if torch.equal(got['seg_labels'], eager['seg_labels']) else \
+            reject(model.rejection, got['seg_labels'], batch, 0)
+        assert torch.equal(got['seg_labels_rejected'], ref['seg_labels_rejected'])
+        assert got['plane_found'] == ref['plane_found'] and got['plane_found']
+        rejected += int((got['seg_labels_rejected'] != got['seg_labels']).sum())
+    assert rejected > 0  # the raised patch lost drivable pixels
     with pytest.raises(ManifestError, match='img of shape'):
         predictor.predict(dict(img=torch.zeros(1, 3, 32, 96)))
     no_depth = predictor.predict(dict(img=img))[0]  # no depth in the batch: no rejection, as eager
