@@ -179,3 +179,32 @@ def test_export_tool_names_a_family_it_cannot_export(tmp_path, monkeypatch, caps
     assert 'not built yet (issue 27' in capsys.readouterr().err
     with pytest.raises(UsageError, match="kind='nothing'"):
         families.predictor_class('nothing')
+
+
+def test_test_py_scores_the_semelev_export_with_the_eager_metrics(robot_root, tmp_path):
+    """tools/test.py --backend onnxruntime on the tiny robot world (labels at 0.5 m: a 40 x 40 grid)."""
+    from bevstack.datasets.bev_labels import LabelConfig, generate_bev_labels
+    from fixtures_robot import ROBOT_VERSION
+    labels = robot_root / 'bev_labels_export'
+    if not labels.exists():
+        generate_bev_labels(robot_root, ROBOT_VERSION, LabelConfig(res=0.5, min_points=1), out=labels,
+                            previews=False, progress=False)
+    opts = ['bev_size=[40,40]', 'model.sampler.n_coarse=100', 'model.sampler.n_fine=100', 'model.sampler.n_anchor=4',
+            'model.sampler.fine_patch_size=3', f'data_root={robot_root}', 'label_dir=bev_labels_export',
+            'data.samples_per_gpu=1']
+    ckpt = tmp_path / 'random.pth'
+    torch.save(dict(state_dict=_model(SEMELEV, opts, seed=3).state_dict()), ckpt)
+    out = tmp_path / 'onnx'
+    assert load_tool('export').main([SEMELEV, str(ckpt), '--out', str(out), '--img-size', '72', '96',
+                                     '--cfg-options', *opts]) == 0
+    metrics = {}
+    for backend in ('torch', 'onnxruntime'):
+        wd = tmp_path / backend
+        assert load_tool('test').main([SEMELEV, str(ckpt), '--work-dir', str(wd), '--backend', backend, '--onnx',
+                                       str(out / 'model.onnx'), '--cfg-options', *opts]) == 0
+        metrics[backend] = json.loads((wd / 'metrics.json').read_text())
+    eager, ort = metrics['torch'], metrics['onnxruntime']
+    assert set(eager) == set(ort) and {'semelev/mIoU_out', 'semelev/MAE_out'} <= set(eager), sorted(eager)
+    assert eager['semelev/mIoU_out'] > 0 and eager['semelev/MAE_out'] > 0  # scored, not empty
+    for key, value in eager.items():
+        assert (value is None and ort[key] is None) or abs(ort[key] - value) <= 1e-4, key
