@@ -1,11 +1,12 @@
 """Export a config's model to ONNX: ``python tools/export.py CONFIG [CKPT] --out DIR``.
 
-Writes ``DIR/model.onnx`` (inputs ``img`` (B, N_cam, 3, H, W) normalised and ``ego2img`` (B, N_cam, 4, 4);
-outputs the decoded fixed-size predictions with a ``valid`` mask) and ``DIR/export.json`` (provenance,
-input / output names, shapes and dtypes, opset, versions, the export-time onnxruntime parity).
-A temporal (streaming) config also takes the history state as inputs and returns this frame's, and
-writes ``DIR/motion.onnx`` (the heads after the tracker). Without CKPT pass ``--random-weights SEED``.
-docs/deployment.md.
+Writes ``DIR/model.onnx`` and ``DIR/export.json`` (provenance, input / output names, shapes and dtypes,
+opset, versions, the export-time onnxruntime parity). What the graph takes and returns is the model
+family's, picked by the config's ``model.type`` (bevstack/deploy/families.py): the camera detection
+models take ``img`` (B, N_cam, 3, H, W) normalised and ``ego2img`` and return the decoded fixed-size
+predictions with a ``valid`` mask (a temporal config in streaming form, plus ``DIR/motion.onnx``); the
+semantic/elevation model returns its BEV maps, the drivable segmenter its labels. Without CKPT pass
+``--random-weights SEED``. docs/deployment.md.
 """
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--opset', type=int, help='ONNX opset (default 17; 20 for a streaming temporal model)')
     p.add_argument('--batch', type=int, default=1, help='batch size of the traced graph (default 1)')
     p.add_argument('--dynamic-batch', action='store_true', help='mark the batch axis dynamic')
-    p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'), help='input size (default: the config img_size)')
+    p.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'),
+                   help='input size (default: the config img_size / img_wh; the semelev configs need it)')
     p.add_argument('--random-weights', type=int, metavar='SEED', help='export a randomly initialised model (no CKPT)')
     p.add_argument('--hit-sets', metavar='SPLIT', help="bake the spatial cross-attention's per-camera query sets "
                    'from the calibrations (ego2img) of this data split of the config (e.g. val): the graph samples '

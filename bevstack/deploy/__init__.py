@@ -4,7 +4,9 @@
 the eager model's per-sample prediction dicts (docs/deployment.md). A temporal model exports in
 streaming form (stream_export.py: the history state as graph inputs and outputs, a motion graph after
 the tracker); ``StreamingOnnxPredictor`` carries the state (``StreamState``) frame by frame;
-``open_predictor`` picks the predictor of an export (dispatch.py, above both forms). onnx / onnxruntime are the
+``open_predictor`` picks the predictor of an export (dispatch.py, above both forms). tools/export.py
+picks the family's export by ``model.type`` (families.py: camera_det_export.py, semelev_export.py,
+drivable_export.py; the dense-map families share map_export.py). onnx / onnxruntime are the
 ``deploy`` extra: ``pip install -e .[deploy]``.
 """
 from .manifest import ExportManifest, check_inputs, file_sha256, load_manifest

@@ -5,7 +5,7 @@ Inputs what a deployed robot gives: ``img`` (B, N_cam, 3, H, W) normalised and `
 each head, as the eager ``predict``: ``sem_labels`` (B, H, W) int64 and ``sem_probs`` (B, K, H, W)
 (SemanticBEVHead), ``elev`` (B, H, W) float metres (``ElevationBinHead.decode``, whatever its mode).
 Only the dense sampler mode exports (``val_mode='dense'``, the configs' inference): the sampled modes
-draw random cells and a data-dependent top-k of anchors, which a trace would freeze.
+draw random cells (``torch.rand``), which a trace would freeze into constants.
 """
 from __future__ import annotations
 
@@ -45,8 +45,9 @@ class SemElevExportWrapper(nn.Module):
         mode = getattr(model.sampler, 'val_mode', None)
         if mode != 'dense':
             raise NotImplementedError(f"{type(model).__name__}: sampler.val_mode={mode!r} does not export: its "
-                                      "random cells and top-k anchors are data-dependent; set "
-                                      "model.sampler.val_mode='dense' (issue 27, docs/deployment.md)")
+                                      "cells are random draws (torch.rand in CoarseFineSampler._random_fill) that "
+                                      "a trace would freeze into constants; set model.sampler.val_mode='dense', "
+                                      "the configs' inference (issue 27, docs/deployment.md)")
         for name in model.head_order:
             kind = type(model.heads[name]).__name__
             if kind not in HEAD_DECODES:
