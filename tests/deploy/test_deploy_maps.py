@@ -138,9 +138,10 @@ def test_drivable_segmenter_exports_and_the_rejection_runs_after_it(tmp_path):
     cfg.merge_from_dict(parse_cfg_options(options))
     rejection = cfg.to_dict()['model']['rejection']
     g = torch.Generator().manual_seed(0)
-    manifest = export_drivable(model, dict(img=torch.randn(1, 3, *hw, generator=g)), str(tmp_path), rejection)
+    manifest = export_drivable(model, dict(img=torch.randn(1, 3, *hw, generator=g)), str(tmp_path), rejection,
+                               dynamic_batch=True)  # traced with B = 1, run with B = 2
     path = str(tmp_path / 'model.onnx')
-    assert manifest.kind == 'drivable' and manifest.outputs == {'seg_labels': dict(shape=[1, *hw], dtype='int64')}
+    assert manifest.kind == 'drivable' and manifest.outputs == {'seg_labels': dict(shape=['B', *hw], dtype='int64')}
     assert manifest.postprocess == dict(rejection=rejection) and load_manifest(path) == manifest
     predictor = open_predictor(path)
     assert type(predictor).__name__ == 'DrivableOnnxPredictor'
@@ -148,24 +149,25 @@ def test_drivable_segmenter_exports_and_the_rejection_runs_after_it(tmp_path):
     depth = _plane_depth(hw, k)
     depth[40:50, 30:60] *= 0.7  # a raised patch: off the plane, rejected where it is labelled drivable
     rejected = 0
-    for seed in (1, 2):
-        img = torch.randn(1, 3, *hw, generator=torch.Generator().manual_seed(seed))
-        batch = dict(img=img, depth=depth[None], intrinsic=k[None], metas=[dict(sample_token=f'd{seed}')])
-        with torch.no_grad():
-            probs = model.forward_tensor(batch).softmax(1)[0]
-        eager, got = model.predict(batch)[0], predictor.predict(batch)[0]
+    img = torch.randn(2, 3, *hw, generator=torch.Generator().manual_seed(1))
+    batch = dict(img=img, depth=depth[None].repeat(2, 1, 1), intrinsic=k[None].repeat(2, 1, 1),
+                 metas=[dict(sample_token='d1'), dict(sample_token='d2')])
+    with torch.no_grad():
+        probs = model.forward_tensor(batch).softmax(1)
+    for i, (eager, got) in enumerate(zip(model.predict(batch), predictor.predict(batch))):
         assert list(got) == list(eager) == ['sample_token', 'seg_labels', 'seg_labels_rejected', 'plane_found']
-        _assert_argmax_equal(got['seg_labels'], eager['seg_labels'], _near_tie(probs, 0))
+        assert got['sample_token'] == f'd{i + 1}'
+        _assert_argmax_equal(got['seg_labels'], eager['seg_labels'], _near_tie(probs[i], 0))
         # the rejection of the graph's labels: eager's when they are the same (seeded RANSAC), else the same step
         ref = eager if torch.equal(got['seg_labels'], eager['seg_labels']) else \
-            reject(model.rejection, got['seg_labels'], batch, 0)
+            reject(model.rejection, got['seg_labels'], batch, i)
         assert torch.equal(got['seg_labels_rejected'], ref['seg_labels_rejected'])
         assert got['plane_found'] == ref['plane_found'] and got['plane_found']
         rejected += int((got['seg_labels_rejected'] != got['seg_labels']).sum())
     assert rejected > 0  # the raised patch lost drivable pixels
     with pytest.raises(ManifestError, match='img of shape'):
         predictor.predict(dict(img=torch.zeros(1, 3, 32, 96)))
-    no_depth = predictor.predict(dict(img=img))[0]  # no depth in the batch: no rejection, as eager
+    no_depth = predictor.predict(dict(img=img[:1]))[0]  # no depth in the batch: no rejection, as eager
     assert list(no_depth) == ['sample_token', 'seg_labels']
 
 
