@@ -210,3 +210,27 @@ def test_test_py_scores_the_semelev_export_with_the_eager_metrics(robot_root, tm
     assert eager['semelev/mIoU_out'] > 0 and eager['semelev/MAE_out'] > 0  # scored, not empty
     for key, value in eager.items():
         assert (value is None and ort[key] is None) or abs(ort[key] - value) <= 1e-4, key
+
+
+def test_test_py_scores_the_drivable_export_with_the_eager_metrics(tmp_path):
+    """tools/test.py --backend onnxruntime on a tiny off-road world: the rejection runs after the graph."""
+    pytest.importorskip('nuscenes')
+    from bevstack.datasets.synthetic.offroad import generate_offroad_world
+    root = generate_offroad_world(tmp_path / 'world', scenes=2, samples_per_scene=2, image_size=(96, 64), seed=1,
+                                  progress=False, workers=1)
+    opts = [f'data_root={root}', 'img_wh=[96,64]', 'data.samples_per_gpu=1']
+    ckpt = tmp_path / 'random.pth'
+    torch.save(dict(state_dict=_model(DRIVABLE, drop_counts=True, seed=3).state_dict()), ckpt)
+    out = tmp_path / 'onnx'
+    assert load_tool('export').main([DRIVABLE, str(ckpt), '--out', str(out), '--cfg-options', *opts]) == 0
+    assert load_manifest(str(out / 'model.onnx')).inputs['img']['shape'] == [1, 3, 64, 96]
+    metrics = {}
+    for backend in ('torch', 'onnxruntime'):
+        wd = tmp_path / backend
+        assert load_tool('test').main([DRIVABLE, str(ckpt), '--work-dir', str(wd), '--backend', backend, '--onnx',
+                                       str(out / 'model.onnx'), '--cfg-options', *opts]) == 0
+        metrics[backend] = json.loads((wd / 'metrics.json').read_text())
+    eager, ort = metrics['torch'], metrics['onnxruntime']
+    assert set(eager) == set(ort) and {'drivable/IoU_road', 'drivable/IoU_road_rejection'} <= set(eager), sorted(eager)
+    for key, value in eager.items():
+        assert (value is None and ort[key] is None) or abs(ort[key] - value) <= 1e-4, key
