@@ -1,9 +1,10 @@
-"""The dense-map families exported (onnxruntime) vs eager, side by side: parity and latency (docs/benchmarks_deploy.md).
+"""The dense-map families exported (onnxruntime) vs eager: parity and latency (docs/benchmarks_deploy.md).
 
-    python tools/benchmark_deploy_maps.py [--threads 1] [--samples 5] [--inputs 3] [--work-dir work_dirs/deploy_bench_maps]
+    python tools/benchmark_deploy_maps.py [--threads 1] [--samples 5] [--inputs 3]
+                                          [--work-dir work_dirs/deploy_bench_maps]
 
-The two tiny configs (semantic/elevation ``pointbev_semelev_r18_synthetic_tiny.py`` at 240 x 320 on the robot
-rig, drivable ``segformer_b0_offroad_synthetic_tiny.py`` at its 192 x 256), random weights (seed 0), exported
+The two tiny configs (semantic/elevation ``pointbev_semelev_r18_synthetic_tiny.py`` at 240 x 320 on the
+robot rig, drivable ``segformer_b0_offroad_synthetic_tiny.py`` at its 192 x 256), random weights (seed 0), exported
 with tools/export.py's code. On ``--inputs`` random normalised inputs: max |ORT - eager| of the float maps and
 the differing elements of the label maps (argmax near-ties); latency of ``predict`` (the drivable one without
 depth: the rejection is the same Python step after either runtime), interleaved rounds, medians; graph size.
@@ -62,10 +63,10 @@ def bench_config(config: str, img_size, args) -> dict:
         eager = {k: v for k, v in model.predict(batch)[0].items() if torch.is_tensor(v)}
         got = {k: v for k, v in predictor.predict(batch)[0].items() if torch.is_tensor(v)}
         one = map_parity({k: v.numpy() for k, v in got.items()}, {k: v.numpy() for k, v in eager.items()}, source=path)
-        for key, value in one.items():
-            diffs[key] = max(diffs.get(key, 0.0), value) if not key.endswith('n_differ') else diffs.get(key, 0.0) + value
-    lat = interleaved_latency({'eager': lambda: model.predict(batches[0]), 'onnxruntime': lambda: predictor.predict(batches[0])},
-                              warmup=1, samples=args.samples)
+        for key, value in one.items():  # the largest difference; the differing elements summed
+            diffs[key] = diffs.get(key, 0.0) + value if key.endswith('n_differ') else max(diffs.get(key, 0.0), value)
+    runners = {'eager': lambda: model.predict(batches[0]), 'onnxruntime': lambda: predictor.predict(batches[0])}
+    lat = interleaved_latency(runners, warmup=1, samples=args.samples)
     return dict(config=config, inputs=shapes, outputs={n: s['shape'] for n, s in manifest.outputs.items()},
                 parity=diffs, parity_export_sample=manifest.parity, latency_ms=lat,
                 ort_over_eager=lat['onnxruntime']['median_ms'] / lat['eager']['median_ms'], graph=graph_stats(path))

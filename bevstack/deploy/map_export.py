@@ -10,7 +10,7 @@ export.json records each output's max |ORT - eager| (integers: differing element
 from __future__ import annotations
 
 import os
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch

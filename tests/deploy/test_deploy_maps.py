@@ -5,11 +5,10 @@ inputs of another shape are refused, a non-exportable sampler mode is named."""
 import json
 import os
 
-import numpy as np
 import pytest
 import torch
 
-from bevstack.deploy import ExportError, load_manifest, open_predictor, prepare_for_export
+from bevstack.deploy import load_manifest, open_predictor, prepare_for_export
 from bevstack.deploy.manifest import ExportManifest, ManifestError
 from deploy_helpers import ROOT, load_tool
 
