@@ -40,3 +40,14 @@ class LidarMaskBEVDetector(nn.Module):
             if not self.point_encoder.cell_index(pts[:, :3].float())[3].any():
                 parts[i] = {k: v[:0] if k != 'panoptic' else torch.full_like(v, -1) for k, v in parts[i].items()}
         return [dict(sample_token=m.get('sample_token'), **p) for m, p in zip(metas, parts)]
+
+    @torch.no_grad()
+    def decode_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
+        """Tensor-only ``predict`` (what the ONNX export traces): batch['points'] (B, N_max, >= 4) padded
+        scans, batch['num_points'] (B,) their point counts -> the head's ``decode`` outputs, a scan with no
+        point in range keeping nothing (``keep`` False, ``panoptic`` -1) as ``predict``."""
+        bev, in_range = self.point_encoder.forward_padded(batch['points'], batch['num_points'])
+        out = self.head.decode(self.neck(self.backbone(bev)), batch, {})
+        out['keep'] = out['keep'] & in_range[:, None]
+        out['panoptic'] = torch.where(in_range[:, None, None], out['panoptic'], torch.full_like(out['panoptic'], -1))
+        return out

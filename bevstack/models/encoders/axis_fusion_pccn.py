@@ -7,6 +7,8 @@ are fused linearly to C, a z-bin embedding is added, a max over the column's z-b
 feature, LayerNorm normalises it and it is scattered to the raster (empty cells stay zero).
 Raster convention of the project: row i along +x from x_min, column j along +y from y_min; a point
 goes to cell floor((x - x_min) / dx) (a point on x_max is out of range).
+``forward_padded`` is the same encoder on a fixed-capacity (B, N_max, 4) tensor plus a point count, in
+static shapes (no ``unique``): the ONNX export's form (docs/deployment.md, IndoorBEV).
 """
 from __future__ import annotations
 
@@ -27,6 +29,26 @@ def _scatter(values: torch.Tensor, index: torch.Tensor, size: int, reduce: str) 
     """(N, C) values reduced into (size, C) rows by index (N,) ('amax' or 'mean'; empty rows 0)."""
     out = values.new_zeros(size, values.shape[1])
     return out.scatter_reduce(0, index[:, None].expand_as(values), values, reduce=reduce, include_self=False)
+
+
+def cell_index(xyz: torch.Tensor, pc_range: Sequence[float], voxel_size: Sequence[float], z_bins: int,
+               grid: Sequence[int]):
+    """(N, 3) -> per point (row, col, z-bin) int64 and the in-range mask (floor rule, max edges excluded);
+    the encoder's cell rule, also used by the deploy predictor to drop what the encoder drops."""
+    x0, y0, z0, x1, y1, z1 = pc_range
+    dz = (z1 - z0) / z_bins
+    row = torch.floor((xyz[:, 0] - x0) / voxel_size[0])
+    col = torch.floor((xyz[:, 1] - y0) / voxel_size[1])
+    zb = torch.floor((xyz[:, 2] - z0) / dz)
+    ok = torch.isfinite(xyz).all(1) & (row >= 0) & (row < grid[0]) & (col >= 0) & (col < grid[1]) \
+        & (zb >= 0) & (zb < z_bins)
+    return row.long(), col.long(), zb.long(), ok
+
+
+def _scatter_max(values: torch.Tensor, index: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C) -> (size, C) row maxima by index (N,) from -inf (rows no value reaches stay -inf)."""
+    out = values.new_full((size, values.shape[1]), float('-inf'))
+    return out.scatter_reduce(0, index[:, None].expand_as(values), values, reduce='amax')
 
 
 @ENCODERS.register_module()
@@ -57,14 +79,7 @@ class AxisFusionPCCN(nn.Module):
 
     def cell_index(self, xyz: torch.Tensor):
         """Per point (row, col, z-bin) int64 and the in-range mask (floor rule, max edges excluded)."""
-        x0, y0, z0, x1, y1, z1 = self.pc_range
-        dz = (z1 - z0) / self.z_bins
-        row = torch.floor((xyz[:, 0] - x0) / self.voxel_size[0])
-        col = torch.floor((xyz[:, 1] - y0) / self.voxel_size[1])
-        zb = torch.floor((xyz[:, 2] - z0) / dz)
-        ok = torch.isfinite(xyz).all(1) & (row >= 0) & (row < self.grid[0]) & (col >= 0) & (col < self.grid[1]) \
-            & (zb >= 0) & (zb < self.z_bins)
-        return row.long(), col.long(), zb.long(), ok
+        return cell_index(xyz, self.pc_range, self.voxel_size, self.z_bins, self.grid)
 
     def forward(self, points: Sequence[torch.Tensor]) -> torch.Tensor:
         """points: B tensors (N_b, >= 4) -> (B, C, H, W); an empty scan gives an all-zero map."""
@@ -91,3 +106,39 @@ class AxisFusionPCCN(nn.Module):
         out = feat.new_zeros(len(points) * h * w, self.out_channels)
         out[cols] = cell
         return out.view(len(points), h, w, self.out_channels).permute(0, 3, 1, 2).contiguous()
+
+    def forward_padded(self, points: torch.Tensor, num_points: torch.Tensor):
+        """points (B, N_max, >= 4), the first ``num_points[b]`` rows of sample b valid -> ((B, C, H, W) as
+        ``forward``, (B,) bool: the scan has a point in range). Static shapes: a cluster is named by its
+        first point (a scatter-min over a (B * H * W * z_bins + 1) table; the extra row takes the dropped
+        points), cluster and column maxima are scatter-max from -inf (ONNX ScatterElements, opset >= 18,
+        has no ``include_self=False``), the mean a scatter-add sum over a count."""
+        b, n = points.shape[:2]
+        h, w = self.grid
+        device = self.fuse.weight.device
+        pts = points[..., :4].to(device=device, dtype=torch.float32).reshape(b * n, 4)
+        valid = (torch.arange(n, device=device)[None] < num_points.to(device)[:, None]).reshape(b * n)
+        row, col, zb, ok = self.cell_index(pts[:, :3])
+        ok = ok & valid & torch.isfinite(pts[:, 3])
+        pts = torch.where(ok[:, None], pts, torch.zeros_like(pts))  # dropped points: finite, in the dump rows
+        n_cols = b * h * w
+        batch = torch.arange(b, device=device)[:, None].expand(b, n).reshape(b * n)
+        column = torch.where(ok, (batch * h + row) * w + col, torch.full_like(row, n_cols))
+        cluster = column * self.z_bins + torch.where(ok, zb, torch.zeros_like(zb))
+        idx = torch.arange(b * n, device=device)
+        first = torch.full((n_cols * self.z_bins + 1,), b * n, dtype=torch.long, device=device)
+        rep = first.scatter_reduce(0, cluster, idx, reduce='amin')[cluster]  # (B * N,) the cluster's row
+        ones = torch.ones_like(pts[:, 0])
+        count = ones.new_zeros(b * n).scatter_add(0, rep, ones)
+        mean = (pts.new_zeros(b * n, 3).scatter_add(0, rep[:, None].expand(-1, 3), pts[:, :3]) / count[:, None])[rep]
+        off = pts[:, :3] - mean
+        z, inten = pts[:, 2:3], pts[:, 3:4] * self.intensity_scale
+        xz = self.xz_branch(torch.cat([off[:, 0:1], off[:, 2:3], z, inten], 1))
+        yz = self.yz_branch(torch.cat([off[:, 1:2], off[:, 2:3], z, inten], 1))
+        feat = torch.cat([_scatter_max(xz, rep, b * n)[rep], _scatter_max(yz, rep, b * n)[rep]], 1)
+        feat = self.fuse(feat) + self.z_embed(zb.clamp(0, self.z_bins - 1))  # per point, its cluster's value
+        cell = _scatter_max(feat, column, n_cols + 1)[:n_cols]
+        occupied = ones.new_zeros(n_cols + 1).scatter_add(0, column, ones)[:n_cols] > 0
+        cell = torch.where(occupied[:, None], self.norm(cell), torch.zeros_like(cell))
+        bev = cell.view(b, h, w, self.out_channels).permute(0, 3, 1, 2).contiguous()
+        return bev, ok.view(b, n).any(1)

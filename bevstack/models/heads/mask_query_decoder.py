@@ -1,7 +1,8 @@
 """Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
 flattened BEV with sine positions, optionally masked to the previous prediction's footprint as in
 Mask2Former -> FFN, post-norms as DETR), the attribute code of a box and the no-NMS panoptic merge of
-Mask2Former's inference."""
+Mask2Former's inference (`merge_segments`; `merge_segments_dense` is the same rule on all queries with a
+keep mask, in fixed shapes, for the ONNX export)."""
 from __future__ import annotations
 
 import torch
@@ -66,3 +67,24 @@ def merge_segments(scores: torch.Tensor, mask_probs: torch.Tensor, overlap: floa
     alive = (own > 0) & (won > 0) & (inside.float() >= overlap * own.float())
     pan = torch.where(covered & alive[best], best, torch.full_like(best, -1))
     return pan, alive
+
+
+def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
+    """`merge_segments` over all Q queries of a batch, the kept ones chosen by ``keep`` (B, Q) bool instead
+    of indexing: scores (B, Q), mask_probs (B, Q, H, W). Returns the panoptic map (B, H, W) of indices into
+    the surviving queries in query order (-1 none: what `merge_segments` + the head's remap give) and the
+    survivors (B, Q) bool. A query that is not kept never wins a cell (its score x probability is -1 < 0)."""
+    q = mask_probs.shape[1]
+    fg = (mask_probs > 0.5) & keep[:, :, None, None]
+    prod = torch.where(keep[:, :, None, None], scores[:, :, None, None] * mask_probs, torch.full_like(mask_probs, -1.0))
+    best = prod.argmax(1)  # (B, H, W): first maximum, the kept queries in the same order as merge_segments'
+    covered = fg.any(1)
+    wins = best[:, None] == torch.arange(q, device=best.device)[None, :, None, None]  # (B, Q, H, W)
+    own = fg.flatten(2).sum(2)
+    won = (wins & covered[:, None]).flatten(2).sum(2)
+    inside = (wins & fg).flatten(2).sum(2)
+    alive = keep & (own > 0) & (won > 0) & (inside.float() >= overlap * own.float())
+    rank = torch.cumsum(alive.long(), 1) - 1  # a survivor's index among the survivors
+    seg = torch.gather(rank, 1, best.flatten(1)).view_as(best)
+    hit = covered & torch.gather(alive, 1, best.flatten(1)).view_as(best)
+    return torch.where(hit, seg, torch.full_like(seg, -1)), alive
