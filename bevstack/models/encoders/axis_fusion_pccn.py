@@ -17,6 +17,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from bevstack.models.utils.scatter_reduce import scatter_reduce_rows
 from bevstack.registry import ENCODERS
 
 
@@ -48,7 +49,7 @@ def cell_index(xyz: torch.Tensor, pc_range: Sequence[float], voxel_size: Sequenc
 def _scatter_max(values: torch.Tensor, index: torch.Tensor, size: int) -> torch.Tensor:
     """(N, C) -> (size, C) row maxima by index (N,) from -inf (rows no value reaches stay -inf)."""
     out = values.new_full((size, values.shape[1]), float('-inf'))
-    return out.scatter_reduce(0, index[:, None].expand_as(values), values, reduce='amax')
+    return scatter_reduce_rows(out, index[:, None].expand_as(values), values, 'amax')
 
 
 @ENCODERS.register_module()
@@ -127,7 +128,7 @@ class AxisFusionPCCN(nn.Module):
         cluster = column * self.z_bins + torch.where(ok, zb, torch.zeros_like(zb))
         idx = torch.arange(b * n, device=device)
         first = torch.full((n_cols * self.z_bins + 1,), b * n, dtype=torch.long, device=device)
-        rep = first.scatter_reduce(0, cluster, idx, reduce='amin')[cluster]  # (B * N,) the cluster's row
+        rep = scatter_reduce_rows(first, cluster, idx, 'amin')[cluster]  # (B * N,) the cluster's row
         ones = torch.ones_like(pts[:, 0])
         count = ones.new_zeros(b * n).scatter_add(0, rep, ones)
         mean = (pts.new_zeros(b * n, 3).scatter_add(0, rep[:, None].expand(-1, 3), pts[:, :3]) / count[:, None])[rep]
