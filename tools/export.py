@@ -93,6 +93,9 @@ def main(argv=None) -> int:
     model = build_model(cfg.get('model'))
     if args.checkpoint:
         load_model_weights(model, load_checkpoint(args.checkpoint, 'cpu'), strict=True, source=args.checkpoint)
+    from bevstack.deploy.indoorbev_export import export_from_cli  # hook (export5b): IndoorBEV, returns None else
+    if (code := export_from_cli(args, cfg, model)) is not None:  # hook (export5b): a LiDAR model exported
+        return code
     sample = export_sample(cfg, model, args.batch, args.img_size)
     if args.hit_sets:  # the deployed rig's calibrations; the sample takes the first of them
         cal = split_calibrations(cfg, args.hit_sets, sample['img'].shape[-2:])

@@ -4,6 +4,7 @@
 the eager model's per-sample prediction dicts (docs/deployment.md). A temporal model exports in
 streaming form (stream_export.py: the history state as graph inputs and outputs, a motion graph after
 the tracker); ``StreamingOnnxPredictor`` carries the state (``StreamState``) frame by frame;
+The IndoorBEV model exports from a fixed-capacity scan (indoorbev_export.py, ``IndoorBEVOnnxPredictor``).
 ``open_predictor`` picks the predictor of an export (dispatch.py, above both forms). onnx / onnxruntime are the
 ``deploy`` extra: ``pip install -e .[deploy]``.
 """
@@ -15,8 +16,10 @@ from .runtime import require
 from .stream_export import export_streaming
 from .stream_predictor import StreamingOnnxPredictor
 from .stream_state import StreamState
+from .indoorbev_export import export_indoorbev
+from .indoorbev_predictor import IndoorBEVOnnxPredictor
 from .dispatch import export_model, open_predictor
 
 __all__ = ['ExportManifest', 'check_inputs', 'file_sha256', 'load_manifest', 'prepare_for_export', 'ExportError',
            'ExportWrapper', 'export_model', 'OnnxPredictor', 'split_outputs', 'require', 'export_streaming',
-           'StreamingOnnxPredictor', 'StreamState', 'open_predictor']
+           'StreamingOnnxPredictor', 'StreamState', 'open_predictor', 'export_indoorbev', 'IndoorBEVOnnxPredictor']

@@ -9,6 +9,8 @@ from typing import Dict, Optional, Sequence
 import torch
 import torch.nn as nn
 
+from .indoorbev_export import INDOORBEV_KIND, export_indoorbev, is_point_model
+from .indoorbev_predictor import IndoorBEVOnnxPredictor
 from .manifest import ExportManifest, load_manifest
 from .onnx_export import export_single_frame
 from .predictor import OnnxPredictor
@@ -23,6 +25,8 @@ def export_model(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str
     """``model`` (prepared: ``prepare_for_export``) traced on ``sample`` (img, ego2img) ->
     ``out_dir/model.onnx`` + ``out_dir/export.json``; ``provenance``: config/checkpoint fields of the manifest
     (and ``tracker``, a streaming model's tracker config). ``opset``: 17 single-frame, 20 streaming."""
+    if is_point_model(model):  # IndoorBEV: a LiDAR scan (points, num_points) in, masks out (opset 18)
+        return export_indoorbev(model, sample, out_dir, opset, dynamic_batch, verify, **provenance)
     if is_streaming(model):  # the temporal model: the history state as graph inputs and outputs
         return export_streaming(model, sample, out_dir, STREAM_OPSET if opset is None else opset, dynamic_batch,
                                 verify, **provenance)
@@ -30,8 +34,11 @@ def export_model(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir: str
 
 
 def open_predictor(onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None) -> nn.Module:
-    """The predictor of an export: ``OnnxPredictor`` (single-frame) or ``StreamingOnnxPredictor``."""
+    """The predictor of an export: ``OnnxPredictor`` (single-frame), ``StreamingOnnxPredictor`` or
+    ``IndoorBEVOnnxPredictor`` (IndoorBEV)."""
     manifest = load_manifest(onnx_path)
+    if manifest.kind == INDOORBEV_KIND:
+        return IndoorBEVOnnxPredictor(onnx_path, threads, providers, manifest)
     if manifest.kind == 'streaming':
         return StreamingOnnxPredictor(onnx_path, threads, providers, manifest)
     return OnnxPredictor(onnx_path, threads, providers, manifest)

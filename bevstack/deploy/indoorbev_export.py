@@ -119,12 +119,15 @@ def export_indoorbev(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir:
     return manifest
 
 
-def export_from_cli(args, cfg, model: nn.Module) -> int:
-    """tools/export.py's IndoorBEV branch (its one hook line): the scan sample, provenance, export, summary.
-    N_max: the config's ``deploy.max_points`` (``--cfg-options deploy.max_points=N``), else 32768."""
+def export_from_cli(args, cfg, model: nn.Module) -> Optional[int]:
+    """tools/export.py's IndoorBEV branch (its hook): the scan sample, provenance, export, summary; None
+    for a model that is not a point model (the tool goes on). N_max: the config's ``deploy.max_points``
+    (``--cfg-options +deploy.max_points=N``), else 32768."""
+    if not is_point_model(model):
+        return None
     if getattr(args, 'hit_sets', None) or getattr(args, 'hit_margin', None) is not None or getattr(args, 'img_size', None):
         raise ExportError('--hit-sets / --hit-margin / --img-size are camera-model options; an IndoorBEV (LiDAR) '
-                          'model takes none of them (its N_max: --cfg-options deploy.max_points=N)')
+                          'model takes none of them (its N_max: --cfg-options +deploy.max_points=N)')
     n_max = int(((cfg.to_dict().get('deploy') or {}).get('max_points')) or DEFAULT_MAX_POINTS)
     sample = point_sample(model, args.batch, n_max)
     provenance = dict(
