@@ -74,17 +74,19 @@ def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: t
     of indexing: scores (B, Q), mask_probs (B, Q, H, W). Returns the panoptic map (B, H, W) of indices into
     the surviving queries in query order (-1 none: what `merge_segments` + the head's remap give) and the
     survivors (B, Q) bool. A query that is not kept never wins a cell (its score x probability is -1 < 0)."""
-    q = mask_probs.shape[1]
     fg = (mask_probs > 0.5) & keep[:, :, None, None]
     prod = torch.where(keep[:, :, None, None], scores[:, :, None, None] * mask_probs, torch.full_like(mask_probs, -1.0))
     best = prod.argmax(1)  # (B, H, W): first maximum, the kept queries in the same order as merge_segments'
-    covered = fg.any(1)
-    wins = best[:, None] == torch.arange(q, device=best.device)[None, :, None, None]  # (B, Q, H, W)
+    covered = fg.any(1).flatten(1)  # (B, HW)
+    cell_best = best.flatten(1)
     own = fg.flatten(2).sum(2)
-    won = (wins & covered[:, None]).flatten(2).sum(2)
-    inside = (wins & fg).flatten(2).sum(2)
+    # per query the cells it wins (covered) and those of them inside its own mask: scatter-adds over the
+    # cells (O(HW), not a (B, Q, H, W) one-hot)
+    won = own.new_zeros(own.shape).scatter_add(1, cell_best, covered.long())
+    fg_best = torch.gather(fg.flatten(2), 1, cell_best[:, None]).squeeze(1)  # the winner's mask holds the cell
+    inside = own.new_zeros(own.shape).scatter_add(1, cell_best, fg_best.long())
     alive = keep & (own > 0) & (won > 0) & (inside.float() >= overlap * own.float())
     rank = torch.cumsum(alive.long(), 1) - 1  # a survivor's index among the survivors
     seg = torch.gather(rank, 1, best.flatten(1)).view_as(best)
-    hit = covered & torch.gather(alive, 1, best.flatten(1)).view_as(best)
+    hit = covered.view_as(best) & torch.gather(alive, 1, cell_best).view_as(best)
     return torch.where(hit, seg, torch.full_like(seg, -1)), alive
