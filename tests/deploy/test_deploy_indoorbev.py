@@ -137,3 +137,11 @@ def test_bad_opset_and_input_shape_are_named(exported, tmp_path):
     predictor = IndoorBEVOnnxPredictor(path)
     with pytest.raises(ManifestError, match=r'points of shape \(1, 1024, 4\) \(export.json\) but got \(1, 512, 4\)'):
         predictor.run(dict(points=torch.zeros(1, 512, 4).numpy(), num_points=torch.zeros(1, dtype=torch.long).numpy()))
+
+
+@pytest.mark.parametrize('head', [dict(masked_attn=True), dict(query_init=dict(type='HeatmapQueryInit'))],
+                         ids=['masked_attn', 'heatmap_query_init'])
+def test_head_options_export_with_parity(head, tmp_path):
+    det = _detector(**head).eval()
+    manifest = export_model(det, point_sample(det, 1, 256), str(tmp_path))  # ExportError beyond 1e-4
+    assert manifest.kind == 'indoorbev' and max(manifest.parity.values()) <= 1e-4

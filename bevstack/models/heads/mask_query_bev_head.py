@@ -79,7 +79,7 @@ class MaskQueryBEVHead(nn.Module):
     def _attn_mask(self, mask_logits: torch.Tensor) -> torch.Tensor:
         """(B, Q, H, W) -> (B * heads, Q, HW) bool, True outside the predicted footprint (Mask2Former)."""
         blocked = mask_logits.detach().flatten(2) < 0  # sigmoid < 0.5
-        blocked[blocked.all(-1)] = False
+        blocked = blocked & ~blocked.all(-1, keepdim=True)  # none covered: all open (no in-place index: exports)
         return blocked.repeat_interleave(self.heads, 0)
 
     def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
