@@ -145,3 +145,14 @@ def test_head_options_export_with_parity(head, tmp_path):
     det = _detector(**head).eval()
     manifest = export_model(det, point_sample(det, 1, 256), str(tmp_path))  # ExportError beyond 1e-4
     assert manifest.kind == 'indoorbev' and max(manifest.parity.values()) <= 1e-4
+
+
+def test_dynamic_batch_graph_traced_on_one_scan_runs_three(tmp_path):
+    det = _model()
+    manifest = export_model(det, point_sample(det, 1, N_MAX), str(tmp_path), dynamic_batch=True)
+    assert manifest.inputs['points']['shape'] == ['B', N_MAX, 4]
+    scans = [_scan(), torch.zeros(0, 4), _scan(5)]
+    eager, onnx = det.predict({'points': scans}), IndoorBEVOnnxPredictor(str(tmp_path / 'model.onnx')).predict(
+        {'points': scans})
+    for e, o in zip(eager, onnx):
+        assert torch.equal(o['panoptic'], e['panoptic']) and torch.equal(o['labels'], e['labels'])
