@@ -89,7 +89,8 @@ def export_indoorbev(model: nn.Module, sample: Dict[str, torch.Tensor], out_dir:
     + ``export.json`` (kind ``indoorbev``; ``extra['indoorbev']``: N_max and the encoder's cell rule)."""
     opset = INDOORBEV_OPSET if opset is None else int(opset)
     if opset < INDOORBEV_OPSET:  # below 18 ScatterElements has only none / add / mul
-        raise ExportError(f'--opset {opset}: the IndoorBEV point encoder (point_encoder, AxisFusionPCCN.forward_padded) '
+        raise ExportError(f'--opset {opset}: the IndoorBEV point encoder (point_encoder, '
+                          f'AxisFusionPCCN.forward_padded) '
                           f"needs ONNX ScatterElements with reduction='max' / 'min' (scatter_reduce amax / amin), "
                           f'which exist from opset {INDOORBEV_OPSET}; export with --opset {INDOORBEV_OPSET} or higher')
     provenance.pop('tracker', None)
@@ -125,7 +126,8 @@ def export_from_cli(args, cfg, model: nn.Module) -> Optional[int]:
     (``--cfg-options +deploy.max_points=N``), else 32768."""
     if not is_point_model(model):
         return None
-    if getattr(args, 'hit_sets', None) or getattr(args, 'hit_margin', None) is not None or getattr(args, 'img_size', None):
+    camera = getattr(args, 'hit_sets', None) or getattr(args, 'img_size', None)
+    if camera or getattr(args, 'hit_margin', None) is not None:
         raise ExportError('--hit-sets / --hit-margin / --img-size are camera-model options; an IndoorBEV (LiDAR) '
                           'model takes none of them (its N_max: --cfg-options +deploy.max_points=N)')
     n_max = int(((cfg.to_dict().get('deploy') or {}).get('max_points')) or DEFAULT_MAX_POINTS)

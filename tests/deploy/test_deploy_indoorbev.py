@@ -33,8 +33,8 @@ def _scan(seed: int = 2) -> torch.Tensor:
         return torch.cat([torch.tensor(c) + torch.randn(n, 3, generator=g) * s, torch.rand(n, 1, generator=g) * 255], 1)
     spread = torch.rand(200, 4, generator=g) * torch.tensor([3.2, 3.2, 3.0, 255]) - torch.tensor([1.6, 1.6, 0.5, 0])
     above = spread[:50] + torch.tensor([0.0, 0.0, 3.0, 0.0])
-    return torch.cat([blob([-0.8, -0.6, 0.5], 300, 0.2), blob([0.7, 0.5, 1.0], 300, 0.3), blob([0.2, -1.0, 0.3], 200, 0.15),
-                      spread, above])
+    return torch.cat([blob([-0.8, -0.6, 0.5], 300, 0.2), blob([0.7, 0.5, 1.0], 300, 0.3),
+                      blob([0.2, -1.0, 0.3], 200, 0.15), spread, above])
 
 
 def _model():
