@@ -6,7 +6,8 @@ streaming form (stream_export.py: the history state as graph inputs and outputs,
 the tracker); ``StreamingOnnxPredictor`` carries the state (``StreamState``) frame by frame;
 ``open_predictor`` picks the predictor of an export (dispatch.py, above both forms). tools/export.py
 picks the family's export by ``model.type`` (families.py: camera_det_export.py, semelev_export.py,
-drivable_export.py; the dense-map families share map_export.py). onnx / onnxruntime are the
+drivable_export.py, indoorbev_export.py: a fixed-capacity LiDAR scan in, ``IndoorBEVOnnxPredictor``; the
+dense-map families share map_export.py). onnx / onnxruntime are the
 ``deploy`` extra: ``pip install -e .[deploy]``.
 """
 from .manifest import ExportManifest, check_inputs, file_sha256, load_manifest
@@ -17,8 +18,10 @@ from .runtime import require
 from .stream_export import export_streaming
 from .stream_predictor import StreamingOnnxPredictor
 from .stream_state import StreamState
+from .indoorbev_export import export_indoorbev
+from .indoorbev_predictor import IndoorBEVOnnxPredictor
 from .dispatch import export_model, open_predictor
 
 __all__ = ['ExportManifest', 'check_inputs', 'file_sha256', 'load_manifest', 'prepare_for_export', 'ExportError',
            'ExportWrapper', 'export_model', 'OnnxPredictor', 'split_outputs', 'require', 'export_streaming',
-           'StreamingOnnxPredictor', 'StreamState', 'open_predictor']
+           'StreamingOnnxPredictor', 'StreamState', 'open_predictor', 'export_indoorbev', 'IndoorBEVOnnxPredictor']

@@ -15,7 +15,8 @@ from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
-from .mask_query_decoder import N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments
+from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments,
+                                 merge_segments_dense)
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
@@ -67,7 +68,7 @@ class MaskQueryBEVHead(nn.Module):
     def _attn_mask(self, mask_logits: torch.Tensor) -> torch.Tensor:
         """(B, Q, H, W) -> (B * heads, Q, HW) bool, True outside the predicted footprint (Mask2Former)."""
         blocked = mask_logits.detach().flatten(2) < 0  # sigmoid < 0.5
-        blocked[blocked.all(-1)] = False
+        blocked = blocked & ~blocked.all(-1, keepdim=True)  # none covered: all open (no in-place index: exports)
         return blocked.repeat_interleave(self.heads, 0)
 
     def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
@@ -137,3 +138,17 @@ class MaskQueryBEVHead(nn.Module):
                                 scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu(), self.point_cloud_range)[alive],
                                 panoptic=pan))
         return results
+
+    @torch.no_grad()
+    def decode(self, bev: torch.Tensor, batch: dict, context: dict) -> Dict[str, torch.Tensor]:
+        """Tensor-only ``predict`` in fixed shapes (the ONNX export's outputs): per query ``scores``,
+        ``labels`` (B, Q), ``keep`` (B, Q) bool (score > threshold and survives the merge), ``boxes``
+        (B, Q, 7), ``mask_probs`` (B, Q, H, W) and ``panoptic`` (B, H, W), indices into the kept queries
+        in query order (-1 none). ``predict`` per sample = the ``keep`` rows, masks ``mask_probs > 0.5``."""
+        out = self.forward(bev)[-1]
+        score, label = out['cls'].softmax(-1)[..., :-1].max(-1)
+        probs = out['masks'].sigmoid()
+        pan, alive = merge_segments_dense(score, score > self.score_threshold, probs, self.overlap_threshold)
+        b, q = score.shape
+        boxes = decode_attrs(out['attrs'].reshape(b * q, -1), self.point_cloud_range).view(b, q, -1)
+        return dict(scores=score, labels=label, keep=alive, boxes=boxes, mask_probs=probs, panoptic=pan)
