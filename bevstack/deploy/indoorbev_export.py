@@ -10,16 +10,15 @@ rows is left (``indoorbev_predictor``). The encoder's cluster maxima are ONNX ``
 """
 from __future__ import annotations
 
-import json
 import os
 from typing import Dict, Optional, Tuple
 
 import torch
 import torch.nn as nn
 
-from .manifest import MANIFEST_NAME, ExportManifest, file_sha256, text_sha256
-from .onnx_export import ExportError, _spec, _trace_export, max_abs_diff
 from .indoorbev_predictor import INDOORBEV_KIND, POINT_OUTPUTS, IndoorBEVOnnxPredictor
+from .manifest import MANIFEST_NAME, ExportManifest
+from .onnx_export import ExportError, _spec, _trace_export, max_abs_diff
 from .runtime import ort_session, require
 
 __all__ = ['POINT_INPUTS', 'POINT_OUTPUTS', 'INDOORBEV_KIND', 'INDOORBEV_OPSET', 'DEFAULT_MAX_POINTS',
