@@ -50,3 +50,20 @@ def load_tool(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def metrics_of_both_backends(config: str, ckpt, onnx, opts, tmp_path):
+    """tools/test.py's metrics.json with the torch and the onnxruntime backend: (eager, ort), both checked to
+    hold the same keys and to agree within 1e-4 (None where both are None)."""
+    import json
+    metrics = {}
+    for backend in ('torch', 'onnxruntime'):
+        wd = tmp_path / backend
+        assert load_tool('test').main([config, str(ckpt), '--work-dir', str(wd), '--backend', backend, '--onnx',
+                                       str(onnx), '--cfg-options', *opts]) == 0
+        metrics[backend] = json.loads((wd / 'metrics.json').read_text())
+    eager, ort = metrics['torch'], metrics['onnxruntime']
+    assert set(eager) == set(ort), sorted(set(eager) ^ set(ort))
+    for key, value in eager.items():
+        assert (value is None and ort[key] is None) or abs(ort[key] - value) <= 1e-4, key
+    return eager, ort
