@@ -362,12 +362,29 @@ def indoorbev(args, cfg, note) -> int:
     return 0
 
 
+# The families whose exports another script times side by side with eager (docs/benchmarks_deploy.md)
+FAMILY_ORT_BENCHMARKS = {'CoarseFineBEVDetector': 'tools/benchmark_deploy_maps.py',
+                         'ImageSegmentor': 'tools/benchmark_deploy_maps.py',
+                         'LidarMaskBEVDetector': 'python -m bevstack.deploy.indoorbev_bench'}
+
+
+def check_backend_family(args) -> None:
+    """--backend onnxruntime here times the camera detector's single-frame export; other families: UsageError."""
+    model_type = (load_config(args.config, args.cfg_options)[0].get('model') or {}).get('type')
+    if model_type in FAMILY_ORT_BENCHMARKS:
+        raise UsageError(f'benchmark: --backend {args.backend} times the camera detector\'s single-frame export; a '
+                         f'{model_type} export is timed against eager by {FAMILY_ORT_BENCHMARKS[model_type]} '
+                         '(docs/benchmarks_deploy.md)')
+
+
 @tool_main
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     if args.pipeline:
         return pipeline(args)
+    if args.backend != 'torch':
+        check_backend_family(args)
     from bevstack.benchmarks import semelev
     if args.compare and semelev.is_coarse_fine_config(args.config):  # sparse vs dense twin (docs/semelev.md)
         args.img_size = args.img_size or (240, 320)

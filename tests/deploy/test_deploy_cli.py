@@ -66,3 +66,14 @@ def test_export_refuses_a_checkpoint_of_another_config(tmp_path, capsys):
 def test_export_needs_exactly_one_weight_source(argv, tmp_path, capsys):
     assert load_tool('export').main([TINY, *argv, '--out', str(tmp_path)]) == 2
     assert 'exactly one' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('config', ['configs/indoorbev/indoorbev_tiny_synthetic.py',
+                                    'configs/semelev/pointbev_semelev_r18_synthetic_tiny.py'])
+def test_benchmark_py_names_the_script_that_times_another_familys_export(config, tmp_path, capsys):
+    """tools/benchmark.py --backend onnxruntime times the camera detector's export; other families are not
+    silently timed eagerly: the error names the family's side-by-side script."""
+    rc = load_tool('benchmark').main([config, '--backend', 'onnxruntime', '--onnx', str(tmp_path / 'model.onnx')])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert 'timed against eager by' in err and ('indoorbev_bench' in err or 'benchmark_deploy_maps' in err)
