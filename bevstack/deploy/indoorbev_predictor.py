@@ -13,12 +13,11 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
-import torch.nn as nn
 
 from ..errors import BevstackError
 from ..models.encoders.axis_fusion_pccn import cell_index
-from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
-from .runtime import ort_session
+from .graph_predictor import GraphPredictor
+from .manifest import ExportManifest
 
 INDOORBEV_KIND = 'indoorbev'  # export.json's kind of an IndoorBEV export
 POINT_OUTPUTS = ('scores', 'labels', 'keep', 'boxes', 'mask_probs', 'panoptic')
@@ -73,29 +72,23 @@ def split_mask_outputs(out: Dict[str, torch.Tensor], metas: Optional[Sequence[di
     return results
 
 
-class IndoorBEVOnnxPredictor(nn.Module):
+class IndoorBEVOnnxPredictor(GraphPredictor):
     """``model.onnx`` (kind ``indoorbev``) + its export.json; ``predict(batch)`` (batch['points']: B scans)
     returns what ``LidarMaskBEVDetector.predict`` does. A graph of fixed batch runs the scans in chunks."""
 
+    KIND = INDOORBEV_KIND
+
     def __init__(self, onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None,
                  manifest: Optional[ExportManifest] = None, overflow: str = 'crop'):
-        super().__init__()
-        self.path = onnx_path
-        self.manifest = manifest or load_manifest(onnx_path)
-        if self.manifest.kind != INDOORBEV_KIND:
-            raise ManifestError(f'{onnx_path} is a {self.manifest.kind!r} export; IndoorBEVOnnxPredictor runs '
-                                f'{INDOORBEV_KIND!r} exports only (deploy.open_predictor picks the predictor)')
+        super().__init__(onnx_path, threads, providers, manifest)
         self.spec = self.manifest.extra[INDOORBEV_KIND]
         self.overflow = overflow
         batch = self.manifest.inputs['points']['shape'][0]
         self.chunk = None if batch == 'B' else int(batch)
-        self.session = ort_session(onnx_path, threads, providers)
 
     def run(self, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
         """Raw graph outputs (numpy) of checked inputs (points, num_points)."""
-        check_inputs(self.manifest, arrays, self.path)
-        names = self.manifest.output_names()
-        return dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        return self.run_graph(arrays)
 
     def predict_tensors(self, scans: Sequence[torch.Tensor]) -> Dict[str, torch.Tensor]:
         """B scans -> the graph's outputs (B, ...) as tensors (chunks of the exported batch, the last padded)."""
@@ -116,8 +109,3 @@ class IndoorBEVOnnxPredictor(nn.Module):
         if not len(batch['points']):
             return []
         return split_mask_outputs(self.predict_tensors(batch['points']), batch.get('metas'))
-
-    def forward(self, batch: dict, mode: str = 'predict'):
-        if mode != 'predict':
-            raise ValueError(f"IndoorBEVOnnxPredictor runs inference only: mode must be 'predict', got {mode!r}")
-        return self.predict(batch)

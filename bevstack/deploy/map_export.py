@@ -10,13 +10,14 @@ export.json records each output's max |ORT - eager| (integers: differing element
 from __future__ import annotations
 
 import os
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 import torch.nn as nn
 
-from .manifest import MANIFEST_NAME, ExportManifest, ManifestError, check_inputs, load_manifest
+from .graph_predictor import GraphPredictor
+from .manifest import MANIFEST_NAME, ExportManifest
 from .onnx_export import DEFAULT_OPSET, ExportError, _spec, _trace_export, max_abs_diff
 from .runtime import ort_session, require
 
@@ -95,26 +96,12 @@ def export_maps(wrapper: nn.Module, inputs: Dict[str, torch.Tensor], out_dir: st
     return manifest
 
 
-class MapOnnxPredictor(nn.Module):
+class MapOnnxPredictor(GraphPredictor):
     """A map family's ``model.onnx`` + export.json; ``predict(batch)`` -> one dict per sample:
     ``sample_token`` and each graph output's (...) map; subclasses add their ``KIND`` and post-processing."""
 
-    KIND = ''
-
-    def __init__(self, onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None,
-                 manifest: Optional[ExportManifest] = None):
-        super().__init__()
-        self.path = onnx_path
-        self.manifest = manifest or load_manifest(onnx_path)
-        if self.manifest.kind != self.KIND:
-            raise ManifestError(f'{onnx_path} is a {self.manifest.kind!r} export; {type(self).__name__} runs '
-                                f'{self.KIND!r} exports (bevstack.deploy.open_predictor picks the right one)')
-        self.session = ort_session(onnx_path, threads, providers)
-
     def run(self, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
-        check_inputs(self.manifest, arrays, self.path)
-        names = self.manifest.output_names()
-        return dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        return self.run_graph(arrays)
 
     def predict_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
         arrays = {n: batch[n].detach().cpu().float().numpy() for n in self.manifest.inputs}
@@ -125,8 +112,3 @@ class MapOnnxPredictor(nn.Module):
         metas = batch.get('metas') or [{} for _ in range(next(iter(out.values())).shape[0])]
         return [dict(sample_token=m.get('sample_token'), **{k: v[i] for k, v in out.items()})
                 for i, m in enumerate(metas)]
-
-    def forward(self, batch: dict, mode: str = 'predict'):
-        if mode != 'predict':
-            raise ValueError(f"{type(self).__name__} runs inference only: mode must be 'predict', got {mode!r}")
-        return self.predict(batch)

@@ -5,10 +5,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
-import torch.nn as nn
 
-from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
-from .runtime import ort_session
+from .graph_predictor import GraphPredictor
 from .static_hits import check_overflow
 
 __all__ = ['OnnxPredictor', 'open_predictor', 'split_outputs', 'ROW_KEYS']
@@ -31,25 +29,15 @@ def split_outputs(outputs: Dict[str, torch.Tensor], metas: Optional[Sequence[dic
     return results
 
 
-class OnnxPredictor(nn.Module):
+class OnnxPredictor(GraphPredictor):
     """``model.onnx`` + its ``export.json``; ``predict(batch)`` / ``forward(batch, mode='predict')`` as the
     eager model (drop-in for ``engine.run_inference``). Inputs are checked against export.json first."""
 
-    def __init__(self, onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None,
-                 manifest: Optional[ExportManifest] = None):
-        super().__init__()
-        self.path = onnx_path
-        self.manifest = manifest or load_manifest(onnx_path)
-        if self.manifest.kind != 'single_frame':
-            raise ManifestError(f'{onnx_path} is a {self.manifest.kind!r} export; OnnxPredictor runs single-frame '
-                             f'models only (docs/deployment.md)')
-        self.session = ort_session(onnx_path, threads, providers)
+    KIND = 'single_frame'
 
     def run(self, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
         """Raw graph outputs (numpy) of the checked inputs."""
-        check_inputs(self.manifest, arrays, self.path)
-        names = self.manifest.output_names()
-        out = dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        out = self.run_graph(arrays)
         return check_overflow(out, self.manifest.hit_sets, self.path)  # refuses hits outside the baked sets
 
     def predict_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
@@ -58,11 +46,6 @@ class OnnxPredictor(nn.Module):
 
     def predict(self, batch: dict) -> List[dict]:
         return split_outputs(self.predict_tensors(batch), batch.get('metas'))
-
-    def forward(self, batch: dict, mode: str = 'predict'):
-        if mode != 'predict':
-            raise ValueError(f"OnnxPredictor runs inference only: mode must be 'predict', got {mode!r}")
-        return self.predict(batch)
 
 
 def near_tie_perm(reference: Dict[str, torch.Tensor], got: Dict[str, torch.Tensor], score_tol: float = 1e-5,

@@ -15,7 +15,8 @@ import torch
 import torch.nn as nn
 
 from ..models.temporal.stream_tracking import track_decoded
-from .manifest import ExportManifest, ManifestError, check_inputs, load_manifest
+from .graph_predictor import GraphPredictor
+from .manifest import ExportManifest
 from .predictor import split_outputs
 from .runtime import ort_session
 from .static_hits import check_overflow
@@ -32,22 +33,17 @@ def _tracker(cfg: Optional[dict]) -> Optional[nn.Module]:
     return TRACKERS.build(dict(cfg)).eval()
 
 
-class StreamingOnnxPredictor(nn.Module):
+class StreamingOnnxPredictor(GraphPredictor):
     """``model.onnx`` (+ ``motion.onnx``) of a ``'streaming'`` export.json; ``predict(batch)`` as the eager
     temporal model, samples taken in order (a batch may hold consecutive frames of a scene)."""
 
+    KIND = 'streaming'
     streams = True  # the engine feeds it whole scenes in time order (models.temporal.streaming)
 
     def __init__(self, onnx_path: str, threads: Optional[int] = None, providers: Optional[Sequence[str]] = None,
                  manifest: Optional[ExportManifest] = None):
-        super().__init__()
-        self.path = onnx_path
-        self.manifest = manifest or load_manifest(onnx_path)
-        if self.manifest.kind != 'streaming':
-            raise ManifestError(f'{onnx_path} is a {self.manifest.kind!r} export; StreamingOnnxPredictor runs '
-                                f'streaming exports (OnnxPredictor runs single-frame ones)')
+        super().__init__(onnx_path, threads, providers, manifest)
         stream = self.manifest.stream
-        self.session = ort_session(onnx_path, threads, providers)
         motion = stream.get('motion')
         self.motion = ort_session(os.path.join(os.path.dirname(os.path.abspath(onnx_path)), motion['file']),
                                   threads, providers) if motion else None
@@ -66,9 +62,7 @@ class StreamingOnnxPredictor(nn.Module):
         """One frame (1, N_cam, 3, H, W), (1, N_cam, 4, 4) + its meta -> the fixed-size outputs (1, K, ...)
         with the tracked boxes and the forecasts; the state moves on to this frame."""
         arrays = dict(img=img, ego2img=ego2img, **self.state.inputs(meta))
-        check_inputs(self.manifest, arrays, self.path)
-        names = self.manifest.output_names()
-        raw = dict(zip(names, self.session.run(names, {n: arrays[n] for n in self.manifest.inputs})))
+        raw = self.run_graph(arrays)
         check_overflow(raw, self.manifest.hit_sets, self.path)  # before the state moves on
         self.state.push(meta, {inp: raw[out][0] for out, inp in self.manifest.state.items()})
         res = {k: torch.from_numpy(v) for k, v in raw.items() if k not in self.hidden}
@@ -97,7 +91,3 @@ class StreamingOnnxPredictor(nn.Module):
     def predict(self, batch: dict) -> List[dict]:
         return split_outputs(self.predict_tensors(batch), batch.get('metas'))
 
-    def forward(self, batch: dict, mode: str = 'predict'):
-        if mode != 'predict':
-            raise ValueError(f"StreamingOnnxPredictor runs inference only: mode must be 'predict', got {mode!r}")
-        return self.predict(batch)
