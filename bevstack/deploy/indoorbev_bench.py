@@ -19,7 +19,7 @@ import torch
 
 from .bench import graph_stats, interleaved_latency
 from .indoorbev_export import POINT_OUTPUTS, export_indoorbev, point_sample
-from .indoorbev_predictor import IndoorBEVOnnxPredictor, pad_scans
+from .indoorbev_predictor import IndoorBEVOnnxPredictor, pad_scans, split_mask_outputs
 
 __all__ = ['load_world_scans', 'measure']
 
@@ -49,7 +49,7 @@ def measure(model, scans, out_dir: str, n_max: int, threads: int = 1, warmup: in
             a, b = got[k], ref[k]
             d = float((a != b).sum()) if not a.is_floating_point() else float((a - b).abs().max())
             worst[k] = max(worst[k], d)
-        e, o = model.predict({'points': [scan]})[0], predictor.predict({'points': [scan]})[0]
+        e, o = model.predict({'points': [scan]})[0], split_mask_outputs(got)[0]  # the predictor's predict of got
         same &= all(torch.equal(e[k], o[k]) for k in ('masks', 'labels', 'panoptic'))
         kept.append(len(e['labels']))
     one = scans[:1]
