@@ -40,6 +40,62 @@ def test_sparse_conv_equals_the_dense_conv_of_the_zero_filled_map_at_the_active_
     assert torch.allclose(out.feats, out.gather(ref), atol=1e-5)
 
 
+def _mean_fill_reference(dense, mask, conv):
+    """Per output cell (stride 1, a loop: the test's reference): the window of the zero-filled map with
+    its inactive in-map cells set to the mean of the window's active inputs, dotted with the weight."""
+    (kh, kw), (ph, pw) = conv.kernel_size, conv.padding
+    b, c, h, w = dense.shape
+    pad = F.pad(dense * mask[:, None], (pw, pw, ph, ph))
+    act = F.pad(mask.float(), (pw, pw, ph, ph))
+    inside = F.pad(torch.ones(h, w), (pw, pw, ph, ph))
+    out = torch.zeros(b, conv.out_channels, h, w)
+    for bi, r, col in mask.nonzero().tolist():
+        win, a, ins = pad[bi, :, r:r + kh, col:col + kw], act[bi, r:r + kh, col:col + kw], inside[r:r + kh, col:col + kw]
+        mean = (win * a).sum((1, 2)) / a.sum().clamp_min(1)
+        win = win + mean[:, None, None] * (ins * (1 - a))
+        out[bi, :, r, col] = (conv.weight * win[None]).sum((1, 2, 3)) + conv.bias
+    return out
+
+
+@pytest.mark.parametrize('kernel, padding', [(3, 1), (5, 2)])
+def test_mean_fill_conv_reads_inactive_neighbours_as_the_window_mean(kernel, padding):
+    torch.manual_seed(0)
+    conv = nn.Conv2d(4, 3, kernel, 1, padding)
+    dense, mask = torch.randn(2, 4, 9, 11), _mask(2, 9, 11)
+    out = sp.conv2d(SparseBEV.from_dense(dense, mask, fill='mean'), conv)
+    assert out.fill == 'mean' and torch.equal(out.mask, mask)
+    assert torch.allclose(out.feats, out.gather(_mean_fill_reference(dense, mask, conv)), atol=1e-5)
+    zero = sp.conv2d(SparseBEV.from_dense(dense, mask), conv)
+    assert not torch.allclose(out.feats, zero.feats, atol=1e-3)  # the two rules differ on a partial sample
+
+
+def test_mean_fill_on_a_constant_map_gives_the_dense_values_at_a_partial_sample():
+    """The point of fill='mean': a sparse-trained layer sees the dense inference's input scale; on a
+    constant map a partial sample reproduces the dense conv (zero padding outside the map in both) and
+    the dense bilinear upsampling exactly."""
+    torch.manual_seed(0)
+    const = torch.randn(1, 4, 1, 1).expand(2, 4, 12, 14).contiguous()
+    mask = _mask(2, 12, 14, p=0.1)
+    for conv in (nn.Conv2d(4, 5, 3, 1, 1), nn.Conv2d(4, 5, 3, 2, 1)):
+        out = sp.conv2d(SparseBEV.from_dense(const, mask, fill='mean'), conv)
+        assert torch.allclose(out.feats, out.gather(conv(const)), atol=1e-5)
+        assert not torch.allclose(sp.conv2d(SparseBEV.from_dense(const, mask), conv).feats, out.feats, atol=1e-3)
+    src = const[:, :, :6, :7].contiguous()
+    target = SparseBEV.structure(_mask(2, 12, 14, p=0.5, seed=1))
+    src_mask = _mask(2, 6, 7, p=0.3)
+    up = sp.upsample_bilinear(SparseBEV.from_dense(src, src_mask, fill='mean'), target)
+    reached = target.gather(F.interpolate(src_mask[:, None].float(), size=(12, 14), mode='bilinear')[:, 0]) > 0
+    ref = target.gather(F.interpolate(src, size=(12, 14), mode='bilinear'))
+    assert reached.float().mean() > 0.5 and (~reached).any()
+    assert torch.allclose(up.feats[reached], ref[reached], atol=1e-5)
+    assert torch.equal(up.feats[~reached], torch.zeros_like(up.feats[~reached]))  # no active source: zero
+
+
+def test_an_unknown_fill_is_named():
+    with pytest.raises(ValueError, match="fill='nearest'"):
+        SparseBEV.structure(_mask(1, 4, 4), fill='nearest')
+
+
 def test_sparse_upsample_equals_interpolate_at_the_target_cells():
     for hw_in, hw_out in (((13, 15), (25, 30)), ((10, 10), (20, 20)), ((4, 7), (9, 9))):
         x = torch.randn(2, 6, *hw_in)

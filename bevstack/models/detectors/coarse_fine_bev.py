@@ -13,7 +13,9 @@ cell, the BEV backbone and the heads run on the sampled cells only (a SparseBEV:
 by index gathers, bevstack/models/utils/sparse_conv.py) and the losses are taken there; the coarse
 pass's anchor scores too.  With every cell sampled (the dense twin, `val_mode='dense'` inference)
 the dense modules run: the same weights, the same map.  ``predict`` always returns dense maps: with a
-non-dense `val_mode` it runs the dense modules on the scattered sampled cells (unsampled = zero)."""
+non-dense `val_mode` it runs the dense modules on the scattered sampled cells (unsampled = zero).
+``sparse_fill`` (SparseBEV.fill): what the sparse convs read at an unsampled neighbour, 'zero'
+(submanifold, PointBeV) or 'mean' (the window's sampled mean)."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional
@@ -34,7 +36,7 @@ class CoarseFineBEVDetector(nn.Module):
 
     def __init__(self, img_backbone: dict, sampler: dict, pulling: dict, bev_backbone: dict, heads: dict,
                  img_neck: Optional[dict] = None, feat_level: int = 0, anchor_head: str = 'sem', flat_class: int = 0,
-                 task_weights: Optional[Dict[str, float]] = None, sparse_bev: bool = False):
+                 task_weights: Optional[Dict[str, float]] = None, sparse_bev: bool = False, sparse_fill: str = 'zero'):
         super().__init__()
         self.img_backbone = BACKBONES.build(img_backbone)
         self.img_neck = NECKS.build(img_neck) if img_neck is not None else None
@@ -47,6 +49,9 @@ class CoarseFineBEVDetector(nn.Module):
         self.feat_level, self.anchor_head, self.flat_class = int(feat_level), anchor_head, int(flat_class)
         self.task_weights = {name: float((task_weights or {}).get(name, 1.0)) for name in built}
         self.sparse_bev = bool(sparse_bev)
+        if sparse_fill not in SparseBEV.FILLS:
+            raise ValueError(f'CoarseFineBEVDetector: sparse_fill={sparse_fill!r}; choose one of {SparseBEV.FILLS}')
+        self.sparse_fill = sparse_fill
 
     def image_features(self, batch: dict) -> torch.Tensor:
         img = batch['img']
@@ -75,7 +80,7 @@ class CoarseFineBEVDetector(nn.Module):
             return self.bev_backbone(bev), mask
         cell_feats, seen = self.pulling.cell_features(feats, batch['ego2img'].to(feats), self._img_hw(batch), cells)
         mask = torch.zeros_like(sampled).flatten(1).scatter_(1, cells, seen).view_as(sampled)
-        return self.bev_backbone(SparseBEV.from_cells(cells, cell_feats, hw)), mask
+        return self.bev_backbone(SparseBEV.from_cells(cells, cell_feats, hw, self.sparse_fill)), mask
 
     def anchor_scores(self, bev, cells: torch.Tensor) -> torch.Tensor:
         """(B, N) the largest non-flat class probability of the anchor head at `cells`."""

@@ -8,7 +8,12 @@ the active cells only.  With every cell active it is the dense map.
 ``feats`` (M, C): one row per active cell, rows in (b, row, col) order; ``coords`` (M, 3) long
 (b, row, col); ``index`` (B, H, W) long: the cell's row, -1 where inactive.  Maps derived at the same
 active set (after a conv, a norm, an activation) share coords, index and the cache of neighbour
-tables, so a table is built once per forward and kernel geometry."""
+tables, so a table is built once per forward and kernel geometry.
+
+``fill`` says what a convolution reads at an inactive neighbour inside the map: ``'zero'`` (the
+submanifold rule of spconv / PointBeV) or ``'mean'`` (the mean of the window's active inputs, ours: a
+sparse-trained conv then sees inputs on the scale of the dense inference's, where every neighbour is
+active).  Outside the map both read zero, as the dense conv's padding; with every cell active the two agree."""
 from __future__ import annotations
 
 from typing import Optional, Tuple
@@ -19,36 +24,40 @@ import torch
 class SparseBEV:
     """Active cells of a (B, C, H, W) map; build with ``from_dense`` / ``from_cells`` / ``structure``."""
 
-    __slots__ = ('feats', 'coords', 'index', 'cache')
+    __slots__ = ('feats', 'coords', 'index', 'cache', 'fill')
+    FILLS = ('zero', 'mean')
 
     def __init__(self, feats: Optional[torch.Tensor], coords: torch.Tensor, index: torch.Tensor,
-                 cache: Optional[dict] = None):
-        self.feats, self.coords, self.index = feats, coords, index
+                 cache: Optional[dict] = None, fill: str = 'zero'):
+        if fill not in self.FILLS:
+            raise ValueError(f'SparseBEV: fill={fill!r}; choose one of {self.FILLS}')
+        self.feats, self.coords, self.index, self.fill = feats, coords, index, fill
         self.cache = {} if cache is None else cache
 
     # ----------------------------------------------------------------- construction
     @classmethod
-    def structure(cls, mask: torch.Tensor) -> 'SparseBEV':
+    def structure(cls, mask: torch.Tensor, fill: str = 'zero') -> 'SparseBEV':
         """The active set of `mask` (B, H, W) bool, without features."""
         if mask.dim() != 3:
             raise ValueError(f'SparseBEV.structure: mask must be (B, H, W), got {tuple(mask.shape)}')
         coords = mask.nonzero()  # row-major: (b, row, col) order
         index = torch.full(mask.shape, -1, dtype=torch.long, device=mask.device)
         index.view(-1)[cls._flat(coords, mask.shape)] = torch.arange(len(coords), device=mask.device)
-        return cls(None, coords, index)
+        return cls(None, coords, index, fill=fill)
 
     @classmethod
-    def from_dense(cls, dense: torch.Tensor, mask: torch.Tensor) -> 'SparseBEV':
+    def from_dense(cls, dense: torch.Tensor, mask: torch.Tensor, fill: str = 'zero') -> 'SparseBEV':
         """(B, C, H, W) features at the cells of `mask` (B, H, W) bool."""
-        s = cls.structure(mask)
+        s = cls.structure(mask, fill)
         return s.replace(s.gather(dense))
 
     @classmethod
-    def from_cells(cls, cells: torch.Tensor, values: torch.Tensor, hw: Tuple[int, int]) -> 'SparseBEV':
+    def from_cells(cls, cells: torch.Tensor, values: torch.Tensor, hw: Tuple[int, int],
+                   fill: str = 'zero') -> 'SparseBEV':
         """Flat cell indices `cells` (B, N) (row * W + col) with `values` (B, N, C) -> the map over
         the union of the cells.  A repeated cell takes its first occurrence's value (so its
         gradient flows once, not once per repeat)."""
-        s = cls.structure(cell_mask(cells, hw))
+        s = cls.structure(cell_mask(cells, hw), fill)
         rows = s.rows_of(cells).reshape(-1)  # (B * N,)
         pos = torch.arange(len(rows), device=rows.device)
         first = torch.full((len(s.coords),), len(rows), dtype=torch.long, device=rows.device)
@@ -59,7 +68,7 @@ class SparseBEV:
         """The same active set with other features (M, C')."""
         if feats.shape[0] != len(self.coords):
             raise ValueError(f'SparseBEV.replace: {feats.shape[0]} rows for {len(self.coords)} active cells')
-        return SparseBEV(feats, self.coords, self.index, self.cache)
+        return SparseBEV(feats, self.coords, self.index, self.cache, self.fill)
 
     # ----------------------------------------------------------------- views
     @property
@@ -102,14 +111,15 @@ class SparseBEV:
         out = self.feats.new_zeros(b * h * w, c).index_copy(0, self.flat(), self.feats)
         return out.view(b, h, w, c).permute(0, 3, 1, 2)
 
-    def neighbours(self, src: 'SparseBEV', kernel, stride, padding, dilation) -> torch.Tensor:
+    def neighbours(self, src: 'SparseBEV', kernel, stride, padding, dilation) -> Tuple[torch.Tensor, torch.Tensor]:
         """(M, kh * kw) rows of `src` read by a convolution writing this map's active cells (as in
         torch's Conv2d: input = out * stride - padding + k * dilation); offsets in (kh, kw) row-major
-        order; an inactive or outside cell reads row ``len(src.coords)`` (the zero row)."""
+        order; an inactive or outside cell reads row ``len(src.coords)`` (the zero row).  Also (M, kh * kw)
+        bool: the offsets at an inactive cell inside the map (where ``fill='mean'`` reads the mean)."""
         key = ('conv', tuple(kernel), tuple(stride), tuple(padding), tuple(dilation))
         hit = self.cache.get(key)
         if hit is not None and hit[0] is src.index:
-            return hit[1]
+            return hit[1], hit[2]
         dev = self.coords.device
         ki = torch.arange(kernel[0], device=dev).repeat_interleave(kernel[1])
         kj = torch.arange(kernel[1], device=dev).repeat(kernel[0])
@@ -119,9 +129,10 @@ class SparseBEV:
         _, h, w = src.index.shape
         inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
         rows = src.index[b.expand_as(rr), rr.clamp(0, h - 1), cc.clamp(0, w - 1)]
+        missing = inside & (rows < 0)
         rows = torch.where(inside & (rows >= 0), rows, torch.full_like(rows, len(src.coords)))
-        self.cache[key] = (src.index, rows)
-        return rows
+        self.cache[key] = (src.index, rows, missing)
+        return rows, missing
 
 
 def cell_mask(cells: torch.Tensor, hw: Tuple[int, int]) -> torch.Tensor:

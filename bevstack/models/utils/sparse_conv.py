@@ -9,6 +9,8 @@
   cells only, as BatchNorm1d on spconv features in PointBeV).
 - element-wise activations on the rows; ``upsample_bilinear`` = F.interpolate(bilinear,
   align_corners=False) read at the target's active cells; ``cat`` along channels.
+- ``SparseBEV.fill='mean'``: the conv reads an inactive neighbour inside the map as the mean of its
+  window's active inputs, and the upsampling renormalises the bilinear weights over active sources.
 - ``run``: an nn.Sequential (or one module) of the above."""
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ def strided_structure(x: SparseBEV, kernel, stride, padding, dilation) -> Sparse
     hit = x.cache.get(key)
     if hit is None:
         pooled = F.max_pool2d(x.mask[:, None].float(), kernel, stride, padding, dilation)[:, 0] > 0
-        hit = x.cache[key] = SparseBEV.structure(pooled)
+        hit = x.cache[key] = SparseBEV.structure(pooled, x.fill)
     return hit
 
 
@@ -53,9 +55,14 @@ def conv2d(x: SparseBEV, conv: nn.Conv2d) -> SparseBEV:
         raise ValueError(f'sparse conv2d: {x.feats.shape[1]} input channels, the conv expects {c_in}')
     if k == (1, 1) and out is x:
         return x.replace(F.linear(x.feats, conv.weight.view(c_out, c_in), conv.bias))
-    table = out.neighbours(x, k, s, p, d)  # (M_out, kh * kw)
+    table, missing = out.neighbours(x, k, s, p, d)  # (M_out, kh * kw)
     src = torch.cat([x.feats, x.feats.new_zeros(1, c_in)])  # the zero row of inactive neighbours
-    cols = src.index_select(0, table.reshape(-1)).view(table.shape[0], -1)  # (M_out, kh * kw * C_in)
+    cols = src.index_select(0, table.reshape(-1)).view(*table.shape, c_in)  # (M_out, kh * kw, C_in)
+    if x.fill == 'mean':  # inactive neighbours inside the map read the mean of the window's active inputs
+        n_active = (table < len(x.coords)).sum(1, keepdim=True).clamp_min(1).to(cols.dtype)
+        mean = cols.sum(1) / n_active
+        cols = cols + missing[..., None].to(cols.dtype) * mean[:, None]
+    cols = cols.flatten(1)  # (M_out, kh * kw * C_in)
     weight = conv.weight.permute(0, 2, 3, 1).reshape(c_out, -1)  # (C_out, kh, kw, C_in): the cols' order
     return out.replace(F.linear(cols, weight, conv.bias))
 
@@ -77,8 +84,11 @@ def upsample_bilinear(x: SparseBEV, target: SparseBEV) -> SparseBEV:
         r0, r1, lr = _linear_source(r, h_in, h_out)
         c0, c1, lc = _linear_source(c, w_in, w_out)
         rows = torch.stack([x.index[b, r0, c0], x.index[b, r0, c1], x.index[b, r1, c0], x.index[b, r1, c1]], 1)
-        rows = torch.where(rows >= 0, rows, torch.full_like(rows, len(x.coords)))
         weights = torch.stack([(1 - lr) * (1 - lc), (1 - lr) * lc, lr * (1 - lc), lr * lc], 1)
+        if x.fill == 'mean':  # the weights of the active sources, renormalised (all inactive: zero)
+            weights = weights * (rows >= 0)
+            weights = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
+        rows = torch.where(rows >= 0, rows, torch.full_like(rows, len(x.coords)))
         hit = target.cache[key] = (x.index, rows, weights)
     rows, weights = hit[1], hit[2]
     src = torch.cat([x.feats, x.feats.new_zeros(1, x.feats.shape[1])])
