@@ -139,12 +139,6 @@ def test_bad_opset_and_input_shape_are_named(exported, tmp_path):
         predictor.run(dict(points=torch.zeros(1, 512, 4).numpy(), num_points=torch.zeros(1, dtype=torch.long).numpy()))
 
 
-def test_masked_attention_head_exports_with_parity(tmp_path):
-    det = _detector(masked_attn=True).eval()
-    manifest = export_model(det, point_sample(det, 1, 256), str(tmp_path))  # ExportError beyond 1e-4
-    assert manifest.kind == 'indoorbev' and max(manifest.parity.values()) <= 1e-4
-
-
 def test_dynamic_batch_graph_traced_on_one_scan_runs_three(tmp_path):
     det = _model()
     manifest = export_model(det, point_sample(det, 1, N_MAX), str(tmp_path), dynamic_batch=True)

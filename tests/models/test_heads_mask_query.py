@@ -97,27 +97,3 @@ def test_predicted_centres_lie_in_the_range_and_the_regression_loss_is_a_mean():
 def test_head_needs_the_point_cloud_range():
     with pytest.raises(ConfigValueError, match='point_cloud_range'):
         MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4)
-
-
-def test_masked_attention_supervises_the_queries_and_restricts_cross_attention():
-    det, batch = _detector(masked_attn=True).train(), _batch()
-    losses = det(batch)
-    assert set(losses) == {f'mask.loss_{k}{s}' for k in ('cls', 'mask', 'dice', 'reg') for s in ('', '_d0', '_d1')}
-    head = det.head
-    logits = torch.full((1, 2, 4, 4), -3.0)
-    logits[0, 0, 1, 1] = 3.0  # query 0 covers one cell; query 1 covers none -> sees every cell
-    m = head._attn_mask(logits)
-    assert m.shape == (head.heads, 2, 16)
-    assert m[:, 0].sum(-1).tolist() == [15] * head.heads and not m[:, 0, 5].any()
-    assert not m[:, 1].any()
-    # a query whose attention is blocked outside its footprint ignores features there
-    torch.manual_seed(0)
-    layer = head.layers[0].eval()
-    q, qpos = torch.randn(1, 2, 32), torch.randn(1, 2, 32)
-    mem, pos = torch.randn(1, 16, 32), torch.randn(1, 16, 32)
-    a = layer(q, qpos, mem, pos, m)
-    mem2 = mem.clone()
-    mem2[0, 7] += 5.0  # a blocked cell of query 0
-    b = layer(q, qpos, mem2, pos, m)
-    torch.testing.assert_close(a[0, 0], b[0, 0])
-    assert not torch.allclose(a[0, 1], b[0, 1])

@@ -1,7 +1,7 @@
 """MaskQueryBEVHead: N learnable queries decode class (K + 1), 3D attributes and a BEV footprint mask
 per query (mask logits = <mask embedding_q, F(x, y)>), 4 layers with auxiliary losses; Hungarian
 matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1 (the mean over the 8 attributes,
-centres normalised to the BEV range); optionally Mask2Former's masked attention; inference without NMS
+centres normalised to the BEV range); inference without NMS
 (foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule)."""
 from __future__ import annotations
 
@@ -28,16 +28,12 @@ def _mlp(dim: int, out: int) -> nn.Sequential:
 class MaskQueryBEVHead(nn.Module):
     """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W).
 
-    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code.
-    ``masked_attn`` (Mask2Former): each layer's cross-attention sees only the cells the previous prediction
-    covers (mask probability >= 0.5; all cells where it covers none); the learnable queries then make a
-    prediction of their own before the first layer, supervised as ``_d0`` (the layers' follow as ``_d1``...)."""
+    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code."""
 
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
-                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None,
-                 masked_attn: bool = False):
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -45,7 +41,7 @@ class MaskQueryBEVHead(nn.Module):
                                    "(the configs pass ref('pc_range'))")
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
-        self.heads, self.masked_attn = heads, masked_attn
+        self.heads = heads
         self.query = nn.Embedding(num_queries, in_channels)
         self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
@@ -65,22 +61,15 @@ class MaskQueryBEVHead(nn.Module):
         attrs = torch.cat([attrs[..., :3], attrs[..., 3:6].sigmoid(), attrs[..., 6:]], -1)
         return dict(cls=self.cls_branch(q), attrs=attrs, masks=torch.einsum('bqd,bdhw->bqhw', self.mask_embed(q), bev))
 
-    def _attn_mask(self, mask_logits: torch.Tensor) -> torch.Tensor:
-        """(B, Q, H, W) -> (B * heads, Q, HW) bool, True outside the predicted footprint (Mask2Former)."""
-        blocked = mask_logits.detach().flatten(2) < 0  # sigmoid < 0.5
-        blocked = blocked & ~blocked.all(-1, keepdim=True)  # none covered: all open (no in-place index: exports)
-        return blocked.repeat_interleave(self.heads, 0)
-
     def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
         b, _, h, w = bev.shape
         memory = bev.flatten(2).transpose(1, 2)
         memory_pos = self.pos(h, w, bev.device).flatten(2).transpose(1, 2).to(bev.dtype)
         q = self.query.weight[None].expand(b, -1, -1)
         qpos = self.query_pos.weight[None].expand(b, -1, -1)
-        outs = [self._outputs(q, bev)] if self.masked_attn else []
+        outs = []
         for layer in self.layers:
-            attn_mask = self._attn_mask(outs[-1]['masks']) if self.masked_attn else None
-            q = layer(q, qpos, memory, memory_pos, attn_mask)
+            q = layer(q, qpos, memory, memory_pos)
             outs.append(self._outputs(q, bev))
         return outs
 

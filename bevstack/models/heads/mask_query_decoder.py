@@ -1,6 +1,5 @@
 """Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
-flattened BEV with sine positions, optionally masked to the previous prediction's footprint as in
-Mask2Former -> FFN, post-norms as DETR), the attribute code of a box and the no-NMS panoptic merge of
+flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the no-NMS panoptic merge of
 Mask2Former's inference (`merge_segments`; `merge_segments_dense` is the same rule on all queries with a
 keep mask, in fixed shapes, for the ONNX export)."""
 from __future__ import annotations
@@ -22,12 +21,10 @@ class MaskDecoderLayer(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.ReLU(inplace=True), nn.Linear(ffn_ratio * dim, dim))
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
 
-    def forward(self, q, query_pos, memory, memory_pos, attn_mask=None):
-        """attn_mask: None or (B * heads, Q, HW) bool, True where a query may not look (masked attention)."""
+    def forward(self, q, query_pos, memory, memory_pos):
         k = q + query_pos
         q = self.norms[0](q + self.self_attn(k, k, q, need_weights=False)[0])
-        q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, attn_mask=attn_mask,
-                                              need_weights=False)[0])
+        q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, need_weights=False)[0])
         return self.norms[2](q + self.ffn(q))
 
 

@@ -16,5 +16,4 @@ model = dict(
     neck=dict(type='BEVUpsampleNeck', in_channels=(96, 192, 384, 768), out_channels=256),
     head=dict(type='MaskQueryBEVHead', num_classes=ref('num_classes'), in_channels=256, num_queries=100, num_layers=4,
               heads=8, self_attn='standard', cls_weight=2.0, mask_weight=5.0, dice_weight=5.0, reg_weight=5.0,
-              no_object_weight=0.1, score_threshold=0.5, overlap_threshold=0.8, point_cloud_range=ref('pc_range'),
-              masked_attn=False))
+              no_object_weight=0.1, score_threshold=0.5, overlap_threshold=0.8, point_cloud_range=ref('pc_range')))
