@@ -14,8 +14,9 @@ by index gathers, bevstack/models/utils/sparse_conv.py) and the losses are taken
 pass's anchor scores too.  With every cell sampled (the dense twin, `val_mode='dense'` inference)
 the dense modules run: the same weights, the same map.  ``predict`` always returns dense maps: with a
 non-dense `val_mode` it runs the dense modules on the scattered sampled cells (unsampled = zero).
-``sparse_fill`` (SparseBEV.fill): what the sparse convs read at an unsampled neighbour, 'zero'
-(submanifold, PointBeV) or 'mean' (the window's sampled mean)."""
+``sparse_fill`` (SparseBEV.fill): what the sparse convs read at an unsampled neighbour, 'mean' (the
+window's sampled mean, so the sparse-trained convs see the dense inference's input scale; the default) or
+'zero' (PointBeV's submanifold rule: its dense inference did not learn here, docs/experiments/semelev_sparse_fill.md)."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional
@@ -36,7 +37,7 @@ class CoarseFineBEVDetector(nn.Module):
 
     def __init__(self, img_backbone: dict, sampler: dict, pulling: dict, bev_backbone: dict, heads: dict,
                  img_neck: Optional[dict] = None, feat_level: int = 0, anchor_head: str = 'sem', flat_class: int = 0,
-                 task_weights: Optional[Dict[str, float]] = None, sparse_bev: bool = False, sparse_fill: str = 'zero'):
+                 task_weights: Optional[Dict[str, float]] = None, sparse_bev: bool = False, sparse_fill: str = 'mean'):
         super().__init__()
         self.img_backbone = BACKBONES.build(img_backbone)
         self.img_neck = NECKS.build(img_neck) if img_neck is not None else None

@@ -6,9 +6,10 @@
 # rig's floor, 0.6 m below the camera, is a bin centre; over [-3, 3) it was a bin edge and a perfect argmax
 # classifier was 0.1 m off on every floor cell, docs/experiments/semelev_elevation.md).
 # Grid: 20 x 20 m at 0.1 m = 200 x 200 cells.
-# The UNet and heads run densely on the scattered samples: the sparse option (sparse_bev=True, the UNet,
-# heads and losses on the sampled cells only) trains 0.41x faster but its dense inference does not learn yet
-# (tiny demo mIoU 0.067 against 0.39 dense; docs/benchmarks_semelev.md).
+# In training the UNet, heads and losses run on the sampled cells only (sparse_bev=True, PointBeV's sparse
+# UNet); an unsampled neighbour reads the mean of its window's sampled cells (sparse_fill='mean', ours: with
+# PointBeV's zero rule the dense inference did not learn, tiny demo mIoU 0.067; with the mean 0.465,
+# docs/experiments/semelev_sparse_fill.md). Inference is dense (val_mode), the same weights.
 from bevstack.config import ref
 
 bev_size = (200, 200)
@@ -28,6 +29,8 @@ model = dict(
     heads=dict(sem=dict(type='SemanticBEVHead', in_channels=128, num_classes=ref('num_clusters'), mid_channels=64),
                elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.1, 3.1), n_bins=31,
                          mid_channels=64)),
+    sparse_bev=True,
+    sparse_fill='mean',
     anchor_head='sem',
     flat_class=0,  # navigable_flat: anchors are the cells most likely something else
 )
