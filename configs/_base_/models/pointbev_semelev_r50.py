@@ -27,8 +27,10 @@ model = dict(
                  out_channels=128, n_heights=8),
     bev_backbone=dict(type='BEVUNet', in_channels=128, channels=(128, 128, 256), out_channels=128),
     heads=dict(sem=dict(type='SemanticBEVHead', in_channels=128, num_classes=ref('num_clusters'), mid_channels=64),
+               # decode='median' (the bin where the cumulative softmax reaches 1/2: the MAE-optimal point, ours;
+               # the seed reads the argmax): MAE 0.773x vs 0.781x on the demo world, 0.847x vs 0.877x held out
                elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.1, 3.1), n_bins=31,
-                         mid_channels=64)),
+                         mid_channels=64, decode='median')),
     sparse_bev=True,
     sparse_fill='mean',
     anchor_head='sem',
