@@ -148,3 +148,9 @@ def test_dynamic_batch_graph_traced_on_one_scan_runs_three(tmp_path):
         {'points': scans})
     for e, o in zip(eager, onnx):
         assert torch.equal(o['panoptic'], e['panoptic']) and torch.equal(o['labels'], e['labels'])
+
+
+def test_quantify_self_attention_head_exports_with_parity(tmp_path):
+    det = _detector(self_attn='quantify').eval()
+    manifest = export_model(det, point_sample(det, 1, 256), str(tmp_path))  # ExportError beyond 1e-4
+    assert manifest.kind == 'indoorbev' and max(manifest.parity.values()) <= 1e-4

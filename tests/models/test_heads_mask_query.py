@@ -97,3 +97,20 @@ def test_predicted_centres_lie_in_the_range_and_the_regression_loss_is_a_mean():
 def test_head_needs_the_point_cloud_range():
     with pytest.raises(ConfigValueError, match='point_cloud_range'):
         MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4)
+
+
+def test_quantify_query_self_attention_trains_and_is_equivariant_to_query_order():
+    det, batch = _detector(self_attn='quantify').train(), _batch()
+    layer = det.head.layers[0]
+    assert type(layer.self_attn).__name__ == 'QuantifyAttention'
+    losses = det(batch)
+    sum(losses.values()).backward()
+    assert layer.self_attn.temperature.grad.abs().sum() > 0 and layer.self_attn.q_proj.weight.grad.abs().sum() > 0
+    layer.eval()
+    torch.manual_seed(0)
+    q, qpos, mem, pos = torch.randn(1, 6, 32), torch.randn(1, 6, 32), torch.randn(1, 16, 32), torch.randn(1, 16, 32)
+    perm = torch.randperm(6)
+    out = layer(q, qpos, mem, pos)
+    assert torch.allclose(layer(q[:, perm], qpos[:, perm], mem, pos), out[:, perm], atol=1e-5)
+    with pytest.raises(Exception, match=r"self_attn=.linear..*model.head.self_attn"):
+        _detector(self_attn='linear')

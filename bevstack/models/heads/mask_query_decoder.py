@@ -7,23 +7,37 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..attention.quantify import QuantifyAttention
+
 N_ATTRS = 8  # log l, log w, log h, x, y, z, sin yaw, cos yaw
 
 
 class MaskDecoderLayer(nn.Module):
+    """``self_attn``: 'standard' (multi-head attention over the queries, DETR) or 'quantify' (the project's
+    QuantifyAttention, docs/quantify_attention.md: a per-head channel self-correlation of the queries)."""
+
+    SELF_ATTN = ('standard', 'quantify')
+
     def __init__(self, dim: int, heads: int = 8, ffn_ratio: int = 4, self_attn: str = 'standard'):
         super().__init__()
-        if self_attn != 'standard':
-            raise NotImplementedError(f"MaskDecoderLayer self_attn={self_attn!r}: only 'standard' is built; the "
-                                      "project's QuantifyAttention as the query self-attention is left (issue 26)")
-        self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        if self_attn not in self.SELF_ATTN:
+            raise ValueError(f'MaskDecoderLayer: self_attn={self_attn!r}; choose one of {self.SELF_ATTN} '
+                             '(model.head.self_attn)')
+        self.self_attn_kind = self_attn
+        self.self_attn = (nn.MultiheadAttention(dim, heads, batch_first=True) if self_attn == 'standard'
+                          else QuantifyAttention(dim, heads, correlation='query'))
         self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.ffn = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.ReLU(inplace=True), nn.Linear(ffn_ratio * dim, dim))
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
 
-    def forward(self, q, query_pos, memory, memory_pos):
+    def _self_attention(self, q, query_pos):
+        if self.self_attn_kind == 'quantify':
+            return self.self_attn(q, query_pos=query_pos)  # Eq. 2: K (the queries + positions) is the content
         k = q + query_pos
-        q = self.norms[0](q + self.self_attn(k, k, q, need_weights=False)[0])
+        return self.self_attn(k, k, q, need_weights=False)[0]
+
+    def forward(self, q, query_pos, memory, memory_pos):
+        q = self.norms[0](q + self._self_attention(q, query_pos))
         q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, need_weights=False)[0])
         return self.norms[2](q + self.ffn(q))
 
