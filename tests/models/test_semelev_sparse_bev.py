@@ -50,7 +50,8 @@ def _mean_fill_reference(dense, mask, conv):
     inside = F.pad(torch.ones(h, w), (pw, pw, ph, ph))
     out = torch.zeros(b, conv.out_channels, h, w)
     for bi, r, col in mask.nonzero().tolist():
-        win, a, ins = pad[bi, :, r:r + kh, col:col + kw], act[bi, r:r + kh, col:col + kw], inside[r:r + kh, col:col + kw]
+        rows, cols = slice(r, r + kh), slice(col, col + kw)
+        win, a, ins = pad[bi, :, rows, cols], act[bi, rows, cols], inside[rows, cols]
         mean = (win * a).sum((1, 2)) / a.sum().clamp_min(1)
         win = win + mean[:, None, None] * (ins * (1 - a))
         out[bi, :, r, col] = (conv.weight * win[None]).sum((1, 2, 3)) + conv.bias

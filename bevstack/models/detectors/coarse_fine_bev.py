@@ -15,8 +15,9 @@ pass's anchor scores too.  With every cell sampled (the dense twin, `val_mode='d
 the dense modules run: the same weights, the same map.  ``predict`` always returns dense maps: with a
 non-dense `val_mode` it runs the dense modules on the scattered sampled cells (unsampled = zero).
 ``sparse_fill`` (SparseBEV.fill): what the sparse convs read at an unsampled neighbour, 'mean' (the
-window's sampled mean, so the sparse-trained convs see the dense inference's input scale; the default) or
-'zero' (PointBeV's submanifold rule: its dense inference did not learn here, docs/experiments/semelev_sparse_fill.md)."""
+window's sampled mean, so the sparse-trained convs see the dense inference's input scale; the default)
+or 'zero' (PointBeV's submanifold rule: its dense inference did not learn here,
+docs/experiments/semelev_sparse_fill.md)."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional

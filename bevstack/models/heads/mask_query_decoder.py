@@ -1,6 +1,6 @@
 """Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
-flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the no-NMS panoptic merge of
-Mask2Former's inference (`merge_segments`; `merge_segments_dense` is the same rule on all queries with a
+flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the
+no-NMS panoptic merge of Mask2Former's inference (`merge_segments`; `merge_segments_dense` is the same rule on all queries with a
 keep mask, in fixed shapes, for the ONNX export)."""
 from __future__ import annotations
 
@@ -38,7 +38,8 @@ class MaskDecoderLayer(nn.Module):
 
     def forward(self, q, query_pos, memory, memory_pos):
         q = self.norms[0](q + self._self_attention(q, query_pos))
-        q = self.norms[1](q + self.cross_attn(q + query_pos, memory + memory_pos, memory, need_weights=False)[0])
+        cross = self.cross_attn(q + query_pos, memory + memory_pos, memory, need_weights=False)[0]
+        q = self.norms[1](q + cross)
         return self.norms[2](q + self.ffn(q))
 
 
