@@ -16,6 +16,7 @@ import torch
 
 from ..errors import BevstackError
 from ..models.encoders.axis_fusion_pccn import cell_index
+from ..models.heads.mask_query_decoder import instance_set
 from .graph_predictor import GraphPredictor
 from .manifest import ExportManifest
 
@@ -63,12 +64,14 @@ def pad_scans(scans: Sequence[torch.Tensor], spec: dict, overflow: str = 'crop',
 
 def split_mask_outputs(out: Dict[str, torch.Tensor], metas: Optional[Sequence[dict]] = None) -> List[dict]:
     """Fixed-size outputs (``decode_tensors`` / the graph) -> the eager ``predict`` dicts: sample_token,
-    masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) (the ``keep`` rows, query order)."""
+    masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) (the ``keep`` rows, query order) and
+    the instance set of mask AP (``instance_set``: every query, a scan without points scoring 0)."""
     results = []
     for i, keep in enumerate(out['keep']):
         results.append(dict(sample_token=(metas[i] if metas else {}).get('sample_token'),
                             masks=out['mask_probs'][i][keep] > 0.5, labels=out['labels'][i][keep],
-                            scores=out['scores'][i][keep], boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i]))
+                            scores=out['scores'][i][keep], boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i],
+                            **instance_set(out['scores'][i], out['labels'][i], out['mask_probs'][i])))
     return results
 
 

@@ -55,7 +55,8 @@ class BEVMaskMetric:
 
     ``process(batch, predictions)``: per sample, ``pred['masks'] (K, H, W)`` bool, ``pred['labels'] (K,)``,
     ``pred['scores'] (K,)``, optional ``pred['panoptic'] (H, W)`` segment indices into K (-1 none; else
-    painted by score) and ``pred['boxes'] (K, >=7)``; GT ``batch['gt_masks'][i] (G, H, W)``,
+    painted by score) and ``pred['boxes'] (K, >=7)``; mask AP ranks ``pred['inst_masks']`` / ``inst_labels`` /
+    ``inst_scores`` when given (the head's every-query instance set), else the masks; GT ``batch['gt_masks'][i] (G, H, W)``,
     ``batch['gt_labels'][i] (G,)``, optional ``batch['gt_void'][i] (H, W)`` and ``batch['gt_boxes'][i]``.
     """
 
@@ -85,14 +86,17 @@ class BEVMaskMetric:
         self.box_inter, self.box_union = np.zeros(n), np.zeros(n)
 
     def add(self, masks, labels, scores, gt_masks, gt_labels, panoptic=None, void=None, boxes=None,
-            gt_boxes=None) -> None:
+            gt_boxes=None, instances=None) -> None:
+        """``instances``: optional (masks, labels, scores) that mask AP ranks instead of the segments."""
         n = len(self.classes)
         masks, labels, scores = np.asarray(masks, bool), np.asarray(labels, np.int64), np.asarray(scores, np.float64)
         gt_masks, gt_labels = np.asarray(gt_masks, bool), np.asarray(gt_labels, np.int64)
-        for name, lab in (('labels', labels), ('gt_labels', gt_labels)):
+        ap_masks, ap_labels, ap_scores = (masks, labels, scores) if instances is None else (
+            np.asarray(instances[0], bool), np.asarray(instances[1], np.int64), np.asarray(instances[2], np.float64))
+        for name, lab in (('labels', labels), ('gt_labels', gt_labels), ('inst_labels', ap_labels)):
             if len(lab) and (lab.min() < 0 or lab.max() >= n):
                 raise ValueError(f'BEVMaskMetric: {name} must index the {n} classes {self.classes}, got {np.unique(lab)}')
-        self.ap.add(masks, labels, scores, gt_masks, gt_labels)
+        self.ap.add(ap_masks, ap_labels, ap_scores, gt_masks, gt_labels)
         pan = paint_by_score(masks, scores) if panoptic is None else np.asarray(panoptic, np.int64)
         segs = segments_from_panoptic(pan, len(masks))
         keep = segs.any(axis=(1, 2))
@@ -125,9 +129,11 @@ class BEVMaskMetric:
     def process(self, batch: dict, predictions) -> None:
         for i, pred in enumerate(predictions):
             opt = {k: _np(batch[b][i]) for k, b in (('void', 'gt_void'), ('gt_boxes', 'gt_boxes')) if b in batch}
+            inst = tuple(_np(pred[k]) for k in ('inst_masks', 'inst_labels', 'inst_scores')) \
+                if 'inst_masks' in pred else None
             self.add(_np(pred['masks']), _np(pred['labels']), _np(pred['scores']), _np(batch['gt_masks'][i]),
                      _np(batch['gt_labels'][i]), panoptic=_np(pred['panoptic']) if 'panoptic' in pred else None,
-                     boxes=_np(pred['boxes']) if 'boxes' in pred else None, **opt)
+                     boxes=_np(pred['boxes']) if 'boxes' in pred else None, instances=inst, **opt)
 
     def compute(self) -> Dict[str, float]:
         p, out = self.prefix, {}

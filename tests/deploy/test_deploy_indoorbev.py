@@ -148,6 +148,10 @@ def test_dynamic_batch_graph_traced_on_one_scan_runs_three(tmp_path):
         {'points': scans})
     for e, o in zip(eager, onnx):
         assert torch.equal(o['panoptic'], e['panoptic']) and torch.equal(o['labels'], e['labels'])
+        # the instance set of mask AP (every query): equal too, and empty for the scan without points
+        assert torch.equal(o['inst_labels'], e['inst_labels']) and torch.equal(o['inst_masks'], e['inst_masks'])
+        assert torch.allclose(o['inst_scores'], e['inst_scores'], atol=1e-4)
+    assert len(eager[1]['inst_labels']) == 0 and len(eager[0]['inst_labels']) > len(eager[0]['labels'])
 
 
 def test_quantify_self_attention_head_exports_with_parity(tmp_path):

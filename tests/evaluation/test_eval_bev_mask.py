@@ -152,3 +152,18 @@ def test_irregular_classes_score_masks_against_their_box_footprints():
     assert table[1].split() == ['chair'] + ['100.00'] * 6 and table[2].split() == ['wall'] + ['-'] * 6
     with pytest.raises(ValueError, match=r"irregular=\['sofa'\]"):
         BEVMaskMetric(classes=('chair',), irregular=('sofa',))
+
+
+def test_mask_ap_ranks_the_instance_set_and_pq_the_kept_segments():
+    """An object whose query fell under the foreground threshold: no segment (PQ counts an FN), but the
+    instance set (every query, Mask2Former's instance inference) still ranks it for mask AP."""
+    gt = np.zeros((1, 8, 8), bool)
+    gt[0, 2:6, 2:6] = True
+    metric = BEVMaskMetric(classes=('a', 'b'))
+    none = (np.zeros((0, 8, 8), bool), np.zeros(0, np.int64), np.zeros(0))
+    metric.add(*none, gt, np.array([0]), instances=(gt.copy(), np.array([0]), np.array([0.3])))
+    res = metric.compute()
+    assert res['indoorbev/AP50'] == pytest.approx(1.0) and res['indoorbev/PQ'] == 0.0
+    metric.reset()
+    metric.add(*none, gt, np.array([0]))  # without an instance set AP ranks the (empty) segments
+    assert metric.compute()['indoorbev/AP50'] == 0.0

@@ -5,7 +5,7 @@ import torch
 
 from bevstack.errors import ConfigValueError
 from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
-from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, merge_segments
+from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, instance_set, merge_segments
 from bevstack.registry import DETECTORS
 
 RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m
@@ -114,3 +114,18 @@ def test_quantify_query_self_attention_trains_and_is_equivariant_to_query_order(
     assert torch.allclose(layer(q[:, perm], qpos[:, perm], mem, pos), out[:, perm], atol=1e-5)
     with pytest.raises(Exception, match=r"self_attn=.linear..*model.head.self_attn"):
         _detector(self_attn='linear')
+
+
+def test_instance_set_scores_every_query_by_class_times_mask_probability():
+    probs = torch.zeros(3, 4, 4)
+    probs[0, :2, :2] = 0.9  # mean 0.9 inside its mask
+    probs[1] = 0.2  # an empty mask: no instance
+    probs[2, 0, 0], probs[2, 1, 1] = 0.6, 0.8
+    inst = instance_set(torch.tensor([0.4, 0.9, 0.0]), torch.tensor([1, 0, 2]), probs)
+    assert len(inst['inst_labels']) == 1  # query 1 has no mask, query 2 scores 0 (a scan without points)
+    assert inst['inst_labels'].tolist() == [1] and inst['inst_scores'].tolist() == pytest.approx([0.4 * 0.9])
+    assert torch.equal(inst['inst_masks'][0], probs[0] > 0.5)
+    det = _detector().eval()
+    out = det({'points': [_batch()['points'][0]]}, mode='predict')[0]
+    assert out['inst_masks'].shape[1:] == (32, 32) and len(out['inst_scores']) >= len(out['scores'])
+    assert ((out['inst_scores'] > 0) & (out['inst_scores'] <= 1)).all()

@@ -45,9 +45,10 @@ class LidarMaskBEVDetector(nn.Module):
     def decode_tensors(self, batch: dict) -> Dict[str, torch.Tensor]:
         """Tensor-only ``predict`` (what the ONNX export traces): batch['points'] (B, N_max, >= 4) padded
         scans, batch['num_points'] (B,) their point counts -> the head's ``decode`` outputs, a scan with no
-        point in range keeping nothing (``keep`` False, ``panoptic`` -1) as ``predict``."""
+        point in range keeping nothing (``keep`` False, ``scores`` 0, ``panoptic`` -1) as ``predict``."""
         bev, in_range = self.point_encoder.forward_padded(batch['points'], batch['num_points'])
         out = self.head.decode(self.neck(self.backbone(bev)), batch, {})
         out['keep'] = out['keep'] & in_range[:, None]
+        out['scores'] = out['scores'] * in_range[:, None].to(out['scores'])  # score 0: no instance for mask AP
         out['panoptic'] = torch.where(in_range[:, None, None], out['panoptic'], torch.full_like(out['panoptic'], -1))
         return out

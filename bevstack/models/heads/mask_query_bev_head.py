@@ -15,8 +15,8 @@ from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
-from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments,
-                                 merge_segments_dense)
+from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, instance_set,
+                                 merge_segments, merge_segments_dense)
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
@@ -112,11 +112,14 @@ class MaskQueryBEVHead(nn.Module):
 
     @torch.no_grad()
     def predict(self, bev: torch.Tensor, batch: dict, context: dict) -> List[dict]:
-        """Per sample: masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) indices (-1 none)."""
+        """Per sample: masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) indices (-1 none): the
+        kept, merged segments (PQ, mIoU); and ``inst_masks`` / ``inst_labels`` / ``inst_scores``, every query's
+        mask for mask AP (`instance_set`)."""
         out = self.forward(bev)[-1]
         results = []
         for cls, attrs, mask in zip(out['cls'], out['attrs'], out['masks']):
             score, label = cls.softmax(-1)[:, :-1].max(-1)
+            inst = instance_set(score.cpu(), label.cpu(), mask.sigmoid().cpu())
             keep = score > self.score_threshold
             probs = mask[keep].sigmoid()
             pan, alive = merge_segments(score[keep].cpu(), probs.cpu(), self.overlap_threshold)
@@ -125,7 +128,7 @@ class MaskQueryBEVHead(nn.Module):
                 pan = torch.where(pan >= 0, remap[pan.clamp_min(0)], pan)
             results.append(dict(masks=(probs > 0.5).cpu()[alive], labels=label[keep].cpu()[alive],
                                 scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu(), self.point_cloud_range)[alive],
-                                panoptic=pan))
+                                panoptic=pan, **inst))
         return results
 
     @torch.no_grad()

@@ -64,6 +64,18 @@ def decode_attrs(attrs: torch.Tensor, point_cloud_range) -> torch.Tensor:
     return torch.cat([attrs[:, 3:6] * span + lo, size[:, [1, 0, 2]], torch.atan2(attrs[:, 6:7], attrs[:, 7:8])], 1)
 
 
+def instance_set(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torch.Tensor) -> dict:
+    """The predictions mask AP ranks (Mask2Former's instance inference, per query its best class; no
+    foreground threshold and no merge, which would cut the precision-recall curve short): every query with a
+    non-empty mask (probability > 0.5) and a score > 0, scored p_class x its mean mask probability inside the
+    mask. scores, labels (Q,), mask_probs (Q, H, W) -> inst_masks (M, H, W) bool, inst_labels, inst_scores (M,)."""
+    masks = mask_probs > 0.5
+    area = masks.flatten(1).sum(1)
+    mask_score = (mask_probs * masks).flatten(1).sum(1) / area.clamp_min(1)
+    keep = (area > 0) & (scores > 0)
+    return dict(inst_masks=masks[keep], inst_labels=labels[keep], inst_scores=(scores * mask_score)[keep])
+
+
 def merge_segments(scores: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
     """Each cell -> the kept query of highest score x mask probability (among cells some query covers
     with probability > 0.5); queries that keep < `overlap` of their own mask (> 0.5) lose their cells.
