@@ -158,9 +158,3 @@ def test_quantify_self_attention_head_exports_with_parity(tmp_path):
     det = _detector(self_attn='quantify').eval()
     manifest = export_model(det, point_sample(det, 1, 256), str(tmp_path))  # ExportError beyond 1e-4
     assert manifest.kind == 'indoorbev' and max(manifest.parity.values()) <= 1e-4
-
-
-def test_mask_centre_head_exports_with_parity(tmp_path):
-    det = _detector(centre='mask').eval()
-    manifest = export_model(det, point_sample(det, 1, 256), str(tmp_path))  # ExportError beyond 1e-4
-    assert max(manifest.parity.values()) <= 1e-4

@@ -129,25 +129,3 @@ def test_instance_set_scores_every_query_by_class_times_mask_probability():
     out = det({'points': [_batch()['points'][0]]}, mode='predict')[0]
     assert out['inst_masks'].shape[1:] == (32, 32) and len(out['inst_scores']) >= len(out['scores'])
     assert ((out['inst_scores'] > 0) & (out['inst_scores'] <= 1)).all()
-
-
-def test_mask_centre_is_the_footprints_centroid_in_the_attribute_code():
-    """centre='mask': a confident mask over a box's rasterised footprint puts the decoded box centre on the box's
-    (the raster's rows along +x, columns along +y, as encode_attrs normalises them), within a cell."""
-    import numpy as np
-    from bevstack.datasets.transforms import RasterizeFootprints
-    pr, voxel = (-3.2, -3.2, -0.35, 3.2, 3.2, 2.0), (0.05, 0.05)
-    boxes = np.array([[1.1, -0.7, 0.5, 0.6, 1.2, 1.0, 0.7], [-2.0, 1.5, 0.4, 0.4, 0.8, 0.8, -0.3]])
-    raster = RasterizeFootprints(pr, voxel, footprint='box')(dict(gt_boxes=boxes, gt_labels=np.array([0, 1]),
-                                                                  instance_tokens=np.array(['a', 'b'], object)))
-    logits = torch.as_tensor(raster['gt_masks'], dtype=torch.float32)[None] * 40 - 20  # (1, 2, 128, 128)
-    centroid = MaskQueryBEVHead._mask_centroid(logits)[0]
-    expected = encode_attrs(torch.as_tensor(boxes, dtype=torch.float32), pr)[:, 3:5]
-    assert torch.allclose(centroid, expected, atol=0.05 / 6.4)
-    head = MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4, point_cloud_range=RANGE,
-                            centre='mask')
-    out = head._outputs(torch.randn(1, 6, 32), torch.randn(1, 32, 32, 32))
-    offset = out['attrs'][0, :, 3:5] - MaskQueryBEVHead._mask_centroid(out['masks'])[0]
-    assert offset.abs().max() <= MaskQueryBEVHead.MASK_CENTRE_OFFSET + 1e-6
-    with pytest.raises(ConfigValueError, match="centre='box'"):
-        MaskQueryBEVHead(num_classes=3, in_channels=32, point_cloud_range=RANGE, centre='box')

@@ -28,18 +28,12 @@ def _mlp(dim: int, out: int) -> nn.Sequential:
 class MaskQueryBEVHead(nn.Module):
     """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W).
 
-    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code.
-    ``centre``: 'regress' (the query's MLP, through a sigmoid, as DETR's boxes) or 'mask' (ours: the centroid of
-    the query's own mask, a softmax over its logits weighting the cell centres, plus a learned offset of at most
-    ``MASK_CENTRE_OFFSET``, so the box follows the mask)."""
-
-    MASK_CENTRE_OFFSET = 0.1  # normalised units: +-0.64 m on the tiny config's 6.4 m
+    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code."""
 
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
-                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None,
-                 centre: str = 'regress'):
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -48,9 +42,6 @@ class MaskQueryBEVHead(nn.Module):
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
         self.heads = heads
-        if centre not in ('regress', 'mask'):
-            raise ConfigValueError(f"MaskQueryBEVHead: centre={centre!r}; choose 'regress' or 'mask' (model.head.centre)")
-        self.centre = centre
         self.query = nn.Embedding(num_queries, in_channels)
         self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
@@ -66,24 +57,9 @@ class MaskQueryBEVHead(nn.Module):
 
     def _outputs(self, q: torch.Tensor, bev: torch.Tensor) -> Dict[str, torch.Tensor]:
         attrs = self.attr_branch(q)
-        masks = torch.einsum('bqd,bdhw->bqhw', self.mask_embed(q), bev)
         # the normalised centre through a sigmoid, as DETR's boxes
-        centre = attrs[..., 3:6].sigmoid()
-        if self.centre == 'mask':
-            xy = self._mask_centroid(masks) + self.MASK_CENTRE_OFFSET * attrs[..., 3:5].tanh()
-            centre = torch.cat([xy, centre[..., 2:]], -1)
-        attrs = torch.cat([attrs[..., :3], centre, attrs[..., 6:]], -1)
-        return dict(cls=self.cls_branch(q), attrs=attrs, masks=masks)
-
-    @staticmethod
-    def _mask_centroid(masks: torch.Tensor) -> torch.Tensor:
-        """(B, Q, H, W) logits -> (B, Q, 2) the softmax-weighted cell centre, normalised as `encode_attrs`
-        (row i along +x: (i + 0.5) / H; column j along +y: (j + 0.5) / W)."""
-        h, w = masks.shape[-2:]
-        weights = masks.flatten(2).softmax(-1).view_as(masks)
-        rows = (torch.arange(h, device=masks.device, dtype=masks.dtype) + 0.5) / h
-        cols = (torch.arange(w, device=masks.device, dtype=masks.dtype) + 0.5) / w
-        return torch.stack([(weights.sum(-1) * rows).sum(-1), (weights.sum(-2) * cols).sum(-1)], -1)
+        attrs = torch.cat([attrs[..., :3], attrs[..., 3:6].sigmoid(), attrs[..., 6:]], -1)
+        return dict(cls=self.cls_branch(q), attrs=attrs, masks=torch.einsum('bqd,bdhw->bqhw', self.mask_embed(q), bev))
 
     def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
         b, _, h, w = bev.shape
