@@ -111,7 +111,7 @@ def test_the_configs_bins_put_the_rigs_floor_on_a_bin_centre():
         cfg['in_channels'] = 4
         head = HEADS.build(cfg)
         floor = torch.tensor([f, f + 1e-4, f - 4e-4, f + 0.02]).view(1, 1, 4)
-        oracle = torch.nn.functional.one_hot(head.bin_targets(floor)[0], head.n_bins).permute(0, 3, 1, 2).float()
+        oracle = 50.0 * torch.nn.functional.one_hot(head.bin_targets(floor)[0], head.n_bins).permute(0, 3, 1, 2).float()
         assert torch.allclose(head.decode(oracle), torch.full_like(floor, f), atol=1e-5), path
     old = HEADS.build(dict(type='ElevationBinHead', in_channels=4))
     oracle = torch.nn.functional.one_hot(old.bin_targets(torch.tensor([[[f + 1e-4]]]))[0], 30).permute(0, 3, 1, 2).float()
