@@ -16,7 +16,7 @@ import torch
 
 from ..errors import BevstackError
 from ..models.encoders.axis_fusion_pccn import cell_index
-from ..models.heads.mask_query_decoder import instance_set
+from ..models.heads.mask_query_decoder import split_decoded
 from .graph_predictor import GraphPredictor
 from .manifest import ExportManifest
 
@@ -63,16 +63,10 @@ def pad_scans(scans: Sequence[torch.Tensor], spec: dict, overflow: str = 'crop',
 
 
 def split_mask_outputs(out: Dict[str, torch.Tensor], metas: Optional[Sequence[dict]] = None) -> List[dict]:
-    """Fixed-size outputs (``decode_tensors`` / the graph) -> the eager ``predict`` dicts: sample_token,
-    masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) (the ``keep`` rows, query order) and
-    the instance set of mask AP (``instance_set``: every query, a scan without points scoring 0)."""
-    results = []
-    for i, keep in enumerate(out['keep']):
-        results.append(dict(sample_token=(metas[i] if metas else {}).get('sample_token'),
-                            masks=out['mask_probs'][i][keep] > 0.5, labels=out['labels'][i][keep],
-                            scores=out['scores'][i][keep], boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i],
-                            **instance_set(out['scores'][i], out['labels'][i], out['mask_probs'][i])))
-    return results
+    """Fixed-size outputs (``decode_tensors`` / the graph) -> the eager ``predict`` dicts (`split_decoded`) with
+    each scan's sample_token (a scan without points has scores 0, so no instance for mask AP)."""
+    return [dict(sample_token=(metas[i] if metas else {}).get('sample_token'), **part)
+            for i, part in enumerate(split_decoded(out))]
 
 
 class IndoorBEVOnnxPredictor(GraphPredictor):

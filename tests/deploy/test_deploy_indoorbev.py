@@ -20,7 +20,7 @@ from bevstack.deploy.indoorbev_export import POINT_OUTPUTS, point_sample  # noqa
 from bevstack.deploy.indoorbev_predictor import PointCapacityError, PointCapacityWarning, pad_scans  # noqa: E402
 from bevstack.deploy.manifest import ManifestError  # noqa: E402
 from bevstack.evaluation import BEVMaskMetric  # noqa: E402
-from bevstack.models.heads.mask_query_decoder import merge_segments, merge_segments_dense  # noqa: E402
+from bevstack.models.heads.mask_query_decoder import merge_segments_dense  # noqa: E402
 
 N_MAX = 1024
 
@@ -52,7 +52,25 @@ def exported(tmp_path_factory):
     return det, str(out / 'model.onnx'), manifest
 
 
-def test_padded_encoder_and_dense_merge_equal_eager():
+def _merge_by_cells(scores, keep, probs, overlap):
+    """Mask2Former's merge for one scan, cell by cell (the reference of the batched rule)."""
+    q, h, w = probs.shape
+    owner = torch.full((h, w), -1, dtype=torch.long)
+    for r in range(h):
+        for c in range(w):
+            if any(keep[k] and probs[k, r, c] > 0.5 for k in range(q)):
+                owner[r, c] = max((k for k in range(q) if keep[k]), key=lambda k: (scores[k] * probs[k, r, c], -k))
+    alive = torch.zeros(q, dtype=torch.bool)
+    for k in range(q):
+        own = int((probs[k] > 0.5).sum())
+        inside = int(((owner == k) & (probs[k] > 0.5)).sum())
+        alive[k] = bool(keep[k]) and own > 0 and bool((owner == k).any()) and inside >= overlap * own
+    rank = torch.cumsum(alive.long(), 0) - 1
+    pan = torch.where((owner >= 0) & alive[owner.clamp_min(0)], rank[owner.clamp_min(0)], torch.full_like(owner, -1))
+    return pan, alive
+
+
+def test_padded_encoder_equals_eager_and_the_dense_merge_the_cell_rule():
     det, scan = _model(), _scan()
     padded = torch.zeros(2, 1200, 4)
     padded[0, :1050] = scan
@@ -65,11 +83,8 @@ def test_padded_encoder_and_dense_merge_equal_eager():
     keep = scores > 0.3
     pan, alive = merge_segments_dense(scores, keep, probs, 0.5)
     for i in range(2):
-        ref_pan, ref_alive = merge_segments(scores[i][keep[i]], probs[i][keep[i]], 0.5)
-        remap = torch.cumsum(ref_alive.long(), 0) - 1
-        ref_pan = torch.where(ref_pan >= 0, remap[ref_pan.clamp_min(0)], ref_pan)
-        assert torch.equal(alive[i][keep[i]], ref_alive) and not alive[i][~keep[i]].any()
-        assert torch.equal(pan[i], ref_pan)
+        ref_pan, ref_alive = _merge_by_cells(scores[i], keep[i], probs[i], 0.5)
+        assert torch.equal(alive[i], ref_alive) and torch.equal(pan[i], ref_pan)
     assert 0 < int(alive.sum()) < int(keep.sum())  # the overlap rule dropped some and kept some
 
 

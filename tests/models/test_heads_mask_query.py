@@ -5,7 +5,7 @@ import torch
 
 from bevstack.errors import ConfigValueError
 from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
-from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, instance_set, merge_segments
+from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, instance_set, merge_segments_dense
 from bevstack.registry import DETECTORS
 
 RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m
@@ -65,9 +65,10 @@ def test_merge_keeps_argmax_cells_and_drops_mostly_covered_segments():
     probs[0, 0, 0:6] = 0.9     # the strongest
     probs[1, 0, 4:10] = 0.9    # keeps 4 of its 6 cells (< 0.8): dropped, its cells go to nobody
     probs[2, 0, 8:10] = 0.95   # wins cells 8, 9 outright
-    pan, alive = merge_segments(torch.tensor([0.9, 0.6, 0.9]), probs)
-    assert alive.tolist() == [True, False, True]
-    assert pan[0].tolist() == [0, 0, 0, 0, 0, 0, -1, -1, 2, 2]
+    scores = torch.tensor([[0.9, 0.6, 0.9]])
+    pan, alive = merge_segments_dense(scores, torch.ones_like(scores, dtype=torch.bool), probs[None])
+    assert alive[0].tolist() == [True, False, True]
+    assert pan[0, 0].tolist() == [0, 0, 0, 0, 0, 0, -1, -1, 1, 1]  # indices into the survivors (query 2 is the 2nd)
 
 
 def test_attribute_code_round_trip():

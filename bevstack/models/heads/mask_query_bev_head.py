@@ -15,8 +15,7 @@ from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
-from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, instance_set,
-                                 merge_segments, merge_segments_dense)
+from .mask_query_decoder import N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments_dense, split_decoded
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
@@ -114,22 +113,8 @@ class MaskQueryBEVHead(nn.Module):
     def predict(self, bev: torch.Tensor, batch: dict, context: dict) -> List[dict]:
         """Per sample: masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) indices (-1 none): the
         kept, merged segments (PQ, mIoU); and ``inst_masks`` / ``inst_labels`` / ``inst_scores``, every query's
-        mask for mask AP (`instance_set`)."""
-        out = self.forward(bev)[-1]
-        results = []
-        for cls, attrs, mask in zip(out['cls'], out['attrs'], out['masks']):
-            score, label = cls.softmax(-1)[:, :-1].max(-1)
-            inst = instance_set(score.cpu(), label.cpu(), mask.sigmoid().cpu())
-            keep = score > self.score_threshold
-            probs = mask[keep].sigmoid()
-            pan, alive = merge_segments(score[keep].cpu(), probs.cpu(), self.overlap_threshold)
-            remap = torch.cumsum(alive.long(), 0) - 1
-            if len(remap):
-                pan = torch.where(pan >= 0, remap[pan.clamp_min(0)], pan)
-            results.append(dict(masks=(probs > 0.5).cpu()[alive], labels=label[keep].cpu()[alive],
-                                scores=score[keep].cpu()[alive], boxes=decode_attrs(attrs[keep].cpu(), self.point_cloud_range)[alive],
-                                panoptic=pan, **inst))
-        return results
+        mask for mask AP (`instance_set`). The split of `decode`: eager and the ONNX export share one merge."""
+        return split_decoded({k: v.cpu() for k, v in self.decode(bev, batch, context).items()})
 
     @torch.no_grad()
     def decode(self, bev: torch.Tensor, batch: dict, context: dict) -> Dict[str, torch.Tensor]:

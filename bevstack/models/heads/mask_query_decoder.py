@@ -1,8 +1,11 @@
 """Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
 flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the
-no-NMS panoptic merge of Mask2Former's inference (`merge_segments`; `merge_segments_dense` is the same rule on all queries with a
-keep mask, in fixed shapes, for the ONNX export)."""
+no-NMS panoptic merge of Mask2Former's inference (`merge_segments_dense`: all queries with a keep mask, in fixed
+shapes, what ``predict`` and the ONNX export share) and the split of its fixed-size outputs into per-scan
+predictions (`split_decoded`)."""
 from __future__ import annotations
+
+from typing import Dict, List
 
 import torch
 from torch import nn
@@ -76,31 +79,15 @@ def instance_set(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torch.T
     return dict(inst_masks=masks[keep], inst_labels=labels[keep], inst_scores=(scores * mask_score)[keep])
 
 
-def merge_segments(scores: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
-    """Each cell -> the kept query of highest score x mask probability (among cells some query covers
-    with probability > 0.5); queries that keep < `overlap` of their own mask (> 0.5) lose their cells.
-    Returns the panoptic map (H, W) of query indices (-1 none) and the surviving query mask (K,)."""
-    k, h, w = mask_probs.shape
-    if k == 0:
-        return torch.full((h, w), -1, dtype=torch.long), torch.zeros(0, dtype=torch.bool)
-    best = (scores[:, None, None] * mask_probs).argmax(0)
-    covered = (mask_probs > 0.5).any(0)
-    own = (mask_probs > 0.5).flatten(1).sum(1)
-    won = torch.zeros(k, dtype=torch.long).scatter_add_(0, best[covered], torch.ones_like(best[covered]))
-    inside = ((best[None] == torch.arange(k)[:, None, None]) & (mask_probs > 0.5)).flatten(1).sum(1)
-    alive = (own > 0) & (won > 0) & (inside.float() >= overlap * own.float())
-    pan = torch.where(covered & alive[best], best, torch.full_like(best, -1))
-    return pan, alive
-
-
 def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
-    """`merge_segments` over all Q queries of a batch, the kept ones chosen by ``keep`` (B, Q) bool instead
-    of indexing: scores (B, Q), mask_probs (B, Q, H, W). Returns the panoptic map (B, H, W) of indices into
-    the surviving queries in query order (-1 none: what `merge_segments` + the head's remap give) and the
-    survivors (B, Q) bool. A query that is not kept never wins a cell (its score x probability is -1 < 0)."""
+    """Mask2Former's merge over the Q queries of a batch, the kept ones chosen by ``keep`` (B, Q) bool:
+    each cell -> the kept query of highest score x mask probability (among cells some kept query covers with
+    probability > 0.5); a query that keeps < `overlap` of its own mask (> 0.5) loses its cells. scores (B, Q),
+    mask_probs (B, Q, H, W) -> the panoptic map (B, H, W) of indices into the surviving queries in query order
+    (-1 none) and the survivors (B, Q) bool. A query not kept never wins a cell (its score x probability is -1)."""
     fg = (mask_probs > 0.5) & keep[:, :, None, None]
     prod = torch.where(keep[:, :, None, None], scores[:, :, None, None] * mask_probs, torch.full_like(mask_probs, -1.0))
-    best = prod.argmax(1)  # (B, H, W): first maximum, the kept queries in the same order as merge_segments'
+    best = prod.argmax(1)  # (B, H, W): the first maximum in query order
     covered = fg.any(1).flatten(1)  # (B, HW)
     cell_best = best.flatten(1)
     own = fg.flatten(2).sum(2)
@@ -114,3 +101,15 @@ def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: t
     seg = torch.gather(rank, 1, best.flatten(1)).view_as(best)
     hit = covered.view_as(best) & torch.gather(alive, 1, cell_best).view_as(best)
     return torch.where(hit, seg, torch.full_like(seg, -1)), alive
+
+
+def split_decoded(out: Dict[str, torch.Tensor]) -> List[dict]:
+    """`MaskQueryBEVHead.decode` outputs (B, Q, ...) -> per scan the kept segments (masks (K, H, W) bool,
+    labels, scores, boxes (K, 7), panoptic (H, W): the ``keep`` rows in query order) and the instance set of
+    mask AP (`instance_set`: every query)."""
+    results = []
+    for i, keep in enumerate(out['keep']):
+        results.append(dict(masks=out['mask_probs'][i][keep] > 0.5, labels=out['labels'][i][keep],
+                            scores=out['scores'][i][keep], boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i],
+                            **instance_set(out['scores'][i], out['labels'][i], out['mask_probs'][i])))
+    return results
