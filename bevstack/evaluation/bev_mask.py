@@ -57,7 +57,8 @@ class BEVMaskMetric:
     ``pred['scores'] (K,)``, optional ``pred['panoptic'] (H, W)`` segment indices into K (-1 none; else
     painted by score) and ``pred['boxes'] (K, >=7)``; mask AP ranks ``pred['inst_masks']`` / ``inst_labels`` /
     ``inst_scores`` when given (the head's every-query instance set), else the masks; GT
-    ``batch['gt_masks'][i] (G, H, W)``, ``batch['gt_labels'][i] (G,)``, optional ``batch['gt_void'][i] (H, W)`` and ``batch['gt_boxes'][i]``.
+    ``batch['gt_masks'][i] (G, H, W)``, ``batch['gt_labels'][i] (G,)``, optional ``batch['gt_void'][i] (H, W)``
+    and ``batch['gt_boxes'][i]``.
     """
 
     per_class_table = True  # tools/test.py: format_table holds the per-class keys

@@ -15,7 +15,8 @@ from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
-from .mask_query_decoder import N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments_dense, split_decoded
+from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments_dense,
+                                 split_decoded)
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
