@@ -21,7 +21,7 @@ def test_test_py_onnxruntime_backend_gives_the_eager_mask_metrics(indoor_world, 
     from bevstack.engine.build import register_builtins
     from bevstack.cli import load_config
     register_builtins()
-    torch.manual_seed(4)
+    torch.manual_seed(1)  # random weights whose segments cover GT classes on this world
     ckpt = tmp_path / 'random.pth'
     torch.save(dict(state_dict=build_model(load_config(CONFIG, HEAD).get('model')).state_dict()), ckpt)
     out = tmp_path / 'onnx'

@@ -64,3 +64,18 @@ def test_strides_shapes_and_with_cp_equal_outputs_and_gradients():
     sum(o.square().mean() for o in outs_cp).backward()
     for (name, p), q in zip(plain.named_parameters(), cp.parameters()):
         torch.testing.assert_close(p.grad, q.grad, msg=name)
+
+
+def test_abs_pos_tells_the_grid_centre_from_its_edge():
+    # without abs_pos two identical 1-cell blobs in different places give the same local output (window
+    # equivariance); with it they differ, and the encoding is the DETR sine of the cell's place in the grid
+    torch.manual_seed(0)
+    x = torch.zeros(1, 4, 16, 16)
+    x[0, :, 4, 4] = x[0, :, 12, 12] = 1.0
+    for abs_pos in (False, True):
+        net = BACKBONES.build(dict(type='SwinBEVBackbone', in_channels=4, embed_dim=8, depths=(2,), heads=(2,),
+                                   window=4, drop_path_rate=0.0, abs_pos=abs_pos)).eval()
+        with torch.no_grad():
+            out = net(x)[0]
+        same = torch.allclose(out[0, :, 4:6, 4:6], out[0, :, 12:14, 12:14], atol=1e-5)
+        assert same != abs_pos

@@ -11,6 +11,7 @@ from torch.utils.checkpoint import checkpoint
 
 from bevstack.registry import BACKBONES
 
+from ..utils.positional_encoding import SinePositionalEncoding2D
 from .swin_blocks import PatchMerging, SwinBlock
 
 
@@ -19,11 +20,15 @@ class SwinBEVBackbone(nn.Module):
     """(B, in_channels, H, W) -> list of 4 maps (B, dim * 2^i, ceil(H / 2^i), ceil(W / 2^i)).
 
     ``with_cp`` recomputes every block in the backward pass (torch.utils.checkpoint) to save memory.
+    ``abs_pos``: add a fixed sine encoding of each cell's place in the grid to the embedded map (Swin's
+    ``ape`` with DETR's sines, ours): windows with a relative bias alone cannot tell which side of a face
+    looks away from the sensor at the grid centre.
     """
 
     def __init__(self, in_channels: int = 32, embed_dim: int = 96, depths: Sequence[int] = (2, 2, 6, 2),
                  heads: Sequence[int] = (3, 6, 12, 24), window: int = 8, mlp_ratio: float = 4.0,
-                 drop_path_rate: float = 0.1, with_cp: bool = False):
+                 drop_path_rate: float = 0.1, with_cp: bool = False,
+                 abs_pos: bool = False):
         super().__init__()
         if len(depths) != len(heads):
             raise ValueError(f'SwinBEVBackbone: depths {tuple(depths)} and heads {tuple(heads)} differ in length')
@@ -34,6 +39,7 @@ class SwinBEVBackbone(nn.Module):
         self.with_cp, self.out_channels = with_cp, dims
         self.embed = nn.Conv2d(in_channels, embed_dim, 1)
         self.embed_norm = nn.LayerNorm(embed_dim)
+        self.abs_pos = SinePositionalEncoding2D(embed_dim // 2) if abs_pos else None
         rates = torch.linspace(0, drop_path_rate, sum(depths)).tolist()
         self.stages, self.merges, self.out_norms = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
         start = 0
@@ -52,6 +58,8 @@ class SwinBEVBackbone(nn.Module):
 
     def forward(self, x: torch.Tensor) -> List[torch.Tensor]:
         x = self.embed_norm(self.embed(x).permute(0, 2, 3, 1))
+        if self.abs_pos is not None:
+            x = x + self.abs_pos(*x.shape[1:3], device=x.device).to(x.dtype).permute(0, 2, 3, 1)
         outs = []
         for blocks, norm, merge in zip(self.stages, self.out_norms, self.merges):
             for block in blocks:

@@ -1,6 +1,9 @@
 # IndoorBEV (issue 26): one LiDAR scan -> AxisFusionPCCN -> SwinBEVBackbone (Swin-T-like, ours) -> BEVUpsampleNeck
 # -> MaskQueryBEVHead (100 queries, 4 layers). +-5.12 m at the seed's 2 cm = 512 x 512 cells. z range in the
 # LiDAR frame: the floor (sensor 0.45 m up) and the ceiling are left out, so clusters hold objects only.
+# abs_pos (ours): the sensor sits at the grid centre, and windows with a relative bias alone cannot tell which
+# side of a scanned wall face looks away from it (tiny demo AP50 0.266 -> 0.326, PQ 0.193 -> 0.260;
+# docs/experiments/indoorbev_r6_absolute_position.md).
 # Model only: the data (configs/_base_/datasets/indoorbev_synthetic.py) and schedule come from the experiment configs.
 from bevstack.config import ref
 
@@ -12,7 +15,7 @@ model = dict(
     point_encoder=dict(type='AxisFusionPCCN', point_cloud_range=ref('pc_range'), voxel_size=(0.02, 0.02), z_bins=8,
                        hidden=64, out_channels=64),
     backbone=dict(type='SwinBEVBackbone', in_channels=64, embed_dim=96, depths=(2, 2, 6, 2), heads=(3, 6, 12, 24),
-                  window=8, mlp_ratio=4.0, drop_path_rate=0.2, with_cp=False),
+                  window=8, mlp_ratio=4.0, drop_path_rate=0.2, with_cp=False, abs_pos=True),
     neck=dict(type='BEVUpsampleNeck', in_channels=(96, 192, 384, 768), out_channels=256),
     head=dict(type='MaskQueryBEVHead', num_classes=ref('num_classes'), in_channels=256, num_queries=100, num_layers=4,
               heads=8, self_attn='standard', cls_weight=2.0, mask_weight=5.0, dice_weight=5.0, reg_weight=5.0,
