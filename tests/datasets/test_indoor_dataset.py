@@ -197,7 +197,7 @@ def test_pipeline_collates_and_an_empty_scan_predicts_nothing(indoor_world, tmp_
     det = DETECTORS.build(cfg.model)
     losses = det(batch, mode='loss')
     assert all(torch.isfinite(v) for v in losses.values())
-    det.head.score_threshold = 0.0  # every query kept unless the scan is empty
+    det.head.score_threshold = det.head.overlap_threshold = 0.0  # every query kept unless the scan is empty
     batch['points'][1] = batch['points'][1][:0]
     out = det.eval()(batch, mode='predict')
     assert len(out[0]['labels']) > 0 and len(out[1]['labels']) == 0 and (out[1]['panoptic'] == -1).all()
