@@ -32,7 +32,10 @@ class LearnedPositionalEncoding2D(nn.Module):
 
 
 class SinePositionalEncoding2D(nn.Module):
-    """Fixed sine/cosine encoding of normalised row/col positions (DETR's, normalised to 2*pi)."""
+    """Fixed sine/cosine encoding of normalised row/col positions (DETR's, normalised to 2*pi).
+
+    The map of the last (H, W, device) asked for is kept and returned again (a 512 x 512 x 256 map costs
+    ~120 ms to build on 2 CPU cores, every forward): callers read it and must not write into it."""
 
     def __init__(self, num_feats: int, temperature: float = 10000.0, scale: float = 2 * math.pi):
         super().__init__()
@@ -41,6 +44,7 @@ class SinePositionalEncoding2D(nn.Module):
         self.num_feats = num_feats
         self.temperature = temperature
         self.scale = scale
+        self._cache = None  # ((height, width, device), map)
 
     def _encode(self, coords: torch.Tensor) -> torch.Tensor:
         """(n,) positions in [0, scale] -> (n, num_feats) interleaved sin/cos."""
@@ -50,6 +54,12 @@ class SinePositionalEncoding2D(nn.Module):
         return torch.stack([angles[:, 0::2].sin(), angles[:, 1::2].cos()], dim=-1).flatten(1)
 
     def forward(self, height: int, width: int, device=None) -> torch.Tensor:
+        key = (int(height), int(width), torch.device(device) if device is not None else torch.device('cpu'))
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, self._build(height, width, key[2]))
+        return self._cache[1]
+
+    def _build(self, height: int, width: int, device) -> torch.Tensor:
         rows = (torch.arange(height, dtype=torch.float32, device=device) + 0.5) / height * self.scale
         cols = (torch.arange(width, dtype=torch.float32, device=device) + 0.5) / width * self.scale
         row_enc, col_enc = self._encode(rows), self._encode(cols)  # (H, F), (W, F)
