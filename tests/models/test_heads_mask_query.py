@@ -2,10 +2,12 @@
 an empty scan, and a few steps that fit one scan."""
 import pytest
 import torch
+from torch import nn
 
 from bevstack.errors import ConfigValueError
 from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
-from bevstack.models.heads.mask_query_decoder import decode_attrs, encode_attrs, instance_set, merge_segments_dense
+from bevstack.models.heads.mask_query_decoder import (decode_attrs, encode_attrs, folded_cross_attention, instance_set,
+                                                    merge_segments_dense)
 from bevstack.registry import DETECTORS
 
 RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m
@@ -109,12 +111,22 @@ def test_quantify_query_self_attention_trains_and_is_equivariant_to_query_order(
     assert layer.self_attn.temperature.grad.abs().sum() > 0 and layer.self_attn.q_proj.weight.grad.abs().sum() > 0
     layer.eval()
     torch.manual_seed(0)
-    q, qpos, mem, pos = torch.randn(1, 6, 32), torch.randn(1, 6, 32), torch.randn(1, 16, 32), torch.randn(1, 16, 32)
+    q, qpos, mem, pos = torch.randn(1, 6, 32), torch.randn(1, 6, 32), torch.randn(1, 32, 16), torch.randn(1, 32, 16)
     perm = torch.randperm(6)
-    out = layer(q, qpos, mem, pos)
-    assert torch.allclose(layer(q[:, perm], qpos[:, perm], mem, pos), out[:, perm], atol=1e-5)
+    out = layer(q, qpos, mem + pos, mem)
+    assert torch.allclose(layer(q[:, perm], qpos[:, perm], mem + pos, mem), out[:, perm], atol=1e-5)
     with pytest.raises(Exception, match=r"self_attn=.linear..*model.head.self_attn"):
         _detector(self_attn='linear')
+
+
+def test_folded_cross_attention_equals_multihead_attention_with_its_weights():
+    torch.manual_seed(0)
+    attn = nn.MultiheadAttention(32, 4, batch_first=True)
+    nn.init.normal_(attn.in_proj_bias)  # PyTorch starts the biases at 0: make the key / value bias count
+    nn.init.normal_(attn.out_proj.bias)
+    q, key, value = torch.randn(2, 6, 32), torch.randn(2, 32, 50), torch.randn(2, 32, 50)
+    ref = attn(q, key.transpose(1, 2), value.transpose(1, 2), need_weights=False)[0]
+    assert torch.allclose(folded_cross_attention(attn, q, key, value), ref, atol=1e-5)
 
 
 def test_instance_set_scores_every_query_by_class_times_mask_probability():

@@ -63,13 +63,13 @@ class MaskQueryBEVHead(nn.Module):
 
     def forward(self, bev: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
         b, _, h, w = bev.shape
-        memory = bev.flatten(2).transpose(1, 2)
-        memory_pos = self.pos(h, w, bev.device).flatten(2).transpose(1, 2).to(bev.dtype)
+        value = bev.flatten(2)  # (B, C, H x W): the cross-attention reads the BEV as it lies
+        key = value + self.pos(h, w, bev.device).flatten(2).to(bev.dtype)
         q = self.query.weight[None].expand(b, -1, -1)
         qpos = self.query_pos.weight[None].expand(b, -1, -1)
         outs = []
         for layer in self.layers:
-            q = layer(q, qpos, memory, memory_pos)
+            q = layer(q, qpos, key, value)
             outs.append(self._outputs(q, bev))
         return outs
 
