@@ -6,7 +6,7 @@ from torch import nn
 
 from bevstack.errors import ConfigValueError
 from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
-from bevstack.models.heads.mask_query_decoder import (decode_attrs, encode_attrs, folded_cross_attention, instance_set,
+from bevstack.models.heads.mask_query_decoder import (centre_on_footprint, decode_attrs, encode_attrs, folded_cross_attention, instance_set,
                                                     merge_segments_dense)
 from bevstack.registry import DETECTORS
 
@@ -127,6 +127,16 @@ def test_folded_cross_attention_equals_multihead_attention_with_its_weights():
     q, key, value = torch.randn(2, 6, 32), torch.randn(2, 32, 50), torch.randn(2, 32, 50)
     ref = attn(q, key.transpose(1, 2), value.transpose(1, 2), need_weights=False)[0]
     assert torch.allclose(folded_cross_attention(attn, q, key, value), ref, atol=1e-5)
+
+
+def test_box_centres_sit_on_their_mask_and_keep_the_regressed_one_without_cells():
+    probs = torch.zeros(1, 2, 4, 8)  # +-2 m in x over 4 rows (1 m cells), +-2 m in y over 8 columns (0.5 m)
+    probs[0, 0, 1:3, 6] = 0.9  # rows 1-2 (x -0.5 .. 0.5 m centres), column 6 (y 1.25 m)
+    probs[0, 1] = 0.4  # no cell above 0.5
+    boxes = torch.tensor([[[9.0, 9.0, 0.5, 1, 1, 1, 0.3], [-1.0, 1.5, 0.2, 1, 1, 1, 0.0]]])
+    out = centre_on_footprint(boxes, probs, (-2, -2, 0, 2, 2, 1))
+    torch.testing.assert_close(out[0, 0], torch.tensor([0.0, 1.25, 0.5, 1, 1, 1, 0.3]))
+    torch.testing.assert_close(out[0, 1], boxes[0, 1])
 
 
 def test_instance_set_scores_every_query_by_class_times_mask_probability():

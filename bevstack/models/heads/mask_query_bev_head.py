@@ -15,8 +15,8 @@ from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
-from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, decode_attrs, encode_attrs, merge_segments_dense,
-                                 split_decoded)
+from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, centre_on_footprint, decode_attrs, encode_attrs,
+                                 merge_segments_dense, split_decoded)
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
@@ -121,12 +121,14 @@ class MaskQueryBEVHead(nn.Module):
     def decode(self, bev: torch.Tensor, batch: dict, context: dict) -> Dict[str, torch.Tensor]:
         """Tensor-only ``predict`` in fixed shapes (the ONNX export's outputs): per query ``scores``,
         ``labels`` (B, Q), ``keep`` (B, Q) bool (score > threshold and survives the merge), ``boxes``
-        (B, Q, 7), ``mask_probs`` (B, Q, H, W) and ``panoptic`` (B, H, W), indices into the kept queries
-        in query order (-1 none). ``predict`` per sample = the ``keep`` rows, masks ``mask_probs > 0.5``."""
+        (B, Q, 7; x, y at the centroid of the query's mask, `centre_on_footprint`), ``mask_probs`` (B, Q, H, W)
+        and ``panoptic`` (B, H, W), indices into the kept queries in query order (-1 none). ``predict`` per
+        sample = the ``keep`` rows, masks ``mask_probs > 0.5``."""
         out = self.forward(bev)[-1]
         score, label = out['cls'].softmax(-1)[..., :-1].max(-1)
         probs = out['masks'].sigmoid()
         pan, alive = merge_segments_dense(score, score > self.score_threshold, probs, self.overlap_threshold)
         b, q = score.shape
         boxes = decode_attrs(out['attrs'].reshape(b * q, -1), self.point_cloud_range).view(b, q, -1)
+        boxes = centre_on_footprint(boxes, probs, self.point_cloud_range)
         return dict(scores=score, labels=label, keep=alive, boxes=boxes, mask_probs=probs, panoptic=pan)

@@ -87,6 +87,20 @@ def decode_attrs(attrs: torch.Tensor, point_cloud_range) -> torch.Tensor:
     return torch.cat([attrs[:, 3:6] * span + lo, size[:, [1, 0, 2]], torch.atan2(attrs[:, 6:7], attrs[:, 7:8])], 1)
 
 
+def centre_on_footprint(boxes: torch.Tensor, mask_probs: torch.Tensor, point_cloud_range) -> torch.Tensor:
+    """boxes (B, Q, 7) with x, y moved to the centroid of each query's mask cells (probability > 0.5; row i along
+    +x, column j along +y, cell centres); a query without cells keeps its regressed centre. A query alone regresses
+    its centre poorly (1.65 m off on the tiny demo's true positives) while its mask lies on the object (0.29 m)."""
+    _, _, h, w = mask_probs.shape
+    lo, span = _range(point_cloud_range, mask_probs.device)
+    cells = (mask_probs > 0.5).to(mask_probs.dtype)
+    area = cells.sum((2, 3))
+    x = lo[0] + ((cells.sum(3) * torch.arange(h, device=cells.device)).sum(2) / area.clamp_min(1) + 0.5) * span[0] / h
+    y = lo[1] + ((cells.sum(2) * torch.arange(w, device=cells.device)).sum(2) / area.clamp_min(1) + 0.5) * span[1] / w
+    xy = torch.where((area > 0)[..., None], torch.stack([x, y], -1), boxes[..., :2])
+    return torch.cat([xy, boxes[..., 2:]], -1)
+
+
 def instance_set(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torch.Tensor) -> dict:
     """The predictions mask AP ranks (Mask2Former's instance inference, per query its best class; no
     foreground threshold and no merge, which would cut the precision-recall curve short): every query with a
