@@ -65,7 +65,8 @@ class BEVMaskMetric:
 
     def __init__(self, dataset=None, classes: Sequence[str] = (), thresholds: Sequence[float] = (0.5, 0.75),
                  max_dets: int = 100, prefix: str = 'indoorbev', irregular: Sequence[str] = (),
-                 point_cloud_range: Optional[Sequence[float]] = None, voxel_size: Optional[Sequence[float]] = None):
+                 point_cloud_range: Optional[Sequence[float]] = None, voxel_size: Optional[Sequence[float]] = None,
+                 supersample: int = 1):
         self.classes = tuple(classes) or tuple(getattr(dataset, 'CLASSES', ()) or ())
         if not self.classes:
             raise ValueError('BEVMaskMetric needs classes= (or a dataset with CLASSES)')
@@ -75,7 +76,8 @@ class BEVMaskMetric:
         self.thresholds, self.max_dets, self.prefix = tuple(thresholds), max_dets, prefix
         # irregular classes: mIoU of the masks and of the predicted boxes' footprints on the same grid
         self.irregular = tuple(irregular)
-        self.grid = None if point_cloud_range is None else (tuple(point_cloud_range), tuple(voxel_size))
+        # the box footprints rasterised by the GT's rule (RasterizeFootprints' supersample)
+        self.grid = None if point_cloud_range is None else (tuple(point_cloud_range), tuple(voxel_size), supersample)
         self.reset()
 
     def reset(self) -> None:

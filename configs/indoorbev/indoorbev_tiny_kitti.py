@@ -20,16 +20,20 @@ train_pipeline = [
     dict(type='PointJitter', sigma=0.01, clip=0.03),
     dict(type='PointsRangeFilter', point_cloud_range=ref('pc_range')),
     dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint')),
+         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
+         supersample=ref('footprint_supersample')),
     dict(type='FormatLidarSample'),
 ]
 test_pipeline = [
     dict(type='LoadLidarPoints', load_dim=4, use_dims=(0, 1, 2, 3), point_cloud_range=ref('pc_range')),
     dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint')),
+         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
+         supersample=ref('footprint_supersample')),
     dict(type='FormatLidarSample'),
 ]
 data = dict(train=dict(split='kitti_train'), val=dict(split='kitti_val'), test=dict(split='kitti_val'))
 # box labels: no irregular-class figures (masks and box footprints are the same shapes here)
 evaluation = dict(metrics=[dict(type='BEVMaskMetric', classes=ref('class_names'), point_cloud_range=ref('pc_range'),
-                                voxel_size=ref('model.point_encoder.voxel_size'))], save_best='indoorbev/PQ')
+                                voxel_size=ref('model.point_encoder.voxel_size'),
+                                supersample=ref('footprint_supersample'))],
+                  save_best='indoorbev/PQ')

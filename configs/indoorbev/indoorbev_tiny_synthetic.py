@@ -11,6 +11,9 @@ model = dict(
     neck=dict(in_channels=(32, 64, 128, 256), out_channels=64),
     head=dict(in_channels=64, num_queries=20, heads=4))
 
+# 2 x 2 sub-cell centres decide a 5 cm cell: a 4 cm door leaf stays one line, not 5-12 dashes the model never
+# learned (demo AP50 / PQ 0.326 / 0.260 -> 0.379 / 0.285, doors 0 -> 0.52; docs/experiments/indoorbev_r7_thin_parts.md)
+footprint_supersample = 2
 data = dict(samples_per_gpu=2)
 optimizer = dict(lr=1e-3)  # beat 5e-4 on the demo world and a held-out one (docs/experiments/indoorbev_r2_query_init_and_lr.md)
 lr_config = dict(warmup_iters=50)

@@ -20,6 +20,7 @@ train_pipeline = [
     dict(type='PointJitter', sigma=0.01, clip=0.03),
     dict(type='PointsRangeFilter', point_cloud_range=ref('pc_range')),
     dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint')),
+         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
+         supersample=ref('footprint_supersample')),
     dict(type='FormatLidarSample'),
 ]

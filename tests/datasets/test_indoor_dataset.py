@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from scipy import ndimage
 from shapely import contains_xy
 from shapely.geometry import MultiPoint, Polygon
 from shapely.ops import unary_union
@@ -103,6 +104,22 @@ def test_rasteriser_equals_shapely_cell_centre_test_on_random_polygons():
     for mask, shape in zip(masks, shapes):
         np.testing.assert_array_equal(mask, contains_xy(shape, gx, gy))
     assert masks.any(axis=(1, 2)).all()
+
+
+def test_supersampled_raster_keeps_a_leaf_thinner_than_a_cell_in_one_piece():
+    # a 4 cm x 0.9 m leaf at 30 deg, under 5 cm cells: the centre rule breaks it, 2 x 2 sub-centres do not
+    c, s = np.cos(0.5236), np.sin(0.5236)
+    leaf = np.array([(0.3 + c * x - s * y, 0.2 + s * x + c * y) for x, y in
+                     ((0.45, 0.02), (-0.45, 0.02), (-0.45, -0.02), (0.45, -0.02))])
+    coarse = rasterize_rings([leaf], [0], 1, PR, VOXEL)[0]
+    fine = rasterize_rings([leaf], [0], 1, PR, VOXEL, supersample=2)[0]
+    assert ndimage.label(coarse)[1] > 1 and ndimage.label(fine)[1] == 1
+    assert (fine >= coarse).all()
+    sub_x, sub_y = (PR[0] + (np.arange(256) + 0.5) * VOXEL[0] / 2, PR[1] + (np.arange(256) + 0.5) * VOXEL[1] / 2)
+    sub = contains_xy(Polygon(leaf), *np.meshgrid(sub_x, sub_y, indexing='ij'))
+    np.testing.assert_array_equal(fine, sub.reshape(128, 2, 128, 2).any((1, 3)))
+    with pytest.raises(ValueError, match='supersample=0'):
+        RasterizeFootprints(PR, VOXEL, supersample=0)
 
 
 def test_box_footprints_and_footprints_cropped_to_nothing():

@@ -28,8 +28,15 @@ def bev_grid(point_cloud_range: Sequence[float], voxel_size: Sequence[float]):
 
 
 def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, point_cloud_range,
-                    voxel_size) -> np.ndarray:
-    """Rings (K_r, 2) of (x, y) vertices, each owned by one of n instances -> (n, H, W) bool masks."""
+                    voxel_size, supersample: int = 1) -> np.ndarray:
+    """Rings (K_r, 2) of (x, y) vertices, each owned by one of n instances -> (n, H, W) bool masks.
+    ``supersample`` s > 1: a cell is inside when any of its s x s sub-cell centres is, so a part thinner than a
+    cell (a 4 cm door leaf under 5 cm cells) stays one connected line instead of breaking into dashes."""
+    if supersample > 1:
+        sub = rasterize_rings(rings, owner, n, point_cloud_range,
+                              (voxel_size[0] / supersample, voxel_size[1] / supersample))
+        s = supersample
+        return sub.reshape(n, sub.shape[1] // s, s, sub.shape[2] // s, s).any((2, 4))
     (x0, y0), (dx, dy), (h, w) = bev_grid(point_cloud_range, voxel_size)
     masks = np.zeros((n, h, w), bool)
     rings = [np.asarray(r, np.float64).reshape(-1, 2) for r in rings]
@@ -71,10 +78,13 @@ class RasterizeFootprints:
     ``results['footprints_dropped']``."""
 
     def __init__(self, point_cloud_range: Sequence[float], voxel_size: Sequence[float],
-                 footprint: str = 'polygon'):
+                 footprint: str = 'polygon', supersample: int = 1):
         if footprint not in FOOTPRINT_MODES:
             raise ValueError(f'RasterizeFootprints footprint={footprint!r}: valid values are {FOOTPRINT_MODES}')
+        if int(supersample) != supersample or supersample < 1:
+            raise ValueError(f'RasterizeFootprints supersample={supersample!r}: a whole number >= 1 (1: cell centres)')
         self.point_cloud_range, self.voxel_size, self.footprint = tuple(point_cloud_range), tuple(voxel_size), footprint
+        self.supersample = int(supersample)
 
     def _rings(self, results: Dict[str, Any]):
         if self.footprint == 'box':
@@ -89,7 +99,7 @@ class RasterizeFootprints:
     def __call__(self, results: Dict[str, Any]) -> Dict[str, Any]:
         rings, owner = self._rings(results)
         n = len(results['gt_labels'])
-        masks = rasterize_rings(rings, owner, n, self.point_cloud_range, self.voxel_size)
+        masks = rasterize_rings(rings, owner, n, self.point_cloud_range, self.voxel_size, self.supersample)
         keep = masks.any(axis=(1, 2))
         results['footprints_dropped'] = results.get('footprints_dropped', 0) + int((~keep).sum())
         results['gt_masks'] = masks[keep]
@@ -98,7 +108,7 @@ class RasterizeFootprints:
 
     def __repr__(self) -> str:
         return (f'RasterizeFootprints(point_cloud_range={self.point_cloud_range}, voxel_size={self.voxel_size}, '
-                f'footprint={self.footprint!r})')
+                f'footprint={self.footprint!r}, supersample={self.supersample})')
 
 
 INSTANCE_KEYS = ('gt_boxes', 'gt_labels', 'instance_tokens')

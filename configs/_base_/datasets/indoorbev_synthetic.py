@@ -8,6 +8,7 @@ data_root = 'data/indoor'
 version = 'v1.0-mini'
 class_names = ('wall', 'door', 'table', 'chair', 'shelf', 'cabinet', 'person', 'robot', 'misc')
 footprint = 'polygon'
+footprint_supersample = 1  # RasterizeFootprints: 1 = a cell is inside when its centre is
 movable = (2, 3, 6, 7, 8)  # table, chair, person, robot, misc: ObjectPerturb moves these (ours)
 
 train_pipeline = [
@@ -20,14 +21,16 @@ train_pipeline = [
     dict(type='PointJitter', sigma=0.01, clip=0.03),
     dict(type='PointsRangeFilter', point_cloud_range=ref('pc_range')),
     dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint')),
+         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
+         supersample=ref('footprint_supersample')),
     dict(type='FormatLidarSample'),
 ]
 test_pipeline = [
     dict(type='LoadLidarPoints', load_dim=5, use_dims=(0, 1, 2, 3), point_cloud_range=ref('pc_range')),
     dict(type='LoadFootprints'),
     dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint')),
+         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
+         supersample=ref('footprint_supersample')),
     dict(type='FormatLidarSample'),
 ]
 data = dict(
@@ -42,5 +45,6 @@ data = dict(
 )
 # irregular classes: mIoU of the masks vs of the predicted boxes' footprints (issue 26, section 5)
 evaluation = dict(metrics=[dict(type='BEVMaskMetric', classes=ref('class_names'), irregular=('table', 'chair', 'person', 'misc'),
-                                point_cloud_range=ref('pc_range'), voxel_size=ref('model.point_encoder.voxel_size'))],
+                                point_cloud_range=ref('pc_range'), voxel_size=ref('model.point_encoder.voxel_size'),
+                                supersample=ref('footprint_supersample'))],
                   save_best='indoorbev/PQ')
