@@ -1,5 +1,7 @@
 # The tiny IndoorBEV model of issue 26: +-3.2 m at 5 cm (128 x 128 cells), depths (2, 2, 2, 2), dim 32, 20 queries,
 # on the indoor world with true footprint polygons; a short schedule for 2 CPU cores (tools/demo.py --task indoorbev).
+from bevstack.config import ref
+
 _base_ = ['../_base_/models/indoorbev_swin.py', '../_base_/datasets/indoorbev_synthetic.py',
           '../_base_/schedules/indoorbev_adamw_cosine.py', '../_base_/default_runtime.py']
 
@@ -17,6 +19,7 @@ footprint_supersample = 2
 data = dict(samples_per_gpu=2)
 optimizer = dict(lr=1e-3)  # beat 5e-4 on the demo world and a held-out one (docs/experiments/indoorbev_r2_query_init_and_lr.md)
 lr_config = dict(warmup_iters=50)
-runner = dict(max_epochs=24)
-val_interval = 24  # one evaluation, after the last epoch
-checkpoint_config = dict(interval=24, iter_interval=0)
+# 30 epochs (1200 iterations) beat 24 with both seeds on the held-out world (docs/experiments/indoorbev_r7_thin_parts.md)
+runner = dict(max_epochs=30)
+val_interval = ref('runner.max_epochs')  # one evaluation, after the last epoch
+checkpoint_config = dict(interval=ref('runner.max_epochs'), iter_interval=0)
