@@ -101,6 +101,8 @@ def test_held_out_val_world_shares_no_scene_with_the_first(tmp_path):
         {tuple(a['translation']) for a in held['sample_annotation']}
     with pytest.raises(ValueError, match='val list has only'):
         split_scene_names('v1.0-mini', 3, split='val')
+    with pytest.raises(ValueError, match=r'--rooms 20: v1.0-mini has only 10 .*--version v1.0-trainval'):
+        split_scene_names('v1.0-mini', 20)
 
 
 def test_parallel_simulation_matches_serial(tmp_path):

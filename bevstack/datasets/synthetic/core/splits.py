@@ -23,7 +23,8 @@ def split_scene_names(version: str, scenes: int, split: str = 'all') -> list:
     if split != 'all':
         raise ValueError(f"split {split!r}: expected 'all', 'train' or 'val'")
     if scenes > len(train) + len(val):
-        raise ValueError(f'--scenes {scenes}: {version} has only {len(train) + len(val)} scene names')
+        raise ValueError(f'--scenes / --rooms {scenes}: {version} has only {len(train) + len(val)} scene names; '
+                         'pass --version v1.0-trainval for more (its splits are train / val)')
     n_val = 0 if scenes < 2 else max(1, int(round(scenes * len(val) / (len(train) + len(val)))))
     n_train = scenes - n_val
     return list(train[:n_train]) + list(val[:n_val])
