@@ -154,6 +154,22 @@ def test_irregular_classes_score_masks_against_their_box_footprints():
         BEVMaskMetric(classes=('chair',), irregular=('sofa',))
 
 
+def test_box_footprints_follow_the_gt_raster_rule():
+    from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings
+    pr, voxel = (-1.6, -1.6, -1.0, 1.6, 1.6, 1.0), (0.1, 0.1)
+    leaf = np.array([[0.02, 0.3, 0.0, 0.06, 1.2, 1.0, 0.4]])  # 6 cm thick, under one 10 cm cell
+    gt = rasterize_rings(box_rings(leaf), [0], 1, pr, voxel, supersample=2)
+    scores = {}
+    for s in (1, 2):
+        metric = BEVMaskMetric(classes=('chair',), irregular=('chair',), point_cloud_range=pr, voxel_size=voxel,
+                               supersample=s)
+        metric.add(gt, [0], [0.9], gt, [0], boxes=leaf, gt_boxes=leaf)
+        scores[s] = metric.compute()['indoorbev/mIoU_irregular_boxfootprint']
+    assert scores[2] == pytest.approx(1.0) and scores[1] < 0.8
+    with pytest.raises(ValueError, match='supersample=1.5'):
+        BEVMaskMetric(classes=('chair',), supersample=1.5)
+
+
 def test_mask_ap_ranks_the_instance_set_and_pq_the_kept_segments():
     """An object whose query fell under the foreground threshold: no segment (PQ counts an FN), but the
     instance set (every query, Mask2Former's instance inference) still ranks it for mask AP."""
