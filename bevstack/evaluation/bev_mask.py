@@ -9,7 +9,7 @@ import numpy as np
 
 from bevstack.registry import METRICS
 
-from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings
+from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings, supersample_factor
 
 from .mask_ap import MaskAPAccumulator
 from .panoptic import PanopticAccumulator, segments_from_panoptic
@@ -76,11 +76,9 @@ class BEVMaskMetric:
         self.thresholds, self.max_dets, self.prefix = tuple(thresholds), max_dets, prefix
         # irregular classes: mIoU of the masks and of the predicted boxes' footprints on the same grid
         self.irregular = tuple(irregular)
-        if int(supersample) != supersample or supersample < 1:
-            raise ValueError(f'BEVMaskMetric supersample={supersample!r}: a whole number >= 1, the same as '
-                             "RasterizeFootprints' (footprint_supersample in the IndoorBEV configs)")
         # the box footprints rasterised by the GT's rule (RasterizeFootprints' supersample)
-        self.grid = None if point_cloud_range is None else (tuple(point_cloud_range), tuple(voxel_size), int(supersample))
+        supersample = supersample_factor(supersample, 'BEVMaskMetric')
+        self.grid = None if point_cloud_range is None else (tuple(point_cloud_range), tuple(voxel_size), supersample)
         self.reset()
 
     def reset(self) -> None:

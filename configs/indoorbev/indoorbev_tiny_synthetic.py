@@ -19,7 +19,8 @@ footprint_supersample = 2
 data = dict(samples_per_gpu=2)
 optimizer = dict(lr=1e-3)  # beat 5e-4 on the demo world and a held-out one (docs/experiments/indoorbev_r2_query_init_and_lr.md)
 lr_config = dict(warmup_iters=50)
-# 30 epochs (1200 iterations) beat 24 with both seeds on the held-out world (docs/experiments/indoorbev_r7_thin_parts.md)
+# 30 epochs (1200 iterations) beat 24 with both seeds on the held-out world
+# (docs/experiments/indoorbev_r7_thin_parts.md)
 runner = dict(max_epochs=30)
 val_interval = ref('runner.max_epochs')  # one evaluation, after the last epoch
 checkpoint_config = dict(interval=ref('runner.max_epochs'), iter_interval=0)

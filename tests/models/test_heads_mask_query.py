@@ -6,8 +6,8 @@ from torch import nn
 
 from bevstack.errors import ConfigValueError
 from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
-from bevstack.models.heads.mask_query_decoder import (centre_on_footprint, decode_attrs, encode_attrs, folded_cross_attention, instance_set,
-                                                    merge_segments_dense)
+from bevstack.models.heads.mask_query_decoder import (centre_on_footprint, decode_attrs, encode_attrs,
+                                                    folded_cross_attention, instance_set, merge_segments_dense)
 from bevstack.registry import DETECTORS
 
 RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m

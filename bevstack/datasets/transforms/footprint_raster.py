@@ -27,6 +27,14 @@ def bev_grid(point_cloud_range: Sequence[float], voxel_size: Sequence[float]):
     return (x0, y0), (dx, dy), (int(round((x1 - x0) / dx)), int(round((y1 - y0) / dy)))
 
 
+def supersample_factor(value, owner: str) -> int:
+    """``supersample`` checked (a whole number >= 1; 1: cell centres) for ``owner``'s error message."""
+    if int(value) != value or value < 1:
+        raise ValueError(f'{owner} supersample={value!r}: a whole number >= 1 (1: cell centres), the same for '
+                         'RasterizeFootprints and BEVMaskMetric (footprint_supersample in the IndoorBEV configs)')
+    return int(value)
+
+
 def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, point_cloud_range,
                     voxel_size, supersample: int = 1) -> np.ndarray:
     """Rings (K_r, 2) of (x, y) vertices, each owned by one of n instances -> (n, H, W) bool masks.
@@ -81,10 +89,8 @@ class RasterizeFootprints:
                  footprint: str = 'polygon', supersample: int = 1):
         if footprint not in FOOTPRINT_MODES:
             raise ValueError(f'RasterizeFootprints footprint={footprint!r}: valid values are {FOOTPRINT_MODES}')
-        if int(supersample) != supersample or supersample < 1:
-            raise ValueError(f'RasterizeFootprints supersample={supersample!r}: a whole number >= 1 (1: cell centres)')
         self.point_cloud_range, self.voxel_size, self.footprint = tuple(point_cloud_range), tuple(voxel_size), footprint
-        self.supersample = int(supersample)
+        self.supersample = supersample_factor(supersample, 'RasterizeFootprints')
 
     def _rings(self, results: Dict[str, Any]):
         if self.footprint == 'box':

@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Dict, List
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ..attention.quantify import QuantifyAttention
