@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings
 from bevstack.evaluation.bev_mask import BEVMaskMetric
 from bevstack.evaluation.panoptic import PanopticAccumulator
 
@@ -136,7 +137,6 @@ def test_unknown_labels_list_the_classes():
 
 
 def test_irregular_classes_score_masks_against_their_box_footprints():
-    from bevstack.datasets.transforms.footprint_raster import rasterize_rings
     pr, voxel = (-1.6, -1.6, -1.0, 1.6, 1.6, 1.0), (0.1, 0.1)
     ell = [np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 0.0], [-1.0, 0.0]]),
            np.array([[-1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [-1.0, 1.0]])]  # an L of 3 m^2 in a 2 x 2 m box
@@ -155,7 +155,6 @@ def test_irregular_classes_score_masks_against_their_box_footprints():
 
 
 def test_box_footprints_follow_the_gt_raster_rule():
-    from bevstack.datasets.transforms.footprint_raster import box_rings, rasterize_rings
     pr, voxel = (-1.6, -1.6, -1.0, 1.6, 1.6, 1.0), (0.1, 0.1)
     leaf = np.array([[0.02, 0.3, 0.0, 0.06, 1.2, 1.0, 0.4]])  # 6 cm thick, under one 10 cm cell
     gt = rasterize_rings(box_rings(leaf), [0], 1, pr, voxel, supersample=2)
