@@ -154,30 +154,6 @@ def test_instance_set_scores_every_query_by_class_times_mask_probability():
     assert ((out['inst_scores'] > 0) & (out['inst_scores'] <= 1)).all()
 
 
-def test_semantic_target_is_the_union_of_footprints_with_background_elsewhere():
-    from bevstack.models.heads.mask_query_bev_head import semantic_target
-    masks = _batch()['gt_masks'][0]
-    target = semantic_target(masks, torch.tensor([0, 2]), 3)
-    assert (target[masks[0]] == 0).all() and (target[masks[1]] == 2).all()
-    assert (target[~masks.any(0)] == 3).all()
-    assert (semantic_target(masks[:0], torch.zeros(0, dtype=torch.long), 3) == 3).all()
-
-
-def test_semantic_loss_is_off_by_default_and_trains_the_bev_cells_when_on():
-    assert _detector().head.semantic_branch is None
-    det, batch = _detector(semantic_weight=1.0).train(), _batch()
-    assert 'mask.loss_sem' in det(batch)
-    opt = torch.optim.AdamW(det.parameters(), lr=2e-3)
-    first = None
-    for _ in range(15):
-        sem = det(batch)['mask.loss_sem']
-        first = float(sem.detach()) if first is None else first
-        opt.zero_grad()
-        sem.backward()
-        opt.step()
-    assert float(det(batch)['mask.loss_sem'].detach()) < 0.5 * first
-
-
 def test_query_groups_train_apart_and_inference_reads_group_zero():
     head = MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4, train_groups=3,
                             point_cloud_range=RANGE)

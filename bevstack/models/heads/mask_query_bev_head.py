@@ -3,8 +3,6 @@ per query (mask logits = <mask embedding_q, F(x, y)>), 4 layers with auxiliary l
 matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1 (the mean over the 8 attributes,
 centres normalised to the BEV range); inference without NMS
 (foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule).
-``semantic_weight`` > 0 adds a training-only per-cell class loss on the BEV (a 1x1 conv, CE over K + 1 with the
-union of the GT footprints as target, ours): every cell's feature is told what lies there, the occluded ones too.
 ``train_groups`` > 1: Group DETR (Chen et al. 2023) in training only, that many groups of ``num_queries``
 queries, self-attention inside a group, each group matched one-to-one on its own, the mean of their losses;
 inference reads group 0."""
@@ -29,16 +27,6 @@ def _mlp(dim: int, out: int) -> nn.Sequential:
                          nn.Linear(dim, out))
 
 
-def semantic_target(masks: torch.Tensor, labels: torch.Tensor, num_classes: int) -> torch.Tensor:
-    """GT footprints (G, H, W) and their labels (G,) -> (H, W) per-cell class, ``num_classes`` where none
-    (where footprints overlap, the first instance's)."""
-    if len(masks) == 0:
-        return torch.full(masks.shape[1:], num_classes, dtype=torch.long, device=masks.device)
-    masks = masks.bool()
-    first = masks.to(torch.uint8).argmax(0)
-    return torch.where(masks.any(0), labels[first], torch.full_like(first, num_classes))
-
-
 @HEADS.register_module()
 class MaskQueryBEVHead(nn.Module):
     """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W).
@@ -48,8 +36,8 @@ class MaskQueryBEVHead(nn.Module):
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
-                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, semantic_weight: float = 0.0,
-                 train_groups: int = 1, point_cloud_range=None):
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, train_groups: int = 1,
+                 point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -70,8 +58,7 @@ class MaskQueryBEVHead(nn.Module):
         self.attr_branch = _mlp(in_channels, N_ATTRS)
         self.mask_embed = _mlp(in_channels, in_channels)
         self.matcher = MaskHungarianMatcher(cls_weight, mask_weight, dice_weight, reg_weight)
-        self.weights = dict(cls=cls_weight, mask=mask_weight, dice=dice_weight, reg=reg_weight, sem=semantic_weight)
-        self.semantic_branch = nn.Conv2d(in_channels, num_classes + 1, 1) if semantic_weight > 0 else None
+        self.weights = dict(cls=cls_weight, mask=mask_weight, dice=dice_weight, reg=reg_weight)
         class_weight = torch.ones(num_classes + 1)
         class_weight[-1] = no_object_weight
         self.register_buffer('class_weight', class_weight, persistent=False)
@@ -137,9 +124,6 @@ class MaskQueryBEVHead(nn.Module):
                 part = {key: v[:, g * self.num_queries:(g + 1) * self.num_queries] for key, v in out.items()}
                 for name, v in self._layer_loss(part, labels, masks, attrs).items():
                     losses[f'{name}{suffix}'] = losses.get(f'{name}{suffix}', 0) + v / groups
-        if self.semantic_branch is not None:
-            target = torch.stack([semantic_target(m, lab, self.num_classes) for m, lab in zip(masks, labels)])
-            losses['loss_sem'] = self.weights['sem'] * F.cross_entropy(self.semantic_branch(bev), target)
         return losses
 
     @torch.no_grad()
