@@ -152,22 +152,3 @@ def test_instance_set_scores_every_query_by_class_times_mask_probability():
     out = det({'points': [_batch()['points'][0]]}, mode='predict')[0]
     assert out['inst_masks'].shape[1:] == (32, 32) and len(out['inst_scores']) >= len(out['scores'])
     assert ((out['inst_scores'] > 0) & (out['inst_scores'] <= 1)).all()
-
-
-def test_query_groups_train_apart_and_inference_reads_group_zero():
-    head = MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, num_layers=2, heads=4, train_groups=3,
-                            point_cloud_range=RANGE)
-    bev = torch.randn(2, 32, 8, 8)
-    train_out = head.train()(bev)[-1]
-    eval_out = head.eval()(bev)[-1]
-    assert train_out['cls'].shape[1] == 18 and eval_out['cls'].shape[1] == 6
-    for k in ('cls', 'attrs', 'masks'):  # the other groups do not reach group 0
-        torch.testing.assert_close(train_out[k][:, :6], eval_out[k], rtol=1e-5, atol=1e-5)
-    batch = _batch()
-    batch = dict(gt_masks=[batch['gt_masks'][0][:, ::4, ::4]] * 2, gt_labels=batch['gt_labels'] * 2,
-                 gt_boxes=batch['gt_boxes'] * 2)
-    losses = head.train().loss(bev, batch, {})
-    assert set(losses) == {f'loss_{k}{s}' for k in ('cls', 'mask', 'dice', 'reg') for s in ('', '_d0')}
-    with pytest.raises(ConfigValueError, match='train_groups'):
-        MaskQueryBEVHead(num_classes=3, in_channels=32, num_queries=6, train_groups=2, self_attn='quantify',
-                         point_cloud_range=RANGE)

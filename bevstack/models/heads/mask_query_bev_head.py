@@ -2,10 +2,7 @@
 per query (mask logits = <mask embedding_q, F(x, y)>), 4 layers with auxiliary losses; Hungarian
 matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1 (the mean over the 8 attributes,
 centres normalised to the BEV range); inference without NMS
-(foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule).
-``train_groups`` > 1: Group DETR (Chen et al. 2023) in training only, that many groups of ``num_queries``
-queries, self-attention inside a group, each group matched one-to-one on its own, the mean of their losses;
-inference reads group 0."""
+(foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule)."""
 from __future__ import annotations
 
 from typing import Dict, List
@@ -36,8 +33,7 @@ class MaskQueryBEVHead(nn.Module):
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
-                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, train_groups: int = 1,
-                 point_cloud_range=None):
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -46,12 +42,8 @@ class MaskQueryBEVHead(nn.Module):
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
         self.heads = heads
-        if train_groups < 1 or (train_groups > 1 and self_attn != 'standard'):
-            raise ConfigValueError(f'MaskQueryBEVHead: train_groups={train_groups!r} must be >= 1, and > 1 needs '
-                                   "self_attn='standard' (model.head.train_groups)")
-        self.num_queries, self.train_groups = num_queries, train_groups
-        self.query = nn.Embedding(num_queries * train_groups, in_channels)
-        self.query_pos = nn.Embedding(num_queries * train_groups, in_channels)
+        self.query = nn.Embedding(num_queries, in_channels)
+        self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
         self.layers = nn.ModuleList(MaskDecoderLayer(in_channels, heads, self_attn=self_attn) for _ in range(num_layers))
         self.cls_branch = nn.Linear(in_channels, num_classes + 1)
@@ -73,15 +65,11 @@ class MaskQueryBEVHead(nn.Module):
         b, _, h, w = bev.shape
         value = bev.flatten(2)  # (B, C, H x W): the cross-attention reads the BEV as it lies
         key = value + self.pos(h, w, bev.device).flatten(2).to(bev.dtype)
-        groups = self.train_groups if self.training else 1
-        n = self.num_queries * groups
-        q = self.query.weight[None, :n].expand(b, -1, -1)
-        qpos = self.query_pos.weight[None, :n].expand(b, -1, -1)
-        group = torch.arange(n, device=bev.device) // self.num_queries
-        self_mask = (group[:, None] != group[None]) if groups > 1 else None  # True: not attended
+        q = self.query.weight[None].expand(b, -1, -1)
+        qpos = self.query_pos.weight[None].expand(b, -1, -1)
         outs = []
         for layer in self.layers:
-            q = layer(q, qpos, key, value, self_mask)
+            q = layer(q, qpos, key, value)
             outs.append(self._outputs(q, bev))
         return outs
 
@@ -117,13 +105,9 @@ class MaskQueryBEVHead(nn.Module):
         masks = [t.to(bev.device) for t in batch['gt_masks']]
         attrs = [encode_attrs(t.to(bev.device).float(), self.point_cloud_range) for t in batch['gt_boxes']]
         losses = {}
-        groups = outs[0]['cls'].shape[1] // self.num_queries
         for k, out in enumerate(outs):
             suffix = '' if k == len(outs) - 1 else f'_d{k}'
-            for g in range(groups):
-                part = {key: v[:, g * self.num_queries:(g + 1) * self.num_queries] for key, v in out.items()}
-                for name, v in self._layer_loss(part, labels, masks, attrs).items():
-                    losses[f'{name}{suffix}'] = losses.get(f'{name}{suffix}', 0) + v / groups
+            losses.update({f'{name}{suffix}': v for name, v in self._layer_loss(out, labels, masks, attrs).items()})
         return losses
 
     @torch.no_grad()

@@ -51,16 +51,15 @@ class MaskDecoderLayer(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.ReLU(inplace=True), nn.Linear(ffn_ratio * dim, dim))
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
 
-    def _self_attention(self, q, query_pos, mask=None):
+    def _self_attention(self, q, query_pos):
         if self.self_attn_kind == 'quantify':
             return self.self_attn(q, query_pos=query_pos)  # Eq. 2: K (the queries + positions) is the content
         k = q + query_pos
-        return self.self_attn(k, k, q, attn_mask=mask, need_weights=False)[0]
+        return self.self_attn(k, k, q, need_weights=False)[0]
 
-    def forward(self, q, query_pos, key, value, self_mask=None):
-        """q, query_pos (B, N, C); key (the BEV + its sine positions) and value (the BEV), (B, C, H x W);
-        self_mask (N, N) bool, True where a query may not attend another (the head's query groups)."""
-        q = self.norms[0](q + self._self_attention(q, query_pos, self_mask))
+    def forward(self, q, query_pos, key, value):
+        """q, query_pos (B, N, C); key (the BEV + its sine positions) and value (the BEV), (B, C, H x W)."""
+        q = self.norms[0](q + self._self_attention(q, query_pos))
         cross = folded_cross_attention(self.cross_attn, q + query_pos, key, value)
         q = self.norms[1](q + cross)
         return self.norms[2](q + self.ffn(q))
