@@ -10,7 +10,9 @@ pc_range = (-3.2, -3.2, -0.35, 3.2, 3.2, 2.0)
 model = dict(
     point_encoder=dict(voxel_size=(0.05, 0.05), z_bins=8, hidden=32, out_channels=32),
     backbone=dict(in_channels=32, embed_dim=32, depths=(2, 2, 2, 2), heads=(1, 2, 4, 8), drop_path_rate=0.1),
-    neck=dict(in_channels=(32, 64, 128, 256), out_channels=64),
+    # FPN's 3 x 3 output conv: masks that keep their boundaries (two seeds, 220 held-out scans: AP50 / PQ 0.464 /
+    # 0.372 -> 0.496 / 0.412; step +6 %; docs/experiments/indoorbev_r10_output_conv.md)
+    neck=dict(in_channels=(32, 64, 128, 256), out_channels=64, output_conv=True),
     head=dict(in_channels=64, num_queries=20, heads=4))
 
 # 2 x 2 sub-cell centres decide a 5 cm cell: a 4 cm door leaf stays one line, not 5-12 dashes the model never

@@ -190,6 +190,15 @@ def test_object_perturb_moves_box_points_and_footprint_without_overlaps(indoor_w
     assert not clash.any()
 
 
+def test_object_perturb_where_no_move_is_accepted_leaves_the_scan_as_it_was(indoor_world):
+    res = _loaded(indoor_world)
+    points, boxes = np.asarray(res['points']).copy(), np.asarray(res['gt_boxes']).copy()
+    np.random.seed(0)  # a 10 m margin: every move clashes with a neighbour, so none is accepted
+    out = ObjectPerturb(prob=1.0, margin=10.0)(res)
+    assert out['objects_perturbed'] == 0
+    assert np.array_equal(out['points'], points) and np.array_equal(out['gt_boxes'], boxes)
+
+
 def test_separating_axis_and_points_in_boxes():
     a = np.array([[0, 0, 0, 1, 2, 1, 0, 0, 0]], float)
     b = np.array([[1.05, 0, 0, 1, 0.2, 1, 0, 0, 0], [1.0, 1.3, 0, 1, 1, 1, np.pi / 4, 0, 0],

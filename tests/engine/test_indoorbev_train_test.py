@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from bevstack.demos.indoorbev import KEYS, render_pngs, verdict
-from engine_helpers import ROOT, call_tool
+from engine_helpers import ROOT, call_tool, run_tool
 
 CONFIGS = os.path.join(ROOT, 'configs', 'indoorbev')
 
@@ -75,5 +75,8 @@ def test_benchmark_backbone_flops_grow_linearly_with_the_cells(capsys):
     wide = _benchmark_json(capsys, '--flops-only', '--cfg-options', 'pc_range=(-6.4,-3.2,-0.35,6.4,3.2,2.0)')
     assert base['grid'] == [128, 128] and wide['grid'] == [256, 128]
     assert abs(wide['backbone_gflops'] / base['backbone_gflops'] - 2.0) <= 0.1  # the floor
-    step = _benchmark_json(capsys, '--train-step', '--with-cp')
+    # the CPU peak is the rise of the max RSS, which memory freed earlier in this process can hide: a fresh one
+    proc = run_tool('benchmark.py', os.path.join(CONFIGS, 'indoorbev_tiny_synthetic.py'), '--threads', '1',
+                    '--train-step', '--with-cp')
+    step = json.loads(proc.stdout.strip().splitlines()[-1])
     assert step['with_cp'] and step['train_peak_mem_mb'] > 0

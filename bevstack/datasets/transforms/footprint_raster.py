@@ -43,8 +43,9 @@ def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, p
     if supersample > 1:
         sub = rasterize_rings(rings, owner, n, point_cloud_range,
                               (voxel_size[0] / supersample, voxel_size[1] / supersample))
-        s = supersample
-        return sub.reshape(n, sub.shape[1] // s, s, sub.shape[2] // s, s).any((2, 4))
+        s = supersample  # OR over the s x s sub-cells as s + s strided slices (a reduce over axes (2, 4) is ~5x slower)
+        rows = np.logical_or.reduce([sub[:, i::s] for i in range(s)])
+        return np.logical_or.reduce([rows[:, :, j::s] for j in range(s)])
     (x0, y0), (dx, dy), (h, w) = bev_grid(point_cloud_range, voxel_size)
     masks = np.zeros((n, h, w), bool)
     rings = [np.asarray(r, np.float64).reshape(-1, 2) for r in rings]
@@ -66,9 +67,10 @@ def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, p
     y_cross = start[edge, 1] + t * (end[edge, 1] - start[edge, 1])
     col = np.clip(np.ceil((y_cross - y0) / dy - 0.5), 0, w).astype(np.int64)  # first cell centre at/after it
     sign = np.where(rb[edge] > ra[edge], 1, -1).astype(np.int32)
-    winding = np.zeros((n, h, w + 1), np.int32)
-    np.add.at(winding, (inst[edge], row, col), sign)
-    return np.cumsum(winding, axis=2)[:, :, :w] != 0
+    # int16: an instance's winding number is bounded by its rings' crossings of one row, far below 2^15
+    winding = np.zeros((n, h, w + 1), np.int16)
+    np.add.at(winding, (inst[edge], row, col), sign.astype(np.int16))
+    return np.cumsum(winding, axis=2, dtype=np.int16)[:, :, :w] != 0
 
 
 def box_rings(boxes: np.ndarray) -> list:

@@ -117,10 +117,12 @@ class ObjectPerturb:
         shift[~ok], yaw[~ok] = 0, 0
         results['gt_boxes'] = np.where(ok[:, None], moved, boxes)
         pts = np.array(results['points'], copy=True)
-        inside = points_in_boxes(pts[:, :3].astype(np.float64), boxes) & ok[None]
-        sel = inside.any(1)
-        owner = inside.argmax(1)[sel]
-        pts[sel, :2] = _rigid(pts[sel, :2], boxes[owner, :2], yaw[owner], shift[owner])
+        moving = np.nonzero(ok)[0]  # only the moved boxes' points move: test those boxes alone (~4x fewer)
+        if len(moving):
+            inside = points_in_boxes(pts[:, :3].astype(np.float64), boxes[moving])
+            sel = inside.any(1)
+            owner = moving[inside.argmax(1)[sel]]
+            pts[sel, :2] = _rigid(pts[sel, :2], boxes[owner, :2], yaw[owner], shift[owner])
         results['points'] = pts
         if 'gt_polygons' in results:
             results['gt_polygons'] = [

@@ -102,6 +102,14 @@ class SwinBlock(nn.Module):
         hidden = int(dim * mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
         self.drop_path = DropPath(drop_path)
+        self._mask_cache = None  # (key, mask) of the last padded size
+
+    def _shift_mask(self, hp: int, wp: int, shift: int, x: torch.Tensor) -> torch.Tensor:
+        """`shift_attention_mask` of the padded size, built once per size, device and dtype."""
+        key = (hp, wp, shift, x.device, x.dtype)
+        if self._mask_cache is None or self._mask_cache[0] != key:
+            self._mask_cache = (key, shift_attention_mask(hp, wp, self.window, shift, x.device).to(x.dtype))
+        return self._mask_cache[1]
 
     def window_attention(self, x: torch.Tensor) -> torch.Tensor:
         """(B, Hp, Wp, C) padded map -> (S)W-MSA output of the same shape (cyclic shift + mask)."""
@@ -109,14 +117,16 @@ class SwinBlock(nn.Module):
         shift = self.shift if min(hp, wp) > self.window else 0
         if shift:
             x = torch.roll(x, (-shift, -shift), (1, 2))
-        mask = shift_attention_mask(hp, wp, self.window, shift, x.device).to(x.dtype) if shift else None
+        mask = self._shift_mask(hp, wp, shift, x) if shift else None
         out = window_reverse(self.attn(window_partition(x, self.window), mask), self.window, hp, wp)
         return torch.roll(out, (shift, shift), (1, 2)) if shift else out
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         _, h, w, _ = x.shape
         m = self.window
-        y = F.pad(self.norm1(x), (0, 0, 0, (-w) % m, 0, (-h) % m))
+        y = self.norm1(x)
+        if h % m or w % m:
+            y = F.pad(y, (0, 0, 0, (-w) % m, 0, (-h) % m))
         y = self.window_attention(y)[:, :h, :w]
         x = x + self.drop_path(y)
         return x + self.drop_path(self.mlp(self.norm2(x)))
