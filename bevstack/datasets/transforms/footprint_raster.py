@@ -43,7 +43,8 @@ def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, p
     if supersample > 1:
         sub = rasterize_rings(rings, owner, n, point_cloud_range,
                               (voxel_size[0] / supersample, voxel_size[1] / supersample))
-        s = supersample  # OR over the s x s sub-cells as s + s strided slices (a reduce over axes (2, 4) is ~5x slower)
+        s = supersample  # OR over the s x s sub-cells as s + s strided slices (a reduce over two axes of a 5-d view
+        # took half of this function's time)
         rows = np.logical_or.reduce([sub[:, i::s] for i in range(s)])
         return np.logical_or.reduce([rows[:, :, j::s] for j in range(s)])
     (x0, y0), (dx, dy), (h, w) = bev_grid(point_cloud_range, voxel_size)
