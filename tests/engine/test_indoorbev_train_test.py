@@ -64,9 +64,12 @@ def test_configs_build_their_data_on_the_model_grid(indoor_world, name, grid, fo
     assert raster['footprint'] == footprint
 
 
-def _benchmark_json(capsys, *args):
+def _benchmark_json(capsys, *args, fresh_process=False):
+    cmd = (os.path.join(CONFIGS, 'indoorbev_tiny_synthetic.py'), '--threads', '1') + args
+    if fresh_process:
+        return json.loads(run_tool('benchmark.py', *cmd).stdout.strip().splitlines()[-1])
     capsys.readouterr()
-    assert call_tool('benchmark', os.path.join(CONFIGS, 'indoorbev_tiny_synthetic.py'), '--threads', '1', *args) == 0
+    assert call_tool('benchmark', *cmd) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
@@ -76,7 +79,5 @@ def test_benchmark_backbone_flops_grow_linearly_with_the_cells(capsys):
     assert base['grid'] == [128, 128] and wide['grid'] == [256, 128]
     assert abs(wide['backbone_gflops'] / base['backbone_gflops'] - 2.0) <= 0.1  # the floor
     # the CPU peak is the rise of the max RSS, which memory freed earlier in this process can hide: a fresh one
-    proc = run_tool('benchmark.py', os.path.join(CONFIGS, 'indoorbev_tiny_synthetic.py'), '--threads', '1',
-                    '--train-step', '--with-cp')
-    step = json.loads(proc.stdout.strip().splitlines()[-1])
+    step = _benchmark_json(capsys, '--train-step', '--with-cp', fresh_process=True)
     assert step['with_cp'] and step['train_peak_mem_mb'] > 0

@@ -67,10 +67,9 @@ def rasterize_rings(rings: Sequence[np.ndarray], owner: Sequence[int], n: int, p
     t = (row - ra[edge]) / (rb[edge] - ra[edge])
     y_cross = start[edge, 1] + t * (end[edge, 1] - start[edge, 1])
     col = np.clip(np.ceil((y_cross - y0) / dy - 0.5), 0, w).astype(np.int64)  # first cell centre at/after it
-    sign = np.where(rb[edge] > ra[edge], 1, -1).astype(np.int32)
     # int16: an instance's winding number is bounded by its rings' crossings of one row, far below 2^15
     winding = np.zeros((n, h, w + 1), np.int16)
-    np.add.at(winding, (inst[edge], row, col), sign.astype(np.int16))
+    np.add.at(winding, (inst[edge], row, col), np.where(rb[edge] > ra[edge], 1, -1).astype(np.int16))
     return np.cumsum(winding, axis=2, dtype=np.int16)[:, :, :w] != 0
 
 

@@ -3,6 +3,8 @@ window attention with a relative position bias table of (2M - 1)^2 x heads, shif
 cyclic shift plus an attention mask, pad-to-window then crop, patch merging and drop path."""
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -31,9 +33,12 @@ def window_reverse(windows: torch.Tensor, window: int, h: int, w: int) -> torch.
     return x.reshape(-1, h, w, c)
 
 
-def shift_attention_mask(h: int, w: int, window: int, shift: int, device=None) -> torch.Tensor:
+@functools.lru_cache(maxsize=32)
+def shift_attention_mask(h: int, w: int, window: int, shift: int, device=None,
+                         dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """(nW, M^2, M^2) additive mask of the cyclically shifted windows of a padded (h, w) map: cells
-    that came from different regions of the unshifted map do not attend to each other."""
+    that came from different regions of the unshifted map do not attend to each other. Built once per
+    size, device and dtype (every forward asks for it; callers only read it)."""
     label = torch.zeros(h, w, device=device)
     cuts = (slice(0, -window), slice(-window, -shift), slice(-shift, None))
     n = 0
@@ -43,7 +48,7 @@ def shift_attention_mask(h: int, w: int, window: int, shift: int, device=None) -
             n += 1
     win = window_partition(label[None, :, :, None], window).squeeze(-1)  # (nW, M^2)
     differ = win[:, None, :] != win[:, :, None]
-    return torch.zeros_like(differ, dtype=torch.float32).masked_fill(differ, MASK_VALUE)
+    return torch.zeros_like(differ, dtype=dtype).masked_fill(differ, MASK_VALUE)
 
 
 class WindowAttention(nn.Module):
@@ -102,14 +107,6 @@ class SwinBlock(nn.Module):
         hidden = int(dim * mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
         self.drop_path = DropPath(drop_path)
-        self._mask_cache = None  # (key, mask) of the last padded size
-
-    def _shift_mask(self, hp: int, wp: int, shift: int, x: torch.Tensor) -> torch.Tensor:
-        """`shift_attention_mask` of the padded size, built once per size, device and dtype."""
-        key = (hp, wp, shift, x.device, x.dtype)
-        if self._mask_cache is None or self._mask_cache[0] != key:
-            self._mask_cache = (key, shift_attention_mask(hp, wp, self.window, shift, x.device).to(x.dtype))
-        return self._mask_cache[1]
 
     def window_attention(self, x: torch.Tensor) -> torch.Tensor:
         """(B, Hp, Wp, C) padded map -> (S)W-MSA output of the same shape (cyclic shift + mask)."""
@@ -117,7 +114,7 @@ class SwinBlock(nn.Module):
         shift = self.shift if min(hp, wp) > self.window else 0
         if shift:
             x = torch.roll(x, (-shift, -shift), (1, 2))
-        mask = self._shift_mask(hp, wp, shift, x) if shift else None
+        mask = shift_attention_mask(hp, wp, self.window, shift, x.device, x.dtype) if shift else None
         out = window_reverse(self.attn(window_partition(x, self.window), mask), self.window, hp, wp)
         return torch.roll(out, (shift, shift), (1, 2)) if shift else out
 
