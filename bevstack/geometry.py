@@ -103,6 +103,14 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
+def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(N, 3) points, (G, >=7) boxes -> (N, G) bool: point n lies inside box g (edges included)."""
+    rel = xyz[:, None, :] - boxes[None, :, :3]
+    c, s = np.cos(boxes[:, YAW]), np.sin(boxes[:, YAW])
+    lx, ly = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
+    return (np.abs(lx) <= boxes[:, L] / 2) & (np.abs(ly) <= boxes[:, W] / 2) & (np.abs(rel[..., 2]) <= boxes[:, H] / 2)
+
+
 def box_corners(boxes: np.ndarray) -> np.ndarray:
     """(N, >=7) boxes -> (N, 8, 3) corners; order: 4 bottom (front-left, front-right, rear-right,
     rear-left), then the 4 top in the same order."""

@@ -14,12 +14,13 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from bevstack.geometry import points_in_boxes
+
 from .errors import DataError
 from .indoor_dataset import indoor_records
 from .object_db import DEFAULT_DB, ObjectDatabase, pack
 from .synthetic.indoor.objects import INDOOR_CLASSES
 from .transforms.footprint_raster import box_rings
-from .transforms.lidar_aug import points_in_boxes
 from .transforms.lidar_loading import LoadFootprints, LoadLidarPoints
 
 

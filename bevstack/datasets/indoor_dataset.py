@@ -19,6 +19,9 @@ from .nuscenes_dataset import split_scenes
 from .synthetic.indoor.objects import INDOOR_CLASSES
 from .transforms import Compose
 
+# nuScenes' filter_eval_boxes: a GT box needs at least one LiDAR (or radar) point in its scan
+MIN_LIDAR_POINTS = 1
+
 TABLES = ('scene', 'sample', 'sample_data', 'sensor', 'calibrated_sensor', 'ego_pose', 'sample_annotation',
           'instance', 'category')
 
@@ -51,8 +54,21 @@ def _boxes(anns: List[dict], global2lidar: np.ndarray) -> np.ndarray:
     return boxes_transform(boxes, global2lidar)
 
 
-def indoor_records(root: str, version: str, split: str, classes: Sequence[str]) -> List[Dict[str, Any]]:
-    """One record per LIDAR_TOP key frame of ``split`` (scene, then time order)."""
+def _seen(anns: List[dict], min_points: int, where: str) -> List[dict]:
+    """The annotations with at least ``min_points`` LiDAR points; a negative count (unknown) is an error."""
+    if min_points <= 0:
+        return anns
+    unknown = [a['token'] for a in anns if int(a.get('num_lidar_pts', -1)) < 0]
+    if unknown:
+        raise DataError(f'{where}: {len(unknown)} annotations (first {unknown[0]}) have no num_lidar_pts count; '
+                        'rebuild the tables (tools/create_data.py) or set the dataset\'s min_lidar_points=0')
+    return [a for a in anns if a['num_lidar_pts'] >= min_points]
+
+
+def indoor_records(root: str, version: str, split: str, classes: Sequence[str],
+                   min_lidar_points: int = MIN_LIDAR_POINTS) -> List[Dict[str, Any]]:
+    """One record per LIDAR_TOP key frame of ``split`` (scene, then time order); annotations with fewer than
+    ``min_lidar_points`` LiDAR points are left out."""
     tab = _tables(root, version)
     cats = {c['token']: c['name'] for c in tab['category']}
     check_classes(classes, list(cats.values()), f'{root}/{version}/category.json')
@@ -64,7 +80,7 @@ def indoor_records(root: str, version: str, split: str, classes: Sequence[str]) 
     calib = {c['token']: c for c in tab['calibrated_sensor']}
     poses = {p['token']: p for p in tab['ego_pose']}
     anns: Dict[str, List[dict]] = {}
-    for a in tab['sample_annotation']:
+    for a in _seen(tab['sample_annotation'], min_lidar_points, f'{root}/{version}/sample_annotation.json'):
         if cls_of[a['instance_token']] in classes:
             anns.setdefault(a['sample_token'], []).append(a)
     records = []
@@ -110,15 +126,18 @@ def lidar_collate(samples: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
 class IndoorBEVDataset(Dataset):
     """LIDAR_TOP key frames of ``split`` through ``pipeline`` (LoadLidarPoints, LoadFootprints, the
     augmentations, RasterizeFootprints, FormatLidarSample). ``classes`` must be categories of the tables;
-    annotations of other categories are left out."""
+    annotations of other categories are left out, and so are those with fewer than ``min_lidar_points`` points
+    in their scan: nuScenes' detection evaluation drops GT boxes that no LiDAR or radar point hit (the devkit's
+    ``filter_eval_boxes``), and mmdet3d trains on the same set (``valid_flag``). 0 keeps every annotation."""
 
     collate_fn = staticmethod(lidar_collate)
 
     def __init__(self, data_root: str, version: str = 'v1.0-mini', split: str = 'mini_train',
-                 pipeline: Sequence[Any] = (), classes: Sequence[str] = INDOOR_CLASSES, test_mode: bool = False):
+                 pipeline: Sequence[Any] = (), classes: Sequence[str] = INDOOR_CLASSES, test_mode: bool = False,
+                 min_lidar_points: int = MIN_LIDAR_POINTS):
         self.data_root, self.version, self.split, self.test_mode = str(data_root), version, split, test_mode
         self.CLASSES = tuple(classes)
-        self.infos = indoor_records(self.data_root, version, split, self.CLASSES)
+        self.infos = indoor_records(self.data_root, version, split, self.CLASSES, int(min_lidar_points))
         self.pipeline = Compose(pipeline)
 
     def __len__(self) -> int:

@@ -22,7 +22,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from bevstack.constants import LIDAR
-from bevstack.geometry import KITTI_CAM_TO_LIDAR, box_corners, kitti_boxes_to_lidar, yaw_to_quat
+from bevstack.geometry import KITTI_CAM_TO_LIDAR, box_corners, kitti_boxes_to_lidar, points_in_boxes, yaw_to_quat
 
 from .errors import DataError
 
@@ -168,7 +168,8 @@ def convert_kitti_indoor(root: str, out: Optional[str] = None, version: str = VE
                 token=_token('sample_data', fid), sample_token=sample, ego_pose_token=pose,
                 calibrated_sensor_token=calib, timestamp=t, fileformat='bin', is_key_frame=True, height=0, width=0,
                 filename=os.path.relpath(scan, out), prev='', next=''))
-            _annotations(tab, cats, fp_dir, fid, sample, names, boxes)
+            hits = points_in_boxes(np.fromfile(scan, np.float32).reshape(-1, 4)[:, :3].astype(np.float64), boxes)
+            _annotations(tab, cats, fp_dir, fid, sample, names, boxes, hits.sum(0))
             n_boxes += len(boxes)
         if progress:
             print(f'kitti_indoor: {split}: {len(frames)} scans')
@@ -179,10 +180,10 @@ def convert_kitti_indoor(root: str, out: Optional[str] = None, version: str = VE
     return out
 
 
-def _annotations(tab, cats, fp_dir, fid, sample, names, boxes) -> None:
+def _annotations(tab, cats, fp_dir, fid, sample, names, boxes, num_points) -> None:
     quats = yaw_to_quat(boxes[:, 6])
     rings = box_corners(boxes)[:, :4, :2] if len(boxes) else np.zeros((0, 4, 2))
-    for j, (name, box, quat, ring) in enumerate(zip(names, boxes, quats, rings)):  # the JSON records of a scan
+    for j, (name, box, quat, ring, n) in enumerate(zip(names, boxes, quats, rings, num_points)):  # one scan's records
         if name not in cats:
             cats[name] = _token('category', name)
             tab['category'].append(dict(token=cats[name], name=name, description=f'KITTI type {name}'))
@@ -192,7 +193,7 @@ def _annotations(tab, cats, fp_dir, fid, sample, names, boxes) -> None:
         tab['sample_annotation'].append(dict(
             token=ann, sample_token=sample, instance_token=inst, visibility_token='', attribute_tokens=[],
             translation=box[:3].tolist(), size=box[3:6].tolist(), rotation=quat.tolist(), prev='', next='',
-            num_lidar_pts=-1, num_radar_pts=0))
+            num_lidar_pts=int(n), num_radar_pts=0))
         with open(os.path.join(fp_dir, f'{inst}.json'), 'w') as f:
             json.dump(dict(instance_token=inst, category=name, frame='global', polygons=[ring.tolist()],
                            area=float(box[3] * box[4])), f)

@@ -16,7 +16,8 @@ from bevstack.datasets.synthetic.indoor import INDOOR_CLASSES, POINT_INSTANCE_DI
 from bevstack.datasets.transforms import (Compose, GlobalRotScaleFlipBEV, LoadFootprints, LoadLidarPoints,
                                           ObjectPerturb, RasterizeFootprints)
 from bevstack.datasets.transforms.footprint_raster import rasterize_rings
-from bevstack.datasets.transforms.lidar_aug import bev_overlap, points_in_boxes
+from bevstack.datasets.transforms.lidar_aug import bev_overlap
+from bevstack.geometry import points_in_boxes
 
 PR = (-3.2, -3.2, -0.35, 3.2, 3.2, 2.0)
 VOXEL = (0.05, 0.05)
@@ -122,6 +123,40 @@ def test_supersampled_raster_keeps_a_leaf_thinner_than_a_cell_in_one_piece():
         RasterizeFootprints(PR, VOXEL, supersample=0)
 
 
+def _world_with_counts(indoor_world, tmp_path, counts):
+    """A copy of the world's tables (the files linked) whose first annotations get the LiDAR counts ``counts``."""
+    import json
+    import shutil
+    root = tmp_path / 'w'
+    root.mkdir(parents=True)
+    for entry in Path(indoor_world).iterdir():
+        if entry.name != 'v1.0-mini':
+            (root / entry.name).symlink_to(entry)
+    shutil.copytree(Path(indoor_world) / 'v1.0-mini', root / 'v1.0-mini')
+    path = root / 'v1.0-mini' / 'sample_annotation.json'
+    anns = json.loads(path.read_text())
+    for a, n in zip(anns, counts):
+        a['num_lidar_pts'] = n
+    path.write_text(json.dumps(anns))
+    return root, anns
+
+
+def test_annotations_no_point_hit_are_left_out_unless_asked(indoor_world, tmp_path):
+    root, anns = _world_with_counts(indoor_world, tmp_path, [0, 0, 1])
+    pairs = lambda ds: {(r['token'], t) for r in ds.infos for t in r['instance_tokens']}  # noqa: E731
+    count = {(a['sample_token'], a['instance_token']): a['num_lidar_pts'] for a in anns}
+    every = IndoorBEVDataset(root, split='mini_train', min_lidar_points=0)
+    seen = IndoorBEVDataset(root, split='mini_train')  # the default, 1
+    assert pairs(seen) == {p for p in pairs(every) if count[p] >= 1}
+    assert {(a['sample_token'], a['instance_token']) for a in anns[:2]} <= pairs(every) - pairs(seen)
+    two = IndoorBEVDataset(root, split='mini_train', min_lidar_points=2)
+    assert pairs(two) == {p for p in pairs(every) if count[p] >= 2} != pairs(seen)
+    root, _ = _world_with_counts(indoor_world, tmp_path / 'unknown', [-1])
+    with pytest.raises(DataError, match=r'sample_annotation\.json: 1 annotations .* no num_lidar_pts count'):
+        IndoorBEVDataset(root, split='mini_train')
+    assert len(IndoorBEVDataset(root, split='mini_train', min_lidar_points=0))
+
+
 def test_box_footprints_and_footprints_cropped_to_nothing():
     boxes = np.array([[0.5, -0.4, 0.5, 0.6, 1.2, 1.0, 0.7, 0, 0], [10.0, 0, 0.5, 1, 1, 1, 0, 0, 0],
                       [1.0, 1.0, 0.5, 0.01, 0.01, 1, 0, 0, 0]])
@@ -179,11 +214,15 @@ def test_flip_rotation_scale_keep_points_boxes_and_footprints_together(indoor_wo
 
 def test_object_perturb_moves_box_points_and_footprint_without_overlaps(indoor_world):
     res = _loaded(indoor_world)
-    before = np.asarray(res['gt_boxes']).copy()
+    before, points = np.asarray(res['gt_boxes']).copy(), np.asarray(res['points']).copy()
     np.random.seed(0)
     out = ObjectPerturb(translation_std=(0.1, 0.1), rot_range=(-0.5, 0.5), prob=1.0, margin=0.07)(res)
     moved = np.abs(out['gt_boxes'] - before).max(1) > 1e-9
     assert out['objects_perturbed'] == moved.sum() >= 1
+    # the range noise puts some of a moved object's points just outside its box: they move with it too
+    strays = [~points_in_boxes(points[points[:, -1] == res['ids'][g], :3].astype(np.float64), before[g:g + 1])[:, 0]
+              for g in np.nonzero(moved)[0]]
+    assert sum(map(np.sum, strays)) >= 1
     _check_consistent(out, 0.06 + 2e-3)
     grown = out['gt_boxes'][moved].copy()
     clash = bev_overlap(grown, out['gt_boxes']) & (np.abs(grown[:, None, :2] - out['gt_boxes'][None, :, :2]).sum(-1) > 0)

@@ -109,8 +109,24 @@ def test_tables_boxes_and_footprints_in_the_lidar_frame(tmp_path, calib, trainin
     box = Compose(load + raster('box'))(train.get_results(0))
     np.testing.assert_array_equal(poly['gt_masks'], box['gt_masks'])
     assert len(poly['gt_masks']) == 2 and len(poly['points']) == 400
-    from bevstack.datasets.transforms.lidar_aug import points_in_boxes
+    from bevstack.geometry import points_in_boxes
     assert points_in_boxes(poly['points'][:, :3].astype(np.float64), poly['gt_boxes']).any(1).all()
+
+
+def test_each_box_counts_its_points_and_a_box_no_point_hit_is_left_out(tmp_path):
+    import json
+    root = _write_folder(tmp_path / 'k')
+    lidar2rect = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.]])  # the default axes
+    label = root / 'label_2' / '000000.txt'  # a third box, in scan 0, where no point lies
+    label.write_text(label.read_text() + _lidar_to_label(np.array([[2.5, 2.5, 0.4, 0.5, 0.5, 0.8, 0.0]]), ['chair'],
+                                                         lidar2rect)[0])
+    out = convert_kitti_indoor(str(root), out=str(tmp_path / 'cache'), progress=False)
+    anns = json.loads((Path(out) / 'v1.0-kitti' / 'sample_annotation.json').read_text())
+    assert sorted(a['num_lidar_pts'] for a in anns) == [0, 200, 200, 200, 200]  # _scan: 200 points in each box
+    kept = IndoorBEVDataset(out, version='v1.0-kitti', split='kitti_train', classes=('chair', 'person', 'table'))
+    every = IndoorBEVDataset(out, version='v1.0-kitti', split='kitti_train', classes=('chair', 'person', 'table'),
+                             min_lidar_points=0)
+    assert len(kept.infos[0]['gt_boxes']) == 2 and len(every.infos[0]['gt_boxes']) == 3
 
 
 def test_the_kitti_config_builds_its_data(tmp_path):

@@ -13,7 +13,8 @@ from bevstack.datasets import DataError, IndoorBEVDataset
 from bevstack.datasets.create_object_db import create_object_database
 from bevstack.datasets.object_db import ObjectDatabase
 from bevstack.datasets.transforms import Compose, LoadFootprints, LoadLidarPoints, ObjectInsert, RasterizeFootprints
-from bevstack.datasets.transforms.lidar_aug import bev_overlap, points_in_boxes
+from bevstack.datasets.transforms.lidar_aug import bev_overlap
+from bevstack.geometry import points_in_boxes
 from bevstack.datasets.transforms.object_insert import accept_candidates
 from bevstack.geometry import box_corners
 

@@ -9,7 +9,7 @@ from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
-from bevstack.geometry import box_corners
+from bevstack.geometry import box_corners, points_in_boxes
 from bevstack.registry import TRANSFORMS
 
 
@@ -65,14 +65,6 @@ def bev_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ((pa.max(-1) >= pb.min(-1)) & (pb.max(-1) >= pa.min(-1))).all(-1)
 
 
-def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """(N, G) bool: point n lies inside box g (x, y, z, w, l, h, yaw; l along the heading)."""
-    rel = xyz[:, None, :] - boxes[None, :, :3]
-    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
-    lx, ly = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
-    return (np.abs(lx) <= boxes[:, 4] / 2) & (np.abs(ly) <= boxes[:, 3] / 2) & (np.abs(rel[..., 2]) <= boxes[:, 5] / 2)
-
-
 def _rigid(xy: np.ndarray, centre: np.ndarray, yaw: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """Rotate (M, 2) points by yaw (M,) about centre (M, 2), then shift (M, 2)."""
     c, s, rel = np.cos(yaw), np.sin(yaw), xy - centre
@@ -83,9 +75,10 @@ def _rigid(xy: np.ndarray, centre: np.ndarray, yaw: np.ndarray, shift: np.ndarra
 class ObjectPerturb:
     """Each object of ``labels`` (class indices; None = all) is, with probability ``prob``, shifted by
     N(0, ``translation_std``) in x, y and turned by U(``rot_range``) about its centre: its box, the points
-    inside its box and its footprint rings move together. A move is refused when the object's box (grown by
-    ``margin``) already overlaps another or would overlap any other box, old or moved (after SECOND's
-    per-object noise)."""
+    inside its box grown by ``margin`` (its surface points that the range noise put just outside) and its
+    footprint rings move together. A move is refused when the object's box (grown by ``margin``) already
+    overlaps another or would overlap any other box, old or moved (after SECOND's per-object noise), so that
+    ring holds no other box."""
 
     def __init__(self, translation_std: Sequence[float] = (0.1, 0.1), rot_range: Sequence[float] = (-0.3, 0.3),
                  prob: float = 0.5, labels: Optional[Sequence[int]] = None, margin: float = 0.02):
@@ -93,9 +86,14 @@ class ObjectPerturb:
         self.prob, self.margin = prob, margin
         self.labels = None if labels is None else tuple(int(v) for v in labels)
 
+    def _grown(self, boxes: np.ndarray, height: bool = False) -> np.ndarray:
+        """Boxes grown by ``margin`` on every side in BEV (and at top and bottom with ``height``)."""
+        out = boxes.copy()
+        out[:, 3:5 + int(height)] += 2 * self.margin
+        return out
+
     def _accepted(self, boxes: np.ndarray, moved: np.ndarray, want: np.ndarray) -> np.ndarray:
-        grow = lambda b: np.concatenate([b[:, :3], b[:, 3:5] + 2 * self.margin, b[:, 5:]], 1)  # noqa: E731
-        old, new = grow(boxes), grow(moved)
+        old, new = self._grown(boxes), self._grown(moved)
         others = ~np.eye(len(boxes), dtype=bool)
         clash = ((bev_overlap(new, new) | bev_overlap(new, old) | bev_overlap(old, old)) & others).any(1)
         return want & ~clash
@@ -119,7 +117,7 @@ class ObjectPerturb:
         pts = np.array(results['points'], copy=True)
         moving = np.nonzero(ok)[0]  # only the moved boxes' points move: test those boxes alone (~4x fewer)
         if len(moving):
-            inside = points_in_boxes(pts[:, :3].astype(np.float64), boxes[moving])
+            inside = points_in_boxes(pts[:, :3].astype(np.float64), self._grown(boxes[moving], height=True))
             sel = inside.any(1)
             owner = moving[inside.argmax(1)[sel]]
             pts[sel, :2] = _rigid(pts[sel, :2], boxes[owner, :2], yaw[owner], shift[owner])

@@ -15,11 +15,12 @@ from typing import Any, Dict, Mapping, Sequence
 
 import numpy as np
 
+from bevstack.geometry import points_in_boxes
 from bevstack.registry import TRANSFORMS
 
 from ..errors import DataError
 from ..object_db import ObjectDatabase
-from .lidar_aug import bev_overlap, points_in_boxes
+from .lidar_aug import bev_overlap
 
 
 def _grow(boxes: np.ndarray, margin: float) -> np.ndarray:

@@ -1,7 +1,8 @@
 # The indoor world (python tools/create_data.py synthetic --world indoor --out data/indoor --rooms 8
 # --scans-per-room 10) for IndoorBEV (issue 26): LIDAR_TOP scans (x, y, z, intensity, line; the model reads 4),
 # true footprint polygons rasterised last on the model's grid (footprint='box': the rotated boxes, the seed's
-# real labels). Needs pc_range and model.point_encoder.voxel_size (the model base).
+# real labels). GT = the objects at least one LiDAR point hit (IndoorBEVDataset's min_lidar_points=1, nuScenes'
+# rule; docs/experiments/indoorbev_r11_unseen_objects.md). Needs pc_range and model.point_encoder.voxel_size.
 from bevstack.config import ref
 
 data_root = 'data/indoor'
