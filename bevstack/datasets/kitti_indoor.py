@@ -25,6 +25,7 @@ from bevstack.constants import LIDAR
 from bevstack.geometry import KITTI_CAM_TO_LIDAR, box_corners, kitti_boxes_to_lidar, points_in_boxes, yaw_to_quat
 
 from .errors import DataError
+from .transforms.lidar_loading import read_points
 
 VERSION = 'v1.0-kitti'
 SPLITS = {'kitti_train': 'kitti-train', 'kitti_val': 'kitti-val'}  # split -> its one scene
@@ -168,7 +169,7 @@ def convert_kitti_indoor(root: str, out: Optional[str] = None, version: str = VE
                 token=_token('sample_data', fid), sample_token=sample, ego_pose_token=pose,
                 calibrated_sensor_token=calib, timestamp=t, fileformat='bin', is_key_frame=True, height=0, width=0,
                 filename=os.path.relpath(scan, out), prev='', next=''))
-            hits = points_in_boxes(np.fromfile(scan, np.float32).reshape(-1, 4)[:, :3].astype(np.float64), boxes)
+            hits = points_in_boxes(read_points(scan, 4)[:, :3].astype(np.float64), boxes)
             _annotations(tab, cats, fp_dir, fid, sample, names, boxes, hits.sum(0))
             n_boxes += len(boxes)
         if progress:

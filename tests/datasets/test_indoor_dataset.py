@@ -1,6 +1,8 @@
 """IndoorBEVDataset and the LiDAR transforms (issue 26): records match the devkit, the bad-input rules of
 section 6, the vectorised rasteriser equals shapely's cell-centre test, and every augmentation keeps points,
 boxes and footprints consistent."""
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -125,8 +127,6 @@ def test_supersampled_raster_keeps_a_leaf_thinner_than_a_cell_in_one_piece():
 
 def _world_with_counts(indoor_world, tmp_path, counts):
     """A copy of the world's tables (the files linked) whose first annotations get the LiDAR counts ``counts``."""
-    import json
-    import shutil
     root = tmp_path / 'w'
     root.mkdir(parents=True)
     for entry in Path(indoor_world).iterdir():

@@ -1,6 +1,7 @@
 """tools/create_data.py kitti_indoor (issue 26): a tiny KITTI-format folder written here -> the tables
 IndoorBEVDataset reads. Boxes come back in the LiDAR frame (by hand without calib, round trip through a
 calib file), footprints are the rotated boxes, and bad input names the file and line."""
+import json
 import sys
 from pathlib import Path
 
@@ -114,7 +115,6 @@ def test_tables_boxes_and_footprints_in_the_lidar_frame(tmp_path, calib, trainin
 
 
 def test_each_box_counts_its_points_and_a_box_no_point_hit_is_left_out(tmp_path):
-    import json
     root = _write_folder(tmp_path / 'k')
     lidar2rect = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.]])  # the default axes
     label = root / 'label_2' / '000000.txt'  # a third box, in scan 0, where no point lies

@@ -14,9 +14,8 @@ from bevstack.datasets.create_object_db import create_object_database
 from bevstack.datasets.object_db import ObjectDatabase
 from bevstack.datasets.transforms import Compose, LoadFootprints, LoadLidarPoints, ObjectInsert, RasterizeFootprints
 from bevstack.datasets.transforms.lidar_aug import bev_overlap
-from bevstack.geometry import points_in_boxes
 from bevstack.datasets.transforms.object_insert import accept_candidates
-from bevstack.geometry import box_corners
+from bevstack.geometry import box_corners, points_in_boxes
 
 PR = (-3.2, -3.2, -0.35, 3.2, 3.2, 2.0)
 GROUPS = dict(table=2, chair=3, person=2, robot=2, misc=3)

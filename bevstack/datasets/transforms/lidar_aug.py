@@ -65,6 +65,14 @@ def bev_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ((pa.max(-1) >= pb.min(-1)) & (pb.max(-1) >= pa.min(-1))).all(-1)
 
 
+def grow_boxes(boxes: np.ndarray, margin: float, height: bool = False) -> np.ndarray:
+    """(N, >=7) boxes -> a float64 copy grown by ``margin`` on every side in BEV (and at top and bottom with
+    ``height``)."""
+    out = np.array(boxes, np.float64, copy=True).reshape(len(boxes), -1)
+    out[:, 3:5 + int(height)] += 2 * margin
+    return out
+
+
 def _rigid(xy: np.ndarray, centre: np.ndarray, yaw: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """Rotate (M, 2) points by yaw (M,) about centre (M, 2), then shift (M, 2)."""
     c, s, rel = np.cos(yaw), np.sin(yaw), xy - centre
@@ -86,14 +94,8 @@ class ObjectPerturb:
         self.prob, self.margin = prob, margin
         self.labels = None if labels is None else tuple(int(v) for v in labels)
 
-    def _grown(self, boxes: np.ndarray, height: bool = False) -> np.ndarray:
-        """Boxes grown by ``margin`` on every side in BEV (and at top and bottom with ``height``)."""
-        out = boxes.copy()
-        out[:, 3:5 + int(height)] += 2 * self.margin
-        return out
-
     def _accepted(self, boxes: np.ndarray, moved: np.ndarray, want: np.ndarray) -> np.ndarray:
-        old, new = self._grown(boxes), self._grown(moved)
+        old, new = grow_boxes(boxes, self.margin), grow_boxes(moved, self.margin)
         others = ~np.eye(len(boxes), dtype=bool)
         clash = ((bev_overlap(new, new) | bev_overlap(new, old) | bev_overlap(old, old)) & others).any(1)
         return want & ~clash
@@ -117,7 +119,7 @@ class ObjectPerturb:
         pts = np.array(results['points'], copy=True)
         moving = np.nonzero(ok)[0]  # only the moved boxes' points move: test those boxes alone (~4x fewer)
         if len(moving):
-            inside = points_in_boxes(pts[:, :3].astype(np.float64), self._grown(boxes[moving], height=True))
+            inside = points_in_boxes(pts[:, :3].astype(np.float64), grow_boxes(boxes[moving], self.margin, height=True))
             sel = inside.any(1)
             owner = moving[inside.argmax(1)[sel]]
             pts[sel, :2] = _rigid(pts[sel, :2], boxes[owner, :2], yaw[owner], shift[owner])

@@ -20,13 +20,7 @@ from bevstack.registry import TRANSFORMS
 
 from ..errors import DataError
 from ..object_db import ObjectDatabase
-from .lidar_aug import bev_overlap
-
-
-def _grow(boxes: np.ndarray, margin: float) -> np.ndarray:
-    out = np.array(boxes, np.float64, copy=True).reshape(len(boxes), -1)
-    out[:, 3:5] += 2 * margin
-    return out
+from .lidar_aug import bev_overlap, grow_boxes
 
 
 def accept_candidates(cand: np.ndarray, existing: np.ndarray, margin: float) -> np.ndarray:
@@ -36,8 +30,8 @@ def accept_candidates(cand: np.ndarray, existing: np.ndarray, margin: float) -> 
     m = len(cand)
     if m == 0:
         return np.zeros(0, bool)
-    grown = _grow(cand, margin)
-    free = ~bev_overlap(grown, _grow(existing, margin)).any(1) if len(existing) else np.ones(m, bool)
+    grown = grow_boxes(cand, margin)
+    free = ~bev_overlap(grown, grow_boxes(existing, margin)).any(1) if len(existing) else np.ones(m, bool)
     at_sensor = np.c_[np.zeros((m, 2)), grown[:, 2]]  # the origin at each box's own height
     free &= ~points_in_boxes(at_sensor, grown)[np.arange(m), np.arange(m)]
     earlier = np.tril(bev_overlap(grown, grown), -1)  # [i, j]: i clashes with j < i
