@@ -7,7 +7,8 @@ from torch import nn
 from bevstack.errors import ConfigValueError
 from bevstack.models.heads.mask_query_bev_head import MaskQueryBEVHead
 from bevstack.models.heads.mask_query_decoder import (centre_on_footprint, decode_attrs, encode_attrs,
-                                                    folded_cross_attention, instance_set, merge_segments_dense)
+                                                    folded_cross_attention, instance_set, merge_segments,
+                                                    merge_segments_dense)
 from bevstack.registry import DETECTORS
 
 RANGE = (-1.6, -1.6, -0.5, 1.6, 1.6, 2.5)  # 32 x 32 cells of 0.1 m
@@ -71,6 +72,54 @@ def test_merge_keeps_argmax_cells_and_drops_mostly_covered_segments():
     pan, alive = merge_segments_dense(scores, torch.ones_like(scores, dtype=torch.bool), probs[None])
     assert alive[0].tolist() == [True, False, True]
     assert pan[0, 0].tolist() == [0, 0, 0, 0, 0, 0, -1, -1, 1, 1]  # indices into the survivors (query 2 is the 2nd)
+
+
+def _duplicates():
+    """Two queries on one 10-cell object that split it by the argmax (5 cells each), a third elsewhere."""
+    probs = torch.zeros(3, 1, 16)
+    probs[0, 0, 0:5], probs[0, 0, 5:10] = 0.9, 0.6   # score x prob 0.81 / 0.54: wins cells 0-4
+    probs[1, 0, 0:5], probs[1, 0, 5:10] = 0.6, 0.95  # 0.48 / 0.76: wins cells 5-9
+    probs[2, 0, 12:16] = 0.9
+    scores = torch.tensor([[0.9, 0.8, 0.7]])  # score x mean mask probability: 0.675, 0.62, 0.63
+    return scores, torch.ones_like(scores, dtype=torch.bool), probs[None]
+
+
+def test_one_pass_loses_an_object_two_duplicates_split_and_the_rounds_keep_the_better():
+    scores, keep, probs = _duplicates()
+    _, alive = merge_segments(scores, keep, probs, rounds=0)  # Mask2Former: both keep 5 / 10 < 0.8
+    assert alive[0].tolist() == [False, False, True]
+    pan, alive = merge_segments(scores, keep, probs, rounds=3)
+    assert alive[0].tolist() == [True, False, True]  # query 0 ranks above query 1 and takes the whole object
+    assert pan[0, 0].tolist() == [0] * 10 + [-1, -1] + [1] * 4
+
+
+def test_the_rounds_still_drop_a_query_a_survivor_covers():
+    probs = torch.zeros(2, 1, 10)
+    probs[0, 0, 0:6], probs[1, 0, 4:10] = 0.9, 0.9  # query 1 keeps 4 of its 6 cells: no failing rival to outlast
+    scores = torch.tensor([[0.9, 0.6]])
+    keep = torch.ones_like(scores, dtype=torch.bool)
+    for rounds in (0, 3):
+        pan, alive = merge_segments(scores, keep, probs[None], rounds=rounds)
+        assert alive[0].tolist() == [True, False] and pan[0, 0].tolist() == [0] * 6 + [-1] * 4
+
+
+def test_a_traced_merge_runs_every_round_and_equals_eager_on_other_inputs():
+    g = torch.Generator().manual_seed(1)
+
+    def draw():
+        return torch.rand(2, 8, generator=g), torch.rand(2, 8, 6, 6, generator=g)
+
+    def merge(scores, probs):
+        return merge_segments(scores, scores > 0.2, probs, 0.6, rounds=4)
+
+    traced = torch.jit.trace(merge, draw(), check_trace=False)
+    changed = 0
+    for _ in range(5):
+        scores, probs = draw()
+        (pan, alive), (ref_pan, ref_alive) = traced(scores, probs), merge(scores, probs)
+        assert torch.equal(alive, ref_alive) and torch.equal(pan, ref_pan)
+        changed += int(not torch.equal(alive, merge_segments(scores, scores > 0.2, probs, 0.6, rounds=0)[1]))
+    assert changed  # the rounds changed the outcome on some draws
 
 
 def test_attribute_code_round_trip():

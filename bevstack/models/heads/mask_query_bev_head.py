@@ -16,7 +16,7 @@ from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
 from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, centre_on_footprint, decode_attrs, encode_attrs,
-                                 merge_segments_dense, split_decoded)
+                                 merge_segments, split_decoded)
 
 
 def _mlp(dim: int, out: int) -> nn.Sequential:
@@ -33,7 +33,8 @@ class MaskQueryBEVHead(nn.Module):
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
-                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, point_cloud_range=None):
+                 score_threshold: float = 0.5, overlap_threshold: float = 0.8, merge_rounds: int = 3,
+                 point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -41,7 +42,7 @@ class MaskQueryBEVHead(nn.Module):
                                    "(the configs pass ref('pc_range'))")
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
-        self.heads = heads
+        self.heads, self.merge_rounds = heads, merge_rounds
         self.query = nn.Embedding(num_queries, in_channels)
         self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
@@ -127,7 +128,8 @@ class MaskQueryBEVHead(nn.Module):
         out = self.forward(bev)[-1]
         score, label = out['cls'].softmax(-1)[..., :-1].max(-1)
         probs = out['masks'].sigmoid()
-        pan, alive = merge_segments_dense(score, score > self.score_threshold, probs, self.overlap_threshold)
+        pan, alive = merge_segments(score, score > self.score_threshold, probs, self.overlap_threshold,
+                                    self.merge_rounds)
         b, q = score.shape
         boxes = decode_attrs(out['attrs'].reshape(b * q, -1), self.point_cloud_range).view(b, q, -1)
         boxes = centre_on_footprint(boxes, probs, self.point_cloud_range)

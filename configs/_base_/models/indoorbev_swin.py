@@ -4,6 +4,8 @@
 # abs_pos (ours): the sensor sits at the grid centre, and windows with a relative bias alone cannot tell which
 # side of a scanned wall face looks away from it (tiny demo AP50 0.266 -> 0.326, PQ 0.193 -> 0.260;
 # docs/experiments/indoorbev_r6_absolute_position.md).
+# merge_rounds (ours): Mask2Former's merge drops two duplicates that split an object both; in rounds the better one
+# stays (tiny demo, seed 1: PQ 0.367 -> 0.398, 220 held-out scans 0.427 -> 0.452; r13_merge_rounds.md).
 # Model only: the data (configs/_base_/datasets/indoorbev_synthetic.py) and schedule come from the experiment configs.
 from bevstack.config import ref
 
@@ -19,4 +21,5 @@ model = dict(
     neck=dict(type='BEVUpsampleNeck', in_channels=(96, 192, 384, 768), out_channels=256),
     head=dict(type='MaskQueryBEVHead', num_classes=ref('num_classes'), in_channels=256, num_queries=100, num_layers=4,
               heads=8, self_attn='standard', cls_weight=2.0, mask_weight=5.0, dice_weight=5.0, reg_weight=5.0,
-              no_object_weight=0.1, score_threshold=0.5, overlap_threshold=0.8, point_cloud_range=ref('pc_range')))
+              no_object_weight=0.1, score_threshold=0.5, overlap_threshold=0.8, merge_rounds=3,
+              point_cloud_range=ref('pc_range')))
