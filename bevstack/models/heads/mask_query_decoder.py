@@ -127,25 +127,26 @@ def merge_segments(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.T
     above every failing query whose mask shares a cell with its own; the argmax is then redone among the rest.
     Every round removes a query or ends; after ``rounds`` (0: Mask2Former's single pass) the last pass decides.
     Eager stops at the fixed point; a trace (the ONNX export) runs every round, with the same result."""
+    terms = _merge_terms(scores, mask_probs)
     if rounds <= 0:
-        return merge_segments_dense(scores, keep, mask_probs, overlap)
-    fg = (mask_probs > 0.5).flatten(2).float()
+        return _merge_pass(*terms, keep, overlap)
+    fg = terms[1].float()
+    rank = scores * (mask_probs.flatten(2) * fg).sum(2) / terms[2].clamp_min(1)  # score x `mask_score`
     order = torch.arange(scores.shape[1], device=scores.device)
     other = order[:, None] != order[None, :]  # not torch.eye: onnxruntime has no boolean EyeLike
     shares = (fg @ fg.transpose(1, 2) > 0) & other  # (B, Q, Q): masks with a common cell
-    rank = scores * mask_score(mask_probs)
     # (B, Q, Q) [b, i, j]: query j ranks above query i (ties: the lower index)
     ri, rj = rank[:, :, None], rank[:, None, :]
     above = (rj > ri) | ((rj == ri) & (order[None, :] < order[:, None]))
     for _ in range(rounds):
-        _, alive = merge_segments_dense(scores, keep, mask_probs, overlap)
+        _, alive = _merge_pass(*terms, keep, overlap)
         failing = keep & ~alive
         if not torch.jit.is_tracing() and not bool(failing.any()):
             break
         rivals = shares & failing[:, None, :] & failing[:, :, None]
         stays = failing & rivals.any(2) & ~(rivals & above).any(2)
         keep = keep & ~(failing & ~stays)
-    return merge_segments_dense(scores, keep, mask_probs, overlap)
+    return _merge_pass(*terms, keep, overlap)
 
 
 def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
@@ -154,22 +155,32 @@ def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: t
     probability > 0.5); a query that keeps < `overlap` of its own mask (> 0.5) loses its cells. scores (B, Q),
     mask_probs (B, Q, H, W) -> the panoptic map (B, H, W) of indices into the surviving queries in query order
     (-1 none) and the survivors (B, Q) bool. A query not kept never wins a cell (its score x probability is -1)."""
-    fg = (mask_probs > 0.5) & keep[:, :, None, None]
-    prod = torch.where(keep[:, :, None, None], scores[:, :, None, None] * mask_probs, torch.full_like(mask_probs, -1.0))
-    best = prod.argmax(1)  # (B, H, W): the first maximum in query order
-    covered = fg.any(1).flatten(1)  # (B, HW)
-    cell_best = best.flatten(1)
-    own = fg.flatten(2).sum(2)
+    return _merge_pass(*_merge_terms(scores, mask_probs), keep, overlap)
+
+
+def _merge_terms(scores: torch.Tensor, mask_probs: torch.Tensor):
+    """What every pass of the merge reads, whatever is kept: score x probability, the masks (> 0.5), their areas
+    (float sums: exact below 2^24 cells, and faster than a sum over bools)."""
+    fg = (mask_probs > 0.5).flatten(2)
+    return scores[:, :, None] * mask_probs.flatten(2), fg, fg.float().sum(2), mask_probs.shape[-2:]
+
+
+def _merge_pass(weighted, fg, area, size, keep: torch.Tensor, overlap: float):
+    """One pass of `merge_segments_dense` on its `_merge_terms` (B, Q, HW)."""
+    best = weighted.masked_fill(~keep[:, :, None], -1.0).argmax(1)  # (B, HW): the first maximum in query order
+    fg = fg & keep[:, :, None]
+    covered = fg.any(1)  # (B, HW)
+    own = area * keep
     # per query the cells it wins (covered) and those of them inside its own mask: scatter-adds over the
     # cells (O(HW), not a (B, Q, H, W) one-hot)
-    won = own.new_zeros(own.shape).scatter_add(1, cell_best, covered.long())
-    fg_best = torch.gather(fg.flatten(2), 1, cell_best[:, None]).squeeze(1)  # the winner's mask holds the cell
-    inside = own.new_zeros(own.shape).scatter_add(1, cell_best, fg_best.long())
-    alive = keep & (own > 0) & (won > 0) & (inside.float() >= overlap * own.float())
+    won = own.new_zeros(own.shape).scatter_add(1, best, covered.float())
+    fg_best = torch.gather(fg, 1, best[:, None]).squeeze(1)  # the winner's mask holds the cell
+    inside = own.new_zeros(own.shape).scatter_add(1, best, fg_best.float())
+    alive = keep & (own > 0) & (won > 0) & (inside >= overlap * own)
     rank = torch.cumsum(alive.long(), 1) - 1  # a survivor's index among the survivors
-    seg = torch.gather(rank, 1, best.flatten(1)).view_as(best)
-    hit = covered.view_as(best) & torch.gather(alive, 1, cell_best).view_as(best)
-    return torch.where(hit, seg, torch.full_like(seg, -1)), alive
+    seg = torch.gather(rank, 1, best)
+    hit = covered & torch.gather(alive, 1, best)
+    return torch.where(hit, seg, torch.full_like(seg, -1)).view(-1, *size), alive
 
 
 def split_decoded(out: Dict[str, torch.Tensor]) -> List[dict]:

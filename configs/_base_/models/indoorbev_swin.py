@@ -5,7 +5,8 @@
 # side of a scanned wall face looks away from it (tiny demo AP50 0.266 -> 0.326, PQ 0.193 -> 0.260;
 # docs/experiments/indoorbev_r6_absolute_position.md).
 # merge_rounds (ours): Mask2Former's merge drops two duplicates that split an object both; in rounds the better one
-# stays (tiny demo, seed 1: PQ 0.367 -> 0.398, 220 held-out scans 0.427 -> 0.452; r13_merge_rounds.md).
+# stays (tiny demo, seed 1: PQ 0.367 -> 0.398, 220 held-out scans 0.427 -> 0.452;
+# docs/experiments/indoorbev_r13_merge_rounds.md).
 # Model only: the data (configs/_base_/datasets/indoorbev_synthetic.py) and schedule come from the experiment configs.
 from bevstack.config import ref
 
