@@ -1,12 +1,12 @@
 """Parts of the mask-query BEV decoder: one decoder layer (self-attention -> cross-attention to the
 flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute code of a box and the
 no-NMS panoptic merge of Mask2Former's inference (`merge_segments_dense`: all queries with a keep mask, in fixed
-shapes, what ``predict`` and the ONNX export share; `merge_segments`: its rounds, which let duplicates leave one
-by one) and the split of its fixed-size outputs into per-scan
+shapes, what ``predict`` and the ONNX export share; `merge_segments`: that pass in rounds, so duplicates do not
+drop each other) and the split of its fixed-size outputs into per-scan
 predictions (`split_decoded`)."""
 from __future__ import annotations
 
-from typing import Dict, List
+from typing import Dict, List, NamedTuple
 
 import torch
 from torch import nn
@@ -129,9 +129,9 @@ def merge_segments(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.T
     Eager stops at the fixed point; a trace (the ONNX export) runs every round, with the same result."""
     terms = _merge_terms(scores, mask_probs)
     if rounds <= 0:
-        return _merge_pass(*terms, keep, overlap)
-    fg = terms[1].float()
-    rank = scores * (mask_probs.flatten(2) * fg).sum(2) / terms[2].clamp_min(1)  # score x `mask_score`
+        return _merge_pass(terms, keep, overlap)
+    fg = terms.fg.float()
+    rank = scores * (mask_probs.flatten(2) * fg).sum(2) / terms.area.clamp_min(1)  # `mask_score` on the terms
     order = torch.arange(scores.shape[1], device=scores.device)
     other = order[:, None] != order[None, :]  # not torch.eye: onnxruntime has no boolean EyeLike
     shares = (fg @ fg.transpose(1, 2) > 0) & other  # (B, Q, Q): masks with a common cell
@@ -139,14 +139,14 @@ def merge_segments(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.T
     ri, rj = rank[:, :, None], rank[:, None, :]
     above = (rj > ri) | ((rj == ri) & (order[None, :] < order[:, None]))
     for _ in range(rounds):
-        _, alive = _merge_pass(*terms, keep, overlap)
+        _, alive = _merge_pass(terms, keep, overlap)
         failing = keep & ~alive
         if not torch.jit.is_tracing() and not bool(failing.any()):
             break
         rivals = shares & failing[:, None, :] & failing[:, :, None]
         stays = failing & rivals.any(2) & ~(rivals & above).any(2)
         keep = keep & ~(failing & ~stays)
-    return _merge_pass(*terms, keep, overlap)
+    return _merge_pass(terms, keep, overlap)
 
 
 def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: torch.Tensor, overlap: float = 0.8):
@@ -155,22 +155,28 @@ def merge_segments_dense(scores: torch.Tensor, keep: torch.Tensor, mask_probs: t
     probability > 0.5); a query that keeps < `overlap` of its own mask (> 0.5) loses its cells. scores (B, Q),
     mask_probs (B, Q, H, W) -> the panoptic map (B, H, W) of indices into the surviving queries in query order
     (-1 none) and the survivors (B, Q) bool. A query not kept never wins a cell (its score x probability is -1)."""
-    return _merge_pass(*_merge_terms(scores, mask_probs), keep, overlap)
+    return _merge_pass(_merge_terms(scores, mask_probs), keep, overlap)
 
 
-def _merge_terms(scores: torch.Tensor, mask_probs: torch.Tensor):
-    """What every pass of the merge reads, whatever is kept: score x probability, the masks (> 0.5), their areas
-    (float sums: exact below 2^24 cells, and faster than a sum over bools)."""
+class _MergeTerms(NamedTuple):
+    """What every pass of the merge reads, whatever is kept, over flattened cells (B, Q, HW)."""
+    weighted: torch.Tensor  # score x mask probability
+    fg: torch.Tensor  # the masks, probability > 0.5
+    area: torch.Tensor  # (B, Q) their cells, float sums: exact below 2^24 cells, faster than a sum over bools
+    size: torch.Size  # (H, W)
+
+
+def _merge_terms(scores: torch.Tensor, mask_probs: torch.Tensor) -> _MergeTerms:
     fg = (mask_probs > 0.5).flatten(2)
-    return scores[:, :, None] * mask_probs.flatten(2), fg, fg.float().sum(2), mask_probs.shape[-2:]
+    return _MergeTerms(scores[:, :, None] * mask_probs.flatten(2), fg, fg.float().sum(2), mask_probs.shape[-2:])
 
 
-def _merge_pass(weighted, fg, area, size, keep: torch.Tensor, overlap: float):
-    """One pass of `merge_segments_dense` on its `_merge_terms` (B, Q, HW)."""
-    best = weighted.masked_fill(~keep[:, :, None], -1.0).argmax(1)  # (B, HW): the first maximum in query order
-    fg = fg & keep[:, :, None]
+def _merge_pass(terms: _MergeTerms, keep: torch.Tensor, overlap: float):
+    """One pass of `merge_segments_dense` on its terms."""
+    best = terms.weighted.masked_fill(~keep[:, :, None], -1.0).argmax(1)  # (B, HW): the first maximum in query order
+    fg = terms.fg & keep[:, :, None]
     covered = fg.any(1)  # (B, HW)
-    own = area * keep
+    own = terms.area * keep
     # per query the cells it wins (covered) and those of them inside its own mask: scatter-adds over the
     # cells (O(HW), not a (B, Q, H, W) one-hot)
     won = own.new_zeros(own.shape).scatter_add(1, best, covered.float())
@@ -180,7 +186,7 @@ def _merge_pass(weighted, fg, area, size, keep: torch.Tensor, overlap: float):
     rank = torch.cumsum(alive.long(), 1) - 1  # a survivor's index among the survivors
     seg = torch.gather(rank, 1, best)
     hit = covered & torch.gather(alive, 1, best)
-    return torch.where(hit, seg, torch.full_like(seg, -1)).view(-1, *size), alive
+    return torch.where(hit, seg, torch.full_like(seg, -1)).view(-1, *terms.size), alive
 
 
 def split_decoded(out: Dict[str, torch.Tensor]) -> List[dict]:
