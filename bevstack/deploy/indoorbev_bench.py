@@ -49,7 +49,8 @@ def measure(model, scans, out_dir: str, n_max: int, threads: int = 1, warmup: in
             a, b = got[k], ref[k]
             d = float((a != b).sum()) if not a.is_floating_point() else float((a - b).abs().max())
             worst[k] = max(worst[k], d)
-        e, o = model.predict({'points': [scan]})[0], split_mask_outputs(got)[0]  # the predictor's predict of got
+        e = model.predict({'points': [scan]})[0]
+        o = split_mask_outputs(got, spec=predictor.spec)[0]  # the predictor's predict of got
         same &= all(torch.equal(e[k], o[k]) for k in ('masks', 'labels', 'panoptic'))
         kept.append(len(e['labels']))
     one = scans[:1]

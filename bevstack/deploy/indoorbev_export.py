@@ -50,10 +50,11 @@ class PointsExportWrapper(nn.Module):
 
 
 def encoder_spec(model: nn.Module, n_max: int) -> dict:
-    """What the predictor needs to drop and pad a scan as the encoder reads it (export.json ``extra``)."""
+    """What the predictor needs to drop and pad a scan as the encoder reads it and to split the outputs as the
+    head does (its pieces' size in cells; export.json ``extra``)."""
     enc = model.point_encoder
     return dict(max_points=int(n_max), point_cloud_range=list(enc.pc_range), voxel_size=list(enc.voxel_size),
-                z_bins=int(enc.z_bins), grid=list(enc.grid))
+                z_bins=int(enc.z_bins), grid=list(enc.grid), min_piece_cells=int(model.head.piece_cells(enc.grid)))
 
 
 def point_sample(model: nn.Module, batch: int = 1, n_max: int = DEFAULT_MAX_POINTS, seed: int = 0) -> dict:

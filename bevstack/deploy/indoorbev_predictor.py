@@ -62,11 +62,14 @@ def pad_scans(scans: Sequence[torch.Tensor], spec: dict, overflow: str = 'crop',
     return points, counts
 
 
-def split_mask_outputs(out: Dict[str, torch.Tensor], metas: Optional[Sequence[dict]] = None) -> List[dict]:
-    """Fixed-size outputs (``decode_tensors`` / the graph) -> the eager ``predict`` dicts (`split_decoded`) with
-    each scan's sample_token (a scan without points has scores 0, so no instance for mask AP)."""
-    return [dict(sample_token=(metas[i] if metas else {}).get('sample_token'), **part)
-            for i, part in enumerate(split_decoded(out))]
+def split_mask_outputs(out: Dict[str, torch.Tensor], metas: Optional[Sequence[dict]] = None,
+                       spec: Optional[dict] = None) -> List[dict]:
+    """Fixed-size outputs (``decode_tensors`` / the graph) -> the eager ``predict`` dicts (`split_decoded`, into
+    pieces as ``spec``, export.json ``extra['indoorbev']``, says) with each scan's sample_token (a scan without
+    points has scores 0, so no instance for mask AP). An export from before the pieces keeps whole segments."""
+    spec = spec or {}
+    parts = split_decoded(out, int(spec.get('min_piece_cells', 0)), spec.get('point_cloud_range'))
+    return [dict(sample_token=(metas[i] if metas else {}).get('sample_token'), **part) for i, part in enumerate(parts)]
 
 
 class IndoorBEVOnnxPredictor(GraphPredictor):
@@ -105,4 +108,4 @@ class IndoorBEVOnnxPredictor(GraphPredictor):
     def predict(self, batch: dict) -> List[dict]:
         if not len(batch['points']):
             return []
-        return split_mask_outputs(self.predict_tensors(batch['points']), batch.get('metas'))
+        return split_mask_outputs(self.predict_tensors(batch['points']), batch.get('metas'), self.spec)

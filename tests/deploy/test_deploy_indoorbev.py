@@ -41,6 +41,7 @@ def _model():
     det = _detector().eval()
     # random weights score ~1 / 4: a lower threshold and overlap rule keep 3 of the 6 queries on _scan()
     det.head.score_threshold, det.head.overlap_threshold = 0.3, 0.2
+    det.head.min_piece_area = 0.03  # segments split into pieces of >= 3 cells, after the graph (split_decoded)
     return det
 
 
@@ -93,6 +94,7 @@ def test_onnxruntime_equals_eager_on_a_scan_and_an_empty_scan(exported):
     assert manifest.kind == 'indoorbev' and manifest.opset == 18
     assert manifest.inputs['points']['shape'] == [1, N_MAX, 4] and list(manifest.outputs) == list(POINT_OUTPUTS)
     assert max(manifest.parity.values()) <= 1e-4
+    assert manifest.extra['indoorbev']['min_piece_cells'] == 3  # the head's pieces travel with the graph
     predictor = open_predictor(path)
     assert isinstance(predictor, IndoorBEVOnnxPredictor)
     scans = [_scan(), torch.zeros(0, 4), _scan(5)]  # three scans through a B = 1 graph: chunks
@@ -110,7 +112,8 @@ def test_onnxruntime_equals_eager_on_a_scan_and_an_empty_scan(exported):
     for out in (got, ref):
         assert not out['keep'][1].any() and (out['panoptic'][1] == -1).all()
     eager, onnx = det.predict({'points': scans}), predictor.predict({'points': scans})
-    assert len(eager[0]['labels']) == 3 and len(eager[2]['labels']) > 0  # segments to compare
+    # segments to compare: the random weights' 3 kept segments of scan 0 fall into more pieces
+    assert int(got['keep'][0].sum()) == 3 and len(eager[0]['labels']) > 3 and len(eager[2]['labels']) > 0
     assert len(onnx[1]['labels']) == 0 and (onnx[1]['panoptic'] == -1).all()  # the empty scan: nothing
     for e, o in zip(eager, onnx):
         assert list(o) == list(e)

@@ -2,10 +2,11 @@
 per query (mask logits = <mask embedding_q, F(x, y)>), 4 layers with auxiliary losses; Hungarian
 matching (MaskHungarianMatcher), CE (no-object weight 0.1), BCE + dice, L1 (the mean over the 8 attributes,
 centres normalised to the BEV range); inference without NMS
-(foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule)."""
+(foreground probability > 0.5, per-cell argmax of score x mask probability, Mask2Former's 0.8 rule, in rounds;
+``min_piece_area``: each segment then split into its connected pieces, specks dropped, `mask_pieces`)."""
 from __future__ import annotations
 
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import torch
 import torch.nn.functional as F
@@ -15,6 +16,7 @@ from bevstack.errors import ConfigValueError
 from bevstack.models.utils import MaskHungarianMatcher, SinePositionalEncoding2D
 from bevstack.registry import HEADS
 
+from .mask_pieces import min_piece_cells
 from .mask_query_decoder import (N_ATTRS, MaskDecoderLayer, centre_on_footprint, decode_attrs, encode_attrs,
                                  merge_segments, split_decoded)
 
@@ -34,7 +36,7 @@ class MaskQueryBEVHead(nn.Module):
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
                  score_threshold: float = 0.5, overlap_threshold: float = 0.8, merge_rounds: int = 3,
-                 point_cloud_range=None):
+                 min_piece_area: Optional[float] = None, point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -43,6 +45,10 @@ class MaskQueryBEVHead(nn.Module):
         self.point_cloud_range = tuple(float(v) for v in point_cloud_range)
         self.num_classes, self.score_threshold, self.overlap_threshold = num_classes, score_threshold, overlap_threshold
         self.heads, self.merge_rounds = heads, merge_rounds
+        if min_piece_area is not None and not min_piece_area > 0:
+            raise ConfigValueError(f'MaskQueryBEVHead: min_piece_area must be an area in m^2 > 0 or None (no pieces), '
+                                   f'got {min_piece_area!r} (model.head.min_piece_area)')
+        self.min_piece_area = min_piece_area
         self.query = nn.Embedding(num_queries, in_channels)
         self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
@@ -116,7 +122,12 @@ class MaskQueryBEVHead(nn.Module):
         """Per sample: masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) indices (-1 none): the
         kept, merged segments (PQ, mIoU); and ``inst_masks`` / ``inst_labels`` / ``inst_scores``, every query's
         mask for mask AP (`instance_set`). The split of `decode`: eager and the ONNX export share one merge."""
-        return split_decoded({k: v.cpu() for k, v in self.decode(bev, batch, context).items()})
+        return split_decoded({k: v.cpu() for k, v in self.decode(bev, batch, context).items()},
+                             self.piece_cells(bev.shape[-2:]), self.point_cloud_range)
+
+    def piece_cells(self, grid) -> int:
+        """``min_piece_area`` in cells of the (H, W) BEV (0: segments stay whole, Mask2Former's output)."""
+        return min_piece_cells(self.min_piece_area, self.point_cloud_range, tuple(grid))
 
     @torch.no_grad()
     def decode(self, bev: torch.Tensor, batch: dict, context: dict) -> Dict[str, torch.Tensor]:

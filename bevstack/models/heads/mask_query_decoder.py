@@ -3,15 +3,16 @@ flattened BEV with sine positions -> FFN, post-norms as DETR), the attribute cod
 no-NMS panoptic merge of Mask2Former's inference (`merge_segments_dense`: all queries with a keep mask, in fixed
 shapes, what ``predict`` and the ONNX export share; `merge_segments`: that pass in rounds, so duplicates do not
 drop each other) and the split of its fixed-size outputs into per-scan
-predictions (`split_decoded`)."""
+predictions (`split_decoded`, optionally into connected pieces, `mask_pieces`)."""
 from __future__ import annotations
 
-from typing import Dict, List, NamedTuple
+from typing import Dict, List, NamedTuple, Optional, Sequence
 
 import torch
 from torch import nn
 
 from ..attention.quantify import QuantifyAttention
+from .mask_pieces import centre_boxes_on, piece_instances, split_panoptic
 
 N_ATTRS = 8  # log l, log w, log h, x, y, z, sin yaw, cos yaw
 
@@ -189,13 +190,28 @@ def _merge_pass(terms: _MergeTerms, keep: torch.Tensor, overlap: float):
     return torch.where(hit, seg, torch.full_like(seg, -1)).view(-1, *terms.size), alive
 
 
-def split_decoded(out: Dict[str, torch.Tensor]) -> List[dict]:
+def split_decoded(out: Dict[str, torch.Tensor], min_piece_cells: int = 0,
+                  point_cloud_range: Optional[Sequence[float]] = None) -> List[dict]:
     """`MaskQueryBEVHead.decode` outputs (B, Q, ...) -> per scan the kept segments (masks (K, H, W) bool,
     labels, scores, boxes (K, 7), panoptic (H, W): the ``keep`` rows in query order) and the instance set of
-    mask AP (`instance_set`: every query)."""
+    mask AP (`instance_set`: every query). ``min_piece_cells`` > 0: each segment and each query's mask split into
+    its connected pieces of at least that many cells (`mask_pieces`; the boxes re-centred on their piece, which
+    needs ``point_cloud_range``), a segment's mask being its cells of the panoptic map."""
+    if min_piece_cells and point_cloud_range is None:
+        raise ValueError('split_decoded: min_piece_cells needs the point_cloud_range to centre the boxes')
     results = []
     for i, keep in enumerate(out['keep']):
-        results.append(dict(masks=out['mask_probs'][i][keep] > 0.5, labels=out['labels'][i][keep],
-                            scores=out['scores'][i][keep], boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i],
-                            **instance_set(out['scores'][i], out['labels'][i], out['mask_probs'][i])))
+        scores, labels, probs = out['scores'][i], out['labels'][i], out['mask_probs'][i]
+        if not min_piece_cells:
+            results.append(dict(masks=probs[keep] > 0.5, labels=labels[keep], scores=scores[keep],
+                                boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i],
+                                **instance_set(scores, labels, probs)))
+            continue
+        kept = torch.nonzero(keep).flatten()
+        pan, source = split_panoptic(out['panoptic'][i], len(kept), min_piece_cells)
+        q = kept[source]
+        masks = pan[None] == torch.arange(len(q))[:, None, None]
+        results.append(dict(masks=masks, labels=labels[q], scores=scores[q], panoptic=pan,
+                            boxes=centre_boxes_on(out['boxes'][i][q], masks, point_cloud_range),
+                            **piece_instances(scores, labels, probs, min_piece_cells)))
     return results

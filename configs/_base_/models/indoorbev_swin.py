@@ -7,6 +7,9 @@
 # merge_rounds (ours): Mask2Former's merge drops two duplicates that split an object both; in rounds the better one
 # stays (tiny demo, seed 1: PQ 0.367 -> 0.398, 220 held-out scans 0.427 -> 0.452;
 # docs/experiments/indoorbev_r13_merge_rounds.md).
+# min_piece_area (ours, m^2): a segment whose cells fall apart is one object per 8-connected piece, pieces under
+# 0.05 m^2 (20 cells at 5 cm) dropped: one query often paints several chairs (tiny demo, seed 1: PQ 0.398 -> 0.530,
+# AP50 0.550 -> 0.651; 220 held-out scans PQ 0.452 -> 0.548; docs/experiments/indoorbev_r14_mask_pieces.md).
 # Model only: the data (configs/_base_/datasets/indoorbev_synthetic.py) and schedule come from the experiment configs.
 from bevstack.config import ref
 
@@ -23,4 +26,4 @@ model = dict(
     head=dict(type='MaskQueryBEVHead', num_classes=ref('num_classes'), in_channels=256, num_queries=100, num_layers=4,
               heads=8, self_attn='standard', cls_weight=2.0, mask_weight=5.0, dice_weight=5.0, reg_weight=5.0,
               no_object_weight=0.1, score_threshold=0.5, overlap_threshold=0.8, merge_rounds=3,
-              point_cloud_range=ref('pc_range')))
+              min_piece_area=0.05, point_cloud_range=ref('pc_range')))
