@@ -8,6 +8,9 @@ Sections (each records its own error instead of stopping the others):
   r50_train_step: one AMP training step (forward + backward + AdamW, GradScaler) on a synthetic batch:
                  seconds and peak memory (the project has no gradient checkpointing: recorded as such);
   tiny_compile:  the tiny config, eager vs ``torch.compile`` predict latency;
+  indoorbev_latency: tools/benchmark.py on the full IndoorBEV config (512 x 512, 100 queries; random weights,
+                 a 20k-point random scan): per-stage medians against issue 26's <= 100 ms per scan;
+  semelev_r50_inference: the r50 robot config's predict (issue 24: its inference timed on a GPU);
   cli:           2 iterations of tools/train.py then tools/test.py on the fixture world (generated unless
                  --world/--info are given), on the default device (CUDA when present).
 ``--dry-run``: CPU, tiny sizes, compile backend 'eager': checks the script itself in seconds (CI).
@@ -37,6 +40,10 @@ DRY_R50 = ['model.bev_encoder.bev_h=20', 'model.bev_encoder.bev_w=20', 'model.be
            'model.heads.det.num_query=40', 'model.heads.det.num_layers=1', 'model.heads.det.max_num=20',
            'model.heads.map.map_size=(40,20)']
 DRY_TINY = ['model.bev_encoder.bev_h=25', 'model.bev_encoder.bev_w=25', 'model.heads.det.max_num=20']
+INDOORBEV = os.path.join(ROOT, 'configs', 'indoorbev', 'indoorbev_swin_indoor.py')
+INDOORBEV_TINY = os.path.join(ROOT, 'configs', 'indoorbev', 'indoorbev_tiny_synthetic.py')
+SEMELEV_R50 = os.path.join(ROOT, 'configs', 'semelev', 'pointbev_semelev_r50_robot.py')
+SEMELEV_TINY = os.path.join(ROOT, 'configs', 'semelev', 'pointbev_semelev_r18_synthetic_tiny.py')
 
 
 def parse_args(argv=None):
@@ -48,7 +55,8 @@ def parse_args(argv=None):
     p.add_argument('--world', help='a synthetic world root for the cli section (default: generate one)')
     p.add_argument('--info', help='its info cache (with --world)')
     p.add_argument('--out', help='also write the JSON to this file')
-    p.add_argument('--skip', nargs='+', default=[], choices=('r50_inference', 'r50_train_step', 'tiny_compile', 'cli'),
+    p.add_argument('--skip', nargs='+', default=[], choices=('r50_inference', 'r50_train_step', 'tiny_compile', 'indoorbev_latency',
+                                                            'semelev_r50_inference', 'cli'),
                    help='sections to leave out')
     return p.parse_args(argv)
 
@@ -223,7 +231,39 @@ def cli(args, device) -> dict:
         return out
 
 
-SECTIONS = dict(r50_inference=r50_inference, r50_train_step=r50_train_step, tiny_compile=tiny_compile, cli=cli)
+def benchmark_json(config: str, device, samples: int, options=()) -> dict:
+    """The last JSON line of ``tools/benchmark.py CONFIG --device D`` in a subprocess (what a user runs)."""
+    cmd = [sys.executable, os.path.join(ROOT, 'tools', 'benchmark.py'), config, '--device', device.type,
+           '--samples', str(samples)] + (['--cfg-options', *options] if options else [])
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
+    if proc.returncode:
+        raise RuntimeError(f'{" ".join(cmd[1:])} exited {proc.returncode}: {proc.stderr[-1500:]}')
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def indoorbev_latency(args, device) -> dict:
+    """Issue 26: the full config <= 100 ms per scan on a GPU (a 10 Hz sensor); eager predict, fp32."""
+    res = benchmark_json(INDOORBEV_TINY if args.dry_run else INDOORBEV, device, 1 if args.dry_run else 20)
+    out = {k: v for k, v in res.items() if k.endswith('_ms_median') or k in ('grid', 'backbone_gflops', 'params_m')}
+    out.update(target_ms=100.0, config=os.path.relpath(res['config'], ROOT))
+    return out
+
+
+def semelev_r50_inference(args, device) -> dict:
+    """Issue 24: the r50 robot config's inference timed on a GPU (no floor): ``python -m
+    bevstack.benchmarks.semelev --part predict`` (4 cameras of random 240 x 320 images; CUDA when present)."""
+    config, n = (SEMELEV_TINY, 1) if args.dry_run else (SEMELEV_R50, 20)
+    cmd = [sys.executable, '-m', 'bevstack.benchmarks.semelev', config, '--part', 'predict', '--samples', str(n)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
+    if proc.returncode:
+        raise RuntimeError(f'{" ".join(cmd[1:])} exited {proc.returncode}: {proc.stderr[-1500:]}')
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    return dict(predict_ms_median=res['ms_median'], peak_mem_mb=res['peak_mem_mb'], device=res['device'],
+                params_m=res['params_m'], img_size=[240, 320], cameras=4, config=os.path.relpath(config, ROOT))
+
+
+SECTIONS = dict(r50_inference=r50_inference, r50_train_step=r50_train_step, tiny_compile=tiny_compile,
+                indoorbev_latency=indoorbev_latency, semelev_r50_inference=semelev_r50_inference, cli=cli)
 
 
 def main(argv=None) -> int:

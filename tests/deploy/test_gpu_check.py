@@ -19,6 +19,9 @@ def test_gpu_check_dry_run_prints_one_json_line():
     assert inference['fp32']['fps'] > 0 and inference['amp']['fps'] > 0
     assert result['r50_train_step']['step_s_median'] > 0
     assert result['tiny_compile']['compiled_ms'] > 0 and result['cli'] == 'skipped (--skip)'
+    indoor = result['indoorbev_latency']  # issue 26's GPU floor, here the tiny config on CPU
+    assert indoor['total_ms_median'] > 0 and indoor['grid'] == [128, 128] and indoor['target_ms'] == 100.0
+    assert result['semelev_r50_inference']['predict_ms_median'] > 0
 
 
 def test_gpu_check_without_a_gpu_says_to_dry_run():
