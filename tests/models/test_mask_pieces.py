@@ -81,6 +81,12 @@ def test_piece_instances_score_each_piece_by_its_own_mask_probability():
     assert inst['inst_masks'].shape == (2, 12, 12) and inst['inst_labels'].tolist() == [2, 2]
     assert inst['inst_scores'].tolist() == pytest.approx([0.45, 0.30])
     assert inst['inst_masks'][0, 0:3, 0:3].all() and inst['inst_masks'][0].sum() == 9
+    # a mask fallen into 144 specks keeps only its best max_pieces (what mask AP ranks at most)
+    grid = torch.zeros(1, 24, 24)
+    grid[0, ::2, ::2] = torch.linspace(0.51, 0.99, 144).view(12, 12)
+    few = piece_instances(torch.tensor([1.0]), torch.tensor([0]), grid, min_cells=1, max_pieces=5)
+    assert few['inst_scores'].tolist() == pytest.approx(torch.linspace(0.51, 0.99, 144)[-5:].flip(0).tolist())
+    assert few['inst_masks'].shape == (5, 24, 24) and (few['inst_masks'].flatten(1).sum(1) == 1).all()
     empty = piece_instances(torch.zeros(3), labels, probs, min_cells=2)
     assert empty['inst_masks'].shape == (0, 12, 12) and len(empty['inst_scores']) == 0
 

@@ -8,7 +8,7 @@ outputs (`split_decoded`), so eager and onnxruntime share them; the fixed-shape 
 from __future__ import annotations
 
 import math
-from typing import Iterator, List, Optional, Sequence, Tuple
+from typing import Iterator, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -35,17 +35,27 @@ def _bounding_slices(masks: np.ndarray) -> List[Optional[Tuple[slice, slice]]]:
     return out
 
 
-def pieces(masks: np.ndarray, min_cells: int) -> Iterator[Tuple[int, Tuple[slice, slice], np.ndarray]]:
-    """masks (K, H, W) bool -> per piece of >= ``min_cells`` cells: its mask's index, that mask's bounding box
-    and the piece's cells inside the box (bool). One labelling per mask, on its box (a loop over the masks, not
-    over cells)."""
+class Labelled(NamedTuple):
+    """One mask's 8-connected components on its bounding box: ``comp`` (h, w) component ids (0 outside the
+    mask), ``ids`` those with >= min_cells cells and their ``sizes``."""
+    k: int
+    box: Tuple[slice, slice]
+    comp: np.ndarray
+    ids: np.ndarray
+    sizes: np.ndarray
+
+
+def label_pieces(masks: np.ndarray, min_cells: int) -> Iterator[Labelled]:
+    """masks (K, H, W) bool -> per mask with a piece of >= ``min_cells`` cells its labelling. One
+    ``ndimage.label`` per mask on its box (a loop over the masks; per piece only array lookups)."""
     for k, box in enumerate(_bounding_slices(masks)):
         if box is None:
             continue
         comp, n = ndimage.label(masks[k][box], EIGHT)
         sizes = np.bincount(comp.ravel(), minlength=n + 1)
-        for c in np.flatnonzero(sizes[1:] >= min_cells) + 1:
-            yield k, box, comp == c
+        ids = np.flatnonzero(sizes[1:] >= min_cells) + 1
+        if len(ids):
+            yield Labelled(k, box, comp, ids, sizes[ids])
 
 
 def split_panoptic(panoptic: torch.Tensor, n_segments: int, min_cells: int) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -55,27 +65,39 @@ def split_panoptic(panoptic: torch.Tensor, n_segments: int, min_cells: int) -> T
     masks = pan[None] == np.arange(n_segments)[:, None, None]
     out = np.full(pan.shape, -1, np.int64)
     source = []
-    for k, box, local in pieces(masks, min_cells):
-        out[box][local] = len(source)
-        source.append(k)
+    for lab in label_pieces(masks, min_cells):
+        lut = np.full(lab.comp.max() + 1, -1, np.int64)  # component id -> piece index (specks, outside: -1)
+        lut[lab.ids] = len(source) + np.arange(len(lab.ids))
+        inside = lab.comp > 0  # the segments do not overlap: a box holds only its own segment's components
+        out[lab.box][inside] = lut[lab.comp[inside]]
+        source += [lab.k] * len(lab.ids)
     return torch.from_numpy(out), torch.tensor(source, dtype=torch.long)
 
 
-def piece_instances(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torch.Tensor, min_cells: int) -> dict:
+def piece_instances(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torch.Tensor, min_cells: int,
+                    max_pieces: int = 100) -> dict:
     """`instance_set` on pieces: every query with a score > 0 gives each piece of its mask (probability > 0.5),
-    scored p_class x the mean mask probability over the piece. -> inst_masks (M, H, W) bool, inst_labels,
-    inst_scores (M,)."""
+    scored p_class x the mean mask probability over the piece; the ``max_pieces`` best are kept (COCO's 100
+    detections a scan, what mask AP ranks; a fragmented mask cannot flood it). -> inst_masks (M, H, W) bool,
+    inst_labels, inst_scores (M,)."""
     idx = torch.nonzero(scores > 0).flatten()
     probs = mask_probs[idx].numpy()
-    found = list(pieces(probs > 0.5, min_cells))
-    cells = np.zeros((len(found),) + probs.shape[1:], bool)
-    mean_prob = np.zeros(len(found), np.float32)
-    for m, (k, box, local) in enumerate(found):
-        cells[m][box] = local
-        mean_prob[m] = probs[k][box][local].mean()
-    src = idx[torch.tensor([f[0] for f in found], dtype=torch.long)]
+    found = list(label_pieces(probs > 0.5, min_cells))
+    query, value = [], []
+    for lab in found:  # per mask: its pieces' mean probabilities in one weighted bincount
+        prob_sum = np.bincount(lab.comp.ravel(), weights=probs[lab.k][lab.box].ravel(), minlength=lab.comp.max() + 1)
+        query.append(np.full(len(lab.ids), lab.k))
+        value.append(float(scores[idx[lab.k]]) * prob_sum[lab.ids] / lab.sizes)
+    value = np.concatenate(value) if value else np.zeros(0)
+    best = np.argsort(-value, kind='stable')[:max_pieces]
+    which = [(m, i) for m, lab in enumerate(found) for i in range(len(lab.ids))]  # flat piece -> (mask, id)
+    cells = np.zeros((len(best),) + probs.shape[1:], bool)
+    for row, j in enumerate(best):
+        lab = found[which[j][0]]
+        cells[row][lab.box] = lab.comp == lab.ids[which[j][1]]
+    src = idx[torch.from_numpy(np.concatenate(query)[best] if query else np.zeros(0, np.int64)).long()]
     return dict(inst_masks=torch.from_numpy(cells), inst_labels=labels[src],
-                inst_scores=scores[src] * torch.from_numpy(mean_prob).to(scores.dtype))
+                inst_scores=torch.from_numpy(value[best]).to(scores.dtype))
 
 
 def centre_boxes_on(boxes: torch.Tensor, cells: torch.Tensor, point_cloud_range: Sequence[float]) -> torch.Tensor:
