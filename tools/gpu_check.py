@@ -55,8 +55,7 @@ def parse_args(argv=None):
     p.add_argument('--world', help='a synthetic world root for the cli section (default: generate one)')
     p.add_argument('--info', help='its info cache (with --world)')
     p.add_argument('--out', help='also write the JSON to this file')
-    p.add_argument('--skip', nargs='+', default=[], choices=('r50_inference', 'r50_train_step', 'tiny_compile', 'indoorbev_latency',
-                                                            'semelev_r50_inference', 'cli'),
+    p.add_argument('--skip', nargs='+', default=[], choices=tuple(SECTIONS),
                    help='sections to leave out')
     return p.parse_args(argv)
 
@@ -231,21 +230,20 @@ def cli(args, device) -> dict:
         return out
 
 
-def benchmark_json(config: str, device, samples: int, options=()) -> dict:
-    """The last JSON line of ``tools/benchmark.py CONFIG --device D`` in a subprocess (what a user runs)."""
-    cmd = [sys.executable, os.path.join(ROOT, 'tools', 'benchmark.py'), config, '--device', device.type,
-           '--samples', str(samples)] + (['--cfg-options', *options] if options else [])
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
+def last_json_line(args: list) -> dict:
+    """The last JSON line a ``python ARGS`` subprocess prints (the commands a user runs); its stderr on failure."""
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=400)
     if proc.returncode:
-        raise RuntimeError(f'{" ".join(cmd[1:])} exited {proc.returncode}: {proc.stderr[-1500:]}')
+        raise RuntimeError(f'{" ".join(args)} exited {proc.returncode}: {proc.stderr[-1500:]}')
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def indoorbev_latency(args, device) -> dict:
     """Issue 26: the full config <= 100 ms per scan on a GPU (a 10 Hz sensor); eager predict, fp32."""
-    res = benchmark_json(INDOORBEV_TINY if args.dry_run else INDOORBEV, device, 1 if args.dry_run else 20)
+    config, n = (INDOORBEV_TINY, 1) if args.dry_run else (INDOORBEV, 20)
+    res = last_json_line([os.path.join('tools', 'benchmark.py'), config, '--device', device.type, '--samples', str(n)])
     out = {k: v for k, v in res.items() if k.endswith('_ms_median') or k in ('grid', 'backbone_gflops', 'params_m')}
-    out.update(target_ms=100.0, config=os.path.relpath(res['config'], ROOT))
+    out.update(target_ms=100.0, config=os.path.relpath(config, ROOT))
     return out
 
 
@@ -253,11 +251,7 @@ def semelev_r50_inference(args, device) -> dict:
     """Issue 24: the r50 robot config's inference timed on a GPU (no floor): ``python -m
     bevstack.benchmarks.semelev --part predict`` (4 cameras of random 240 x 320 images; CUDA when present)."""
     config, n = (SEMELEV_TINY, 1) if args.dry_run else (SEMELEV_R50, 20)
-    cmd = [sys.executable, '-m', 'bevstack.benchmarks.semelev', config, '--part', 'predict', '--samples', str(n)]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
-    if proc.returncode:
-        raise RuntimeError(f'{" ".join(cmd[1:])} exited {proc.returncode}: {proc.stderr[-1500:]}')
-    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    res = last_json_line(['-m', 'bevstack.benchmarks.semelev', config, '--part', 'predict', '--samples', str(n)])
     return dict(predict_ms_median=res['ms_median'], peak_mem_mb=res['peak_mem_mb'], device=res['device'],
                 params_m=res['params_m'], img_size=[240, 320], cameras=4, config=os.path.relpath(config, ROOT))
 

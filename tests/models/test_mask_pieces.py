@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from bevstack.registry import BuildError
-from bevstack.models.heads.mask_pieces import centre_boxes_on, min_piece_cells, piece_instances, split_panoptic
-from bevstack.models.heads.mask_query_decoder import split_decoded
+from bevstack.models.heads.mask_pieces import min_piece_cells, piece_instances, split_panoptic
+from bevstack.models.heads.mask_query_decoder import centre_on_footprint, split_decoded
 
 from test_heads_mask_query import RANGE, _batch, _detector  # the tests' 32 x 32 model
 
@@ -97,12 +97,12 @@ def test_min_piece_cells_from_an_area_and_the_grid():
     assert min_piece_cells(None, RANGE, (32, 32)) == 0
 
 
-def test_boxes_move_to_their_pieces_centroid():
+def test_boxes_move_to_their_pieces_centroid():  # split_decoded centres a piece's box as a whole mask's
     cells = torch.zeros(2, 32, 32, dtype=torch.bool)
     cells[0, 0:2, 0:2] = True
     cells[1, 30:32, 10:12] = True
     boxes = torch.tensor([[9.0, 9.0, 0.3, 1.0, 2.0, 0.5, 0.1]]).repeat(2, 1)
-    out = centre_boxes_on(boxes, cells, RANGE)
+    out = centre_on_footprint(boxes[None], cells[None].float(), RANGE)[0]
     assert out[:, :2].tolist() == [pytest.approx([-1.5, -1.5]), pytest.approx([1.5, -0.5])]
     assert torch.equal(out[:, 2:], boxes[:, 2:])
 

@@ -27,7 +27,7 @@ def min_piece_cells(min_area: Optional[float], point_cloud_range: Sequence[float
 
 
 def _bounding_slices(masks: np.ndarray) -> List[Optional[Tuple[slice, slice]]]:
-    """Per mask (K, H, W) its bounding rows / columns (None when empty)."""
+    """Per mask (K, H, W) its bounding rows / columns (None when empty; masks may overlap)."""
     out = []
     for rows, cols in zip(masks.any(2), masks.any(1)):
         r, c = np.flatnonzero(rows), np.flatnonzero(cols)
@@ -45,32 +45,39 @@ class Labelled(NamedTuple):
     sizes: np.ndarray
 
 
+def _label(k: int, box: Tuple[slice, slice], crop: np.ndarray, min_cells: int) -> Optional[Labelled]:
+    """Mask ``k`` cropped to its ``box`` -> its labelling, None without a piece of >= ``min_cells`` cells."""
+    comp, n = ndimage.label(crop, EIGHT)
+    sizes = np.bincount(comp.ravel(), minlength=n + 1)
+    ids = np.flatnonzero(sizes[1:] >= min_cells) + 1
+    return Labelled(k, box, comp, ids, sizes[ids]) if len(ids) else None
+
+
 def label_pieces(masks: np.ndarray, min_cells: int) -> Iterator[Labelled]:
     """masks (K, H, W) bool -> per mask with a piece of >= ``min_cells`` cells its labelling. One
     ``ndimage.label`` per mask on its box (a loop over the masks; per piece only array lookups)."""
     for k, box in enumerate(_bounding_slices(masks)):
-        if box is None:
-            continue
-        comp, n = ndimage.label(masks[k][box], EIGHT)
-        sizes = np.bincount(comp.ravel(), minlength=n + 1)
-        ids = np.flatnonzero(sizes[1:] >= min_cells) + 1
-        if len(ids):
-            yield Labelled(k, box, comp, ids, sizes[ids])
+        lab = None if box is None else _label(k, box, masks[k][box], min_cells)
+        if lab is not None:
+            yield lab
 
 
 def split_panoptic(panoptic: torch.Tensor, n_segments: int, min_cells: int) -> Tuple[torch.Tensor, torch.Tensor]:
     """panoptic (H, W) indices into ``n_segments`` segments (-1 none) -> the map of their pieces (pieces of one
-    segment in a row, segments in order; specks -1) and per piece the segment it came from (P,)."""
+    segment in a row, segments in order; specks -1) and per piece the segment it came from (P,). The segments
+    do not overlap, so one ``find_objects`` pass gives every segment's box."""
     pan = panoptic.numpy()
-    masks = pan[None] == np.arange(n_segments)[:, None, None]
     out = np.full(pan.shape, -1, np.int64)
     source = []
-    for lab in label_pieces(masks, min_cells):
+    for k, box in enumerate(ndimage.find_objects(pan + 1, max_label=n_segments)):
+        lab = None if box is None else _label(k, box, pan[box] == k, min_cells)
+        if lab is None:
+            continue
         lut = np.full(lab.comp.max() + 1, -1, np.int64)  # component id -> piece index (specks, outside: -1)
         lut[lab.ids] = len(source) + np.arange(len(lab.ids))
-        inside = lab.comp > 0  # the segments do not overlap: a box holds only its own segment's components
+        inside = lab.comp > 0  # only segment k's cells: another segment's cells in the box are 0
         out[lab.box][inside] = lut[lab.comp[inside]]
-        source += [lab.k] * len(lab.ids)
+        source += [k] * len(lab.ids)
     return torch.from_numpy(out), torch.tensor(source, dtype=torch.long)
 
 
@@ -83,33 +90,17 @@ def piece_instances(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torc
     idx = torch.nonzero(scores > 0).flatten()
     probs = mask_probs[idx].numpy()
     found = list(label_pieces(probs > 0.5, min_cells))
-    query, value = [], []
-    for lab in found:  # per mask: its pieces' mean probabilities in one weighted bincount
-        prob_sum = np.bincount(lab.comp.ravel(), weights=probs[lab.k][lab.box].ravel(), minlength=lab.comp.max() + 1)
-        query.append(np.full(len(lab.ids), lab.k))
-        value.append(float(scores[idx[lab.k]]) * prob_sum[lab.ids] / lab.sizes)
+    value = [float(scores[idx[lab.k]]) * np.bincount(lab.comp.ravel(), weights=probs[lab.k][lab.box].ravel(),
+                                                     minlength=lab.comp.max() + 1)[lab.ids] / lab.sizes
+             for lab in found]  # per mask: its pieces' mean probabilities in one weighted bincount
     value = np.concatenate(value) if value else np.zeros(0)
+    owner = np.repeat(np.arange(len(found)), [len(lab.ids) for lab in found])  # flat piece -> its mask in found
+    piece_id = np.concatenate([lab.ids for lab in found]) if found else np.zeros(0, np.int64)
     best = np.argsort(-value, kind='stable')[:max_pieces]
-    which = [(m, i) for m, lab in enumerate(found) for i in range(len(lab.ids))]  # flat piece -> (mask, id)
     cells = np.zeros((len(best),) + probs.shape[1:], bool)
     for row, j in enumerate(best):
-        lab = found[which[j][0]]
-        cells[row][lab.box] = lab.comp == lab.ids[which[j][1]]
-    src = idx[torch.from_numpy(np.concatenate(query)[best] if query else np.zeros(0, np.int64)).long()]
+        lab = found[owner[j]]
+        cells[row][lab.box] = lab.comp == piece_id[j]
+    src = idx[torch.from_numpy(np.array([found[o].k for o in owner[best]], np.int64))]
     return dict(inst_masks=torch.from_numpy(cells), inst_labels=labels[src],
                 inst_scores=torch.from_numpy(value[best]).to(scores.dtype))
-
-
-def centre_boxes_on(boxes: torch.Tensor, cells: torch.Tensor, point_cloud_range: Sequence[float]) -> torch.Tensor:
-    """boxes (P, 7) with x, y moved to the centroid of their piece's cells (P, H, W) (row i along +x, column j
-    along +y, cell centres), as `centre_on_footprint` does for a whole mask."""
-    if not len(boxes):
-        return boxes
-    _, h, w = cells.shape
-    x0, y0, _, x1, y1, _ = point_cloud_range
-    c = cells.to(boxes.dtype)
-    area = c.flatten(1).sum(1).clamp_min(1)
-    i = (c.sum(2) * torch.arange(h, dtype=boxes.dtype)).sum(1) / area
-    j = (c.sum(1) * torch.arange(w, dtype=boxes.dtype)).sum(1) / area
-    xy = torch.stack([x0 + (i + 0.5) * (x1 - x0) / h, y0 + (j + 0.5) * (y1 - y0) / w], 1)
-    return torch.cat([xy, boxes[:, 2:]], 1)

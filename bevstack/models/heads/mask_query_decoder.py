@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from ..attention.quantify import QuantifyAttention
-from .mask_pieces import centre_boxes_on, piece_instances, split_panoptic
+from .mask_pieces import piece_instances, split_panoptic
 
 N_ATTRS = 8  # log l, log w, log h, x, y, z, sin yaw, cos yaw
 
@@ -212,6 +212,7 @@ def split_decoded(out: Dict[str, torch.Tensor], min_piece_cells: int = 0,
         q = kept[source]
         masks = pan[None] == torch.arange(len(q))[:, None, None]
         results.append(dict(masks=masks, labels=labels[q], scores=scores[q], panoptic=pan,
-                            boxes=centre_boxes_on(out['boxes'][i][q], masks, point_cloud_range),
+                            boxes=centre_on_footprint(out['boxes'][i][q][None], masks[None].float(),
+                                                      point_cloud_range)[0],
                             **piece_instances(scores, labels, probs, min_piece_cells)))
     return results
