@@ -239,11 +239,12 @@ def last_json_line(args: list) -> dict:
 
 
 def indoorbev_latency(args, device) -> dict:
-    """Issue 26: the full config <= 100 ms per scan on a GPU (a 10 Hz sensor); eager predict, fp32."""
+    """Issue 26: the full config <= 100 ms per scan on a GPU (a 10 Hz sensor); eager predict, fp32. The floor
+    reads ``deploy_total_ms_median`` (the kept segments, no mask-AP instance set); ``total`` has that set too."""
     config, n = (INDOORBEV_TINY, 1) if args.dry_run else (INDOORBEV, 20)
     res = last_json_line([os.path.join('tools', 'benchmark.py'), config, '--device', device.type, '--samples', str(n)])
     out = {k: v for k, v in res.items() if k.endswith('_ms_median') or k in ('grid', 'backbone_gflops', 'params_m')}
-    out.update(target_ms=100.0, config=os.path.relpath(config, ROOT))
+    out.update(target_ms=100.0, target_key='deploy_total_ms_median', config=os.path.relpath(config, ROOT))
     return out
 
 

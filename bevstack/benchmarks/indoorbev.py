@@ -37,8 +37,11 @@ def random_scan(pc_range, n_points: int, n_objects: int, voxel_size, seed: int =
 
 
 def stage_times(model, batch: dict, samples: int, warmup: int, device: str) -> Dict[str, float]:
-    """Median milliseconds of each stage (each timed on the previous stage's output) and of the whole predict."""
-    stages: Dict[str, List[float]] = {k: [] for k in ('encoder', 'backbone', 'neck', 'head', 'total')}
+    """Median milliseconds of each stage (each timed on the previous stage's output), of the whole predict as
+    configured (``total``: with mask AP's instance set, what tools/test.py runs) and of the deployed predict
+    (``deploy_total``: ``model.head.instance_set=False``, the kept segments only; what a robot runs per scan)."""
+    stages: Dict[str, List[float]] = {k: [] for k in ('encoder', 'backbone', 'neck', 'head', 'total', 'deploy_total')}
+    configured = model.head.instance_set
     with torch.inference_mode():
         for i in range(warmup + samples):
             out = {}
@@ -47,6 +50,11 @@ def stage_times(model, batch: dict, samples: int, warmup: int, device: str) -> D
             t['neck'] = timed_ms(lambda: out.update(b=model.neck(out['f'])), device)
             t['head'] = timed_ms(lambda: model.head.predict(out['b'], batch, {}), device)
             t['total'] = timed_ms(lambda: model(batch, mode='predict'), device)
+            model.head.instance_set = False
+            try:
+                t['deploy_total'] = timed_ms(lambda: model(batch, mode='predict'), device)
+            finally:
+                model.head.instance_set = configured
             if i >= warmup:
                 for k, v in t.items():
                     stages[k].append(v)

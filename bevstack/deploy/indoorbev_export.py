@@ -51,10 +51,11 @@ class PointsExportWrapper(nn.Module):
 
 def encoder_spec(model: nn.Module, n_max: int) -> dict:
     """What the predictor needs to drop and pad a scan as the encoder reads it and to split the outputs as the
-    head does (its pieces' size in cells; export.json ``extra``)."""
+    head does (its pieces' size in cells, whether mask AP's instance set comes too; export.json ``extra``)."""
     enc = model.point_encoder
     return dict(max_points=int(n_max), point_cloud_range=list(enc.pc_range), voxel_size=list(enc.voxel_size),
-                z_bins=int(enc.z_bins), grid=list(enc.grid), min_piece_cells=int(model.head.piece_cells(enc.grid)))
+                z_bins=int(enc.z_bins), grid=list(enc.grid), min_piece_cells=int(model.head.piece_cells(enc.grid)),
+                instance_set=bool(model.head.instance_set))
 
 
 def point_sample(model: nn.Module, batch: int = 1, n_max: int = DEFAULT_MAX_POINTS, seed: int = 0) -> dict:

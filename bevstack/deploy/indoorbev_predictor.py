@@ -66,9 +66,11 @@ def split_mask_outputs(out: Dict[str, torch.Tensor], metas: Optional[Sequence[di
                        spec: Optional[dict] = None) -> List[dict]:
     """Fixed-size outputs (``decode_tensors`` / the graph) -> the eager ``predict`` dicts (`split_decoded`, into
     pieces as ``spec``, export.json ``extra['indoorbev']``, says) with each scan's sample_token (a scan without
-    points has scores 0, so no instance for mask AP). An export from before the pieces keeps whole segments."""
+    points has scores 0, so no instance for mask AP). An export from before the pieces keeps whole segments and
+    one from before ``instance_set`` returns the instance set."""
     spec = spec or {}
-    parts = split_decoded(out, int(spec.get('min_piece_cells', 0)), spec.get('point_cloud_range'))
+    parts = split_decoded(out, int(spec.get('min_piece_cells', 0)), spec.get('point_cloud_range'),
+                          bool(spec.get('instance_set', True)))
     return [dict(sample_token=(metas[i] if metas else {}).get('sample_token'), **part) for i, part in enumerate(parts)]
 
 

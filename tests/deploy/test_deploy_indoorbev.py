@@ -17,7 +17,8 @@ from models.test_heads_mask_query import _batch, _detector  # noqa: E402  (the t
 
 from bevstack.deploy import ExportError, IndoorBEVOnnxPredictor, export_model, open_predictor  # noqa: E402
 from bevstack.deploy.indoorbev_export import POINT_OUTPUTS, point_sample  # noqa: E402
-from bevstack.deploy.indoorbev_predictor import PointCapacityError, PointCapacityWarning, pad_scans  # noqa: E402
+from bevstack.deploy.indoorbev_predictor import (PointCapacityError, PointCapacityWarning, pad_scans,  # noqa: E402
+                                                split_mask_outputs)
 from bevstack.deploy.manifest import ManifestError  # noqa: E402
 from bevstack.evaluation import BEVMaskMetric  # noqa: E402
 from bevstack.models.heads.mask_query_decoder import merge_segments_dense  # noqa: E402
@@ -170,6 +171,22 @@ def test_dynamic_batch_graph_traced_on_one_scan_runs_three(tmp_path):
         assert torch.equal(o['inst_labels'], e['inst_labels']) and torch.equal(o['inst_masks'], e['inst_masks'])
         assert torch.allclose(o['inst_scores'], e['inst_scores'], atol=1e-4)
     assert len(eager[1]['inst_labels']) == 0 and len(eager[0]['inst_labels']) > len(eager[0]['labels'])
+
+
+def test_an_export_without_the_instance_set_splits_as_the_eager_head(exported):
+    det, path, manifest = exported
+    predictor = IndoorBEVOnnxPredictor(path)
+    assert predictor.spec['instance_set'] is True and predictor.spec['min_piece_cells'] == 3
+    got = predictor.predict_tensors([_scan()])
+    lean = split_mask_outputs(got, spec=dict(predictor.spec, instance_set=False))[0]
+    det.head.instance_set = False  # what `--cfg-options model.head.instance_set=False` exports
+    try:
+        eager = det.predict({'points': [_scan()]})[0]
+    finally:
+        det.head.instance_set = True
+    assert not any(k.startswith('inst_') for k in lean) and lean.keys() == eager.keys()
+    assert torch.equal(lean['panoptic'], eager['panoptic']) and torch.equal(lean['labels'], eager['labels'])
+    assert len(lean['labels']) > 0
 
 
 def test_quantify_self_attention_head_exports_with_parity(tmp_path):

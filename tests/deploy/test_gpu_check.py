@@ -20,7 +20,8 @@ def test_gpu_check_dry_run_prints_one_json_line():
     assert result['r50_train_step']['step_s_median'] > 0
     assert result['tiny_compile']['compiled_ms'] > 0 and result['cli'] == 'skipped (--skip)'
     indoor = result['indoorbev_latency']  # issue 26's GPU floor, here the tiny config on CPU
-    assert indoor['total_ms_median'] > 0 and indoor['grid'] == [128, 128] and indoor['target_ms'] == 100.0
+    assert indoor['total_ms_median'] > 0 and indoor['deploy_total_ms_median'] > 0 and indoor['grid'] == [128, 128]
+    assert indoor['target_ms'] == 100.0 and indoor['target_key'] == 'deploy_total_ms_median'
     assert result['semelev_r50_inference']['predict_ms_median'] > 0
 
 

@@ -125,3 +125,18 @@ def test_the_head_predicts_pieces_whose_masks_are_their_panoptic_cells():
         assert len(src) == 1 and whole['labels'][src[0]] == pred['labels'][k]
     with pytest.raises(ValueError, match='point_cloud_range'):
         split_decoded(out, 3)
+
+
+@pytest.mark.parametrize('piece_area', [None, 0.03])
+def test_without_the_instance_set_predict_gives_the_same_segments_and_no_instances(piece_area):
+    det = _detector(min_piece_area=piece_area, score_threshold=0.2, overlap_threshold=0.2).eval()
+    batch = _batch()
+    full = det.predict(batch)
+    det.head.instance_set = False  # a deployed model: the kept segments only
+    lean = det.predict(batch)
+    assert len(full) == len(lean) and any(len(p['labels']) for p in full)
+    for f, l in zip(full, lean):
+        assert 'inst_masks' in f and not any(k.startswith('inst_') for k in l)
+        assert {k: v for k, v in f.items() if not k.startswith('inst_')}.keys() == l.keys()
+        for k, v in l.items():
+            assert v == f[k] if k == 'sample_token' else torch.equal(v, f[k]), k

@@ -30,13 +30,16 @@ def _mlp(dim: int, out: int) -> nn.Sequential:
 class MaskQueryBEVHead(nn.Module):
     """bev (B, D, H, W) -> per layer class logits (B, N, K + 1), attributes (B, N, 8), mask logits (B, N, H, W).
 
-    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code."""
+    ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code.
+    ``instance_set``: ``predict`` also returns mask AP's ranked instances (every query's mask or pieces), what
+    tools/test.py scores; a deployed model sets it False (about 150 ms of CPU per 100 x 512^2 scan, and the Q
+    masks' copy off the GPU, docs/benchmarks_indoorbev.md)."""
 
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,
                  heads: int = 8, self_attn: str = 'standard', cls_weight: float = 2.0, mask_weight: float = 5.0,
                  dice_weight: float = 5.0, reg_weight: float = 5.0, no_object_weight: float = 0.1,
                  score_threshold: float = 0.5, overlap_threshold: float = 0.8, merge_rounds: int = 3,
-                 min_piece_area: Optional[float] = None, point_cloud_range=None):
+                 min_piece_area: Optional[float] = None, instance_set: bool = True, point_cloud_range=None):
         super().__init__()
         if point_cloud_range is None or len(point_cloud_range) != 6:
             raise ConfigValueError(f'MaskQueryBEVHead: point_cloud_range must be the model\'s (x_min, y_min, z_min, '
@@ -49,6 +52,7 @@ class MaskQueryBEVHead(nn.Module):
             raise ConfigValueError(f'MaskQueryBEVHead: min_piece_area must be an area in m^2 > 0 or None (no pieces), '
                                    f'got {min_piece_area!r} (model.head.min_piece_area)')
         self.min_piece_area = min_piece_area
+        self.instance_set = instance_set
         self.query = nn.Embedding(num_queries, in_channels)
         self.query_pos = nn.Embedding(num_queries, in_channels)
         self.pos = SinePositionalEncoding2D(in_channels // 2)
@@ -121,9 +125,11 @@ class MaskQueryBEVHead(nn.Module):
     def predict(self, bev: torch.Tensor, batch: dict, context: dict) -> List[dict]:
         """Per sample: masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W) indices (-1 none): the
         kept, merged segments (PQ, mIoU); and ``inst_masks`` / ``inst_labels`` / ``inst_scores``, every query's
-        mask for mask AP (`instance_set`). The split of `decode`: eager and the ONNX export share one merge."""
-        return split_decoded({k: v.cpu() for k, v in self.decode(bev, batch, context).items()},
-                             self.piece_cells(bev.shape[-2:]), self.point_cloud_range)
+        mask for mask AP (`instance_set`; only with ``self.instance_set``, an evaluation output: off, only the kept
+        rows and the panoptic map leave the device). The split of `decode`: eager and the ONNX export share one
+        merge."""
+        return split_decoded(self.decode(bev, batch, context), self.piece_cells(bev.shape[-2:]),
+                             self.point_cloud_range, self.instance_set)
 
     def piece_cells(self, grid) -> int:
         """``min_piece_area`` in cells of the (H, W) BEV (0: segments stay whole, Mask2Former's output)."""

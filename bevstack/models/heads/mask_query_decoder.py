@@ -191,28 +191,29 @@ def _merge_pass(terms: _MergeTerms, keep: torch.Tensor, overlap: float):
 
 
 def split_decoded(out: Dict[str, torch.Tensor], min_piece_cells: int = 0,
-                  point_cloud_range: Optional[Sequence[float]] = None) -> List[dict]:
-    """`MaskQueryBEVHead.decode` outputs (B, Q, ...) -> per scan the kept segments (masks (K, H, W) bool,
-    labels, scores, boxes (K, 7), panoptic (H, W): the ``keep`` rows in query order) and the instance set of
-    mask AP (`instance_set`: every query). ``min_piece_cells`` > 0: each segment and each query's mask split into
+                  point_cloud_range: Optional[Sequence[float]] = None, instances: bool = True) -> List[dict]:
+    """`MaskQueryBEVHead.decode` outputs (B, Q, ...), on any device -> per scan on the CPU the kept segments
+    (masks (K, H, W) bool, labels, scores, boxes (K, 7), panoptic (H, W): the ``keep`` rows in query order) and,
+    with ``instances``, the instance set of mask AP (`instance_set`: every query; an evaluation output, so only
+    it moves all Q masks off the device). ``min_piece_cells`` > 0: each segment and each query's mask split into
     its connected pieces of at least that many cells (`mask_pieces`; the boxes re-centred on their piece, which
     needs ``point_cloud_range``), a segment's mask being its cells of the panoptic map."""
     if min_piece_cells and point_cloud_range is None:
         raise ValueError('split_decoded: min_piece_cells needs the point_cloud_range to centre the boxes')
     results = []
     for i, keep in enumerate(out['keep']):
-        scores, labels, probs = out['scores'][i], out['labels'][i], out['mask_probs'][i]
+        scores, labels, boxes = out['scores'][i].cpu(), out['labels'][i].cpu(), out['boxes'][i].cpu()
+        probs = out['mask_probs'][i].cpu() if instances else None
         if not min_piece_cells:
-            results.append(dict(masks=probs[keep] > 0.5, labels=labels[keep], scores=scores[keep],
-                                boxes=out['boxes'][i][keep], panoptic=out['panoptic'][i],
-                                **instance_set(scores, labels, probs)))
+            res = dict(masks=(out['mask_probs'][i][keep] > 0.5).cpu(), labels=labels[keep.cpu()],
+                       scores=scores[keep.cpu()], boxes=boxes[keep.cpu()], panoptic=out['panoptic'][i].cpu())
+            results.append(dict(res, **instance_set(scores, labels, probs)) if instances else res)
             continue
-        kept = torch.nonzero(keep).flatten()
-        pan, source = split_panoptic(out['panoptic'][i], len(kept), min_piece_cells)
+        kept = torch.nonzero(keep.cpu()).flatten()
+        pan, source = split_panoptic(out['panoptic'][i].cpu(), len(kept), min_piece_cells)
         q = kept[source]
         masks = pan[None] == torch.arange(len(q))[:, None, None]
-        results.append(dict(masks=masks, labels=labels[q], scores=scores[q], panoptic=pan,
-                            boxes=centre_on_footprint(out['boxes'][i][q][None], masks[None].float(),
-                                                      point_cloud_range)[0],
-                            **piece_instances(scores, labels, probs, min_piece_cells)))
+        res = dict(masks=masks, labels=labels[q], scores=scores[q], panoptic=pan,
+                   boxes=centre_on_footprint(boxes[q][None], masks[None].float(), point_cloud_range)[0])
+        results.append(dict(res, **piece_instances(scores, labels, probs, min_piece_cells)) if instances else res)
     return results
