@@ -99,6 +99,19 @@ def test_elevation_decodes_argmax_expectation_and_the_mae_optimal_median():
         HEADS.get('ElevationBinHead')(in_channels=4, decode='mean')
 
 
+def test_the_quantile_decode_reads_the_bin_where_the_cdf_reaches_q():
+    head = HEADS.build(dict(type='ElevationBinHead', in_channels=4, z_range=(-1.0, 1.0), n_bins=4, decode='quantile',
+                            quantile=0.35))  # centres -.75 -.25 .25 .75
+    probs = torch.tensor([[0.3, 0.1, 0.2, 0.4], [0.4, 0.05, 0.15, 0.4]]).T.reshape(1, 4, 1, 2)  # CDFs .3 .4 .6 1; .4 ..
+    assert head.decode(probs.log()).flatten().tolist() == pytest.approx([-0.25, -0.75])
+    head.quantile = 0.5  # the median's bins
+    median = HEADS.build(dict(type='ElevationBinHead', in_channels=4, z_range=(-1.0, 1.0), n_bins=4, decode='median'))
+    assert torch.equal(head.decode(probs.log()), median.decode(probs.log()))
+    for bad in (0.0, 1.0):
+        with pytest.raises(ValueError, match=r'quantile=.* must lie in \(0, 1\) \(model.heads.elev.quantile\)'):
+            HEADS.get('ElevationBinHead')(in_channels=4, decode='quantile', quantile=bad)
+
+
 def test_the_configs_bins_put_the_rigs_floor_on_a_bin_centre():
     """The robot rig's camera is 0.6 m up (core.rig.robot_rig), so the floor label is -0.6 m; the
     configs' bins must decode it (and its depth noise) exactly, unlike [-3, 3) / 30 bins (0.1 m off)."""

@@ -4,7 +4,9 @@ Cross-entropy on valid cells (finite ``gt_elev``), GT outside the bins clamped t
 counted (``n_clamped`` in the loss dict).  Prediction (``decode``): ``'argmax'`` the most likely
 bin's centre (the seed), ``'expectation'`` the mean over bin centres, ``'median'`` the centre of the
 bin where the cumulative softmax reaches 1/2 (the point that minimises the expected absolute error,
-i.e. the MAE the seed's Table II reports).  Dense or SparseBEV input as SemanticBEVHead.
+i.e. the MAE the seed's Table II reports, if the softmax is calibrated), ``'quantile'`` where it reaches
+``quantile`` (below 1/2: the model's mass above the floor is over-confident, so a lower quantile pays less
+for false obstacles; chosen on a val split).  Dense or SparseBEV input as SemanticBEVHead.
 
 Put the dominant height on a bin *centre*: the robot rig's floor is at -0.6 m (camera 0.6 m up), an
 edge of the default bins, so even a perfect argmax classifier is 0.1 m off on every floor cell
@@ -22,7 +24,7 @@ from ..utils import sparse_conv
 from ..utils.sparse_bev import SparseBEV
 from .semantic_bev_head import IGNORE, cell_scores, conv_tower, dense_only, masked_target, stacked
 
-DECODES = ('argmax', 'expectation', 'median')
+DECODES = ('argmax', 'expectation', 'median', 'quantile')
 
 
 @HEADS.register_module()
@@ -32,7 +34,7 @@ class ElevationBinHead(nn.Module):
 
     def __init__(self, in_channels: int, z_range: Sequence[float] = (-3.0, 3.0), n_bins: int = 30,
                  mid_channels: int = 64, expectation: bool = False, loss_weight: float = 1.0,
-                 decode: Optional[str] = None):
+                 decode: Optional[str] = None, quantile: float = 0.5):
         super().__init__()
         lo, hi = float(z_range[0]), float(z_range[1])
         if not hi > lo or n_bins < 2:
@@ -40,6 +42,9 @@ class ElevationBinHead(nn.Module):
         decode = decode if decode is not None else ('expectation' if expectation else 'argmax')
         if decode not in DECODES:
             raise ValueError(f'ElevationBinHead: decode={decode!r}; use one of {DECODES}')
+        if not 0.0 < quantile < 1.0:
+            raise ValueError(f'ElevationBinHead: quantile={quantile!r} must lie in (0, 1) (model.heads.elev.quantile)')
+        self.quantile = float(quantile)
         self.lo, self.width, self.n_bins = lo, (hi - lo) / n_bins, int(n_bins)
         self.decode_mode, self.loss_weight = decode, float(loss_weight)
         self.register_buffer('centres', lo + (torch.arange(n_bins, dtype=torch.float32) + 0.5) * self.width,
@@ -69,8 +74,9 @@ class ElevationBinHead(nn.Module):
         """(B, n_bins, H, W) -> (B, H, W) metres."""
         if self.decode_mode == 'expectation':
             return torch.einsum('bkhw,k->bhw', logits.softmax(1), self.centres)
-        if self.decode_mode == 'median':  # the first bin whose cumulative probability reaches 1/2
-            below = (logits.softmax(1).cumsum(1) < 0.5).sum(1)
+        if self.decode_mode in ('median', 'quantile'):  # the first bin whose cumulative probability reaches q
+            q = 0.5 if self.decode_mode == 'median' else self.quantile
+            below = (logits.softmax(1).cumsum(1) < q).sum(1)
             return self.centres[below.clamp(max=self.n_bins - 1)]
         return self.centres[logits.argmax(1)]
 
