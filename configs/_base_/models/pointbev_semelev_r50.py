@@ -28,11 +28,11 @@ model = dict(
     bev_backbone=dict(type='BEVUNet', in_channels=128, channels=(128, 128, 256), out_channels=128),
     heads=dict(sem=dict(type='SemanticBEVHead', in_channels=128, num_classes=ref('num_clusters'), mid_channels=64),
                # decode='quantile' (ours; the seed reads the argmax): the bin where the cumulative softmax reaches
-               # 0.35, chosen on the demo world's val split; the model over-rates obstacles, and the median (0.5)
-               # paints 5.8 % of the floor as one. Tiny demo MAE ratio 0.843x -> 0.734x, held out 0.872x -> 0.774x
-               # (docs/experiments/semelev_elevation.md, round 9)
+               # 0.4, chosen on the demo world's val split with two training seeds; the model over-rates obstacles
+               # and the median (0.5) paints 5.8 % of the floor as one. Tiny demo MAE ratio 0.843x -> 0.742x, held
+               # out 0.872x -> 0.787x (docs/experiments/semelev_elevation.md, round 9)
                elev=dict(type='ElevationBinHead', in_channels=128, z_range=(-3.1, 3.1), n_bins=31,
-                         mid_channels=64, decode='quantile', quantile=0.35)),
+                         mid_channels=64, decode='quantile', quantile=0.4)),
     sparse_bev=True,
     sparse_fill='mean',
     anchor_head='sem',
