@@ -32,7 +32,7 @@ class MaskQueryBEVHead(nn.Module):
 
     ``point_cloud_range`` (the model's BEV range) normalises the box centres of the attribute code.
     ``instance_set``: ``predict`` also returns mask AP's ranked instances (every query's mask or pieces), what
-    tools/test.py scores; a deployed model sets it False (about 150 ms of CPU per 100 x 512^2 scan, and the Q
+    tools/test.py scores; a deployed model sets it False (0.15-0.6 s of CPU per 100 x 512^2 scan, and the Q
     masks' copy off the GPU, docs/benchmarks_indoorbev.md)."""
 
     def __init__(self, num_classes: int = 9, in_channels: int = 256, num_queries: int = 100, num_layers: int = 4,

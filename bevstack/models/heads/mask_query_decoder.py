@@ -201,16 +201,19 @@ def split_decoded(out: Dict[str, torch.Tensor], min_piece_cells: int = 0,
     if min_piece_cells and point_cloud_range is None:
         raise ValueError('split_decoded: min_piece_cells needs the point_cloud_range to centre the boxes')
     results = []
-    for i, keep in enumerate(out['keep']):
-        scores, labels, boxes = out['scores'][i].cpu(), out['labels'][i].cpu(), out['boxes'][i].cpu()
+    for i in range(len(out['keep'])):
+        keep, scores, labels, boxes, panoptic = (out[k][i].cpu() for k in ('keep', 'scores', 'labels', 'boxes',
+                                                                            'panoptic'))
+        # all Q masks leave the device for the instance set only; the segments need their kept rows at most
         probs = out['mask_probs'][i].cpu() if instances else None
         if not min_piece_cells:
-            res = dict(masks=(out['mask_probs'][i][keep] > 0.5).cpu(), labels=labels[keep.cpu()],
-                       scores=scores[keep.cpu()], boxes=boxes[keep.cpu()], panoptic=out['panoptic'][i].cpu())
+            rows = probs[keep] if instances else out['mask_probs'][i][out['keep'][i]].cpu()
+            res = dict(masks=rows > 0.5, labels=labels[keep], scores=scores[keep], boxes=boxes[keep],
+                       panoptic=panoptic)
             results.append(dict(res, **instance_set(scores, labels, probs)) if instances else res)
             continue
-        kept = torch.nonzero(keep.cpu()).flatten()
-        pan, source = split_panoptic(out['panoptic'][i].cpu(), len(kept), min_piece_cells)
+        kept = torch.nonzero(keep).flatten()
+        pan, source = split_panoptic(panoptic, len(kept), min_piece_cells)
         q = kept[source]
         masks = pan[None] == torch.arange(len(q))[:, None, None]
         res = dict(masks=masks, labels=labels[q], scores=scores[q], panoptic=pan,
