@@ -47,6 +47,11 @@ def main(argv=None) -> int:
                                 scenes=args.scenes, previews=not args.no_preview)
     print(f"bev labels: {stats['frames']} key frames, {stats['valid_cells']} valid cells, "
           f"{stats['invalid_depth']} of {stats['pixels']} pixels with invalid depth, {stats['unmapped']} unmapped")
+    if stats['unobserved_ground_cells']:
+        share = stats['unobserved_ground_cells'] / max(stats['valid_cells'], 1)
+        print(f"bev labels: {stats['unobserved_ground_cells']} valid cells ({share:.1%}) hold only points more than "
+              f"--gap {args.gap} m above the lowest point beside them (an overhang seen, its ground not): labelled by "
+              f"the rule as obstacles at that height; more key frames or a denser depth image observe their ground")
     return 0
 
 

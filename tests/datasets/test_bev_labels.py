@@ -10,6 +10,7 @@ import pytest
 from bevstack.config.errors import ConfigError
 from bevstack.datasets.bev_labels import (ClassMap, LabelConfig, VoxelAccumulator, backproject, frame_labels,
                                           generate_bev_labels, ground_layers, mode_filter)
+from bevstack.datasets.bev_labels.columns import unobserved_ground
 from bevstack.datasets.errors import DataError
 from bevstack.datasets.synthetic.core.heightfield import HeightField
 from bevstack.datasets.synthetic.core.images import aux_name, depth_to_mm
@@ -42,6 +43,19 @@ def test_gap_rule_on_hand_made_columns():
     assert np.isnan(out['min_ground'][4]) and out['count'][4] == 0
     assert out['max_ground'][5] == pytest.approx(0.1) and out['ceiling'][5] == pytest.approx(1.7)  # the first gap
     assert _columns([[0.0, 5.0]], min_points=1)['ceiling'][0] == 5.0
+
+
+def test_cells_where_only_an_overhang_was_seen_are_found():
+    # a floor at -0.6 m; one cell holds only a deck's underside (1.9 m), one a 0.75 m table top, one floor + deck
+    floor = np.full((7, 7), -0.6, np.float32)
+    floor[0, :] = np.nan
+    floor[3, 3], floor[1, 1] = 1.9, 0.15
+    layers = _columns([[-0.6, -0.6, -0.6, 1.9]] + [[1.9, 1.9, 1.95]])
+    assert layers['min_ground'][0] == pytest.approx(-0.6)  # floor + deck: the floor is the cell's lowest point
+    floor[5, 5] = layers['min_ground'][0]
+    found = unobserved_ground(floor, gap=1.5)
+    assert found.sum() == 1 and found[3, 3]  # not the table (1.35 m above the floor), not the NaN row
+    assert not unobserved_ground(floor, gap=2.5).any()  # 2.5 m above the floor is not more than a 2.5 m gap
 
 
 def test_mode_filter_removes_a_lone_outlier_and_keeps_ignore():
@@ -123,6 +137,8 @@ def test_world_labels_files_and_counts(robot_labels):
     assert (lab['elev_min_ground'][valid] <= lab['elev_max_ground'][valid]).all()
     assert np.abs(lab['elev_max_ground'][valid]).max() <= 3.0
     assert stats['invalid_depth'] > 0 and stats['unmapped'] == 0  # the sky has no depth: counted
+    recount = sum(int(unobserved_ground(np.load(f)['elev_min_ground'], 1.5).sum()) for f in files)
+    assert stats['unobserved_ground_cells'] == recount < 0.2 * stats['valid_cells']
     assert json.loads((out / 'params.json').read_text())['config']['gap'] == 1.5
 
 

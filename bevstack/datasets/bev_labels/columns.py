@@ -8,10 +8,11 @@ class of its max-ground point."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import uniform_filter
+from scipy.ndimage import minimum_filter, uniform_filter
 
 IGNORE = 255
 GAP_EPS = 1e-9  # float slack so that a gap of exactly `gap` (e.g. 2.0 - 0.5) never counts as one
+UNOBSERVED_WINDOW = 5  # cells: the neighbourhood whose lowest point stands for a cell's unobserved ground
 
 
 def ground_layers(cell: np.ndarray, z: np.ndarray, label: np.ndarray, n_cells: int, gap: float = 1.5,
@@ -58,3 +59,13 @@ def mode_filter(semantic: np.ndarray, k: int, n_classes: int) -> np.ndarray:
     votes = uniform_filter(onehot.astype(np.float32), size=(1, k, k), mode='constant') * (k * k)
     votes += 0.5 * onehot  # the own class wins ties
     return np.where(valid, votes.argmax(0), IGNORE).astype(np.uint8)
+
+
+def unobserved_ground(min_ground: np.ndarray, gap: float, window: int = UNOBSERVED_WINDOW) -> np.ndarray:
+    """(H, W) bool: valid cells whose lowest point is more than `gap` above the lowest point of their
+    window x window neighbourhood, i.e. only an overhang (a bridge deck, a canopy) was seen there, not the
+    ground under it. The seed's rule labels them by that lowest point (an obstacle); they are counted so
+    that a user can see how much of a world's labels rest on it (docs/experiments/semelev_elevation.md)."""
+    finite = np.isfinite(min_ground)
+    lowest = minimum_filter(np.where(finite, min_ground, np.inf), size=window, mode='constant', cval=np.inf)
+    return finite & (min_ground - lowest > gap + GAP_EPS)

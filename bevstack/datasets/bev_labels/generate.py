@@ -15,7 +15,7 @@ from bevstack.geometry import make_transform
 
 from ..errors import DataError
 from .backproject import ClassMap, backproject, read_image
-from .columns import IGNORE, ground_layers, mode_filter
+from .columns import IGNORE, ground_layers, mode_filter, unobserved_ground
 from .config import LabelConfig
 from .voxels import VoxelAccumulator
 
@@ -136,6 +136,7 @@ def scene_labels(nusc, scene: dict, root: Path, out: Path, cfg: LabelConfig, cma
             write_preview(out / 'preview' / f'{token}.png', layers, cfg.z_range)
         stats['frames'] += 1
         stats['valid_cells'] += int(np.isfinite(layers['elev_max_ground']).sum())
+        stats['unobserved_ground_cells'] += int(unobserved_ground(layers['elev_min_ground'], cfg.gap).sum())
         if bar is not None:
             bar.update(1)
 
@@ -143,7 +144,8 @@ def scene_labels(nusc, scene: dict, root: Path, out: Path, cfg: LabelConfig, cma
 def generate_bev_labels(dataroot, version: str, cfg: LabelConfig | None = None, class_map=None, out=None,
                         scenes=None, previews: bool = True, progress: bool = True) -> dict:
     """Write the labels of every key frame (of `scenes` names, default all) under DATAROOT/bev_labels
-    (or `out`); returns the counts (frames, pixels, invalid_depth, unmapped, voxels, valid_cells)."""
+    (or `out`); returns the counts (frames, pixels, invalid_depth, unmapped, voxels, valid_cells,
+    unobserved_ground_cells: valid cells where only an overhang was seen, `columns.unobserved_ground`)."""
     from nuscenes.nuscenes import NuScenes
     cfg = cfg or LabelConfig()
     root = Path(dataroot)
@@ -155,7 +157,8 @@ def generate_bev_labels(dataroot, version: str, cfg: LabelConfig | None = None, 
         raise DataError(f'scenes {missing}: not in {root}/{version}/scene.json')
     out = Path(out) if out is not None else root / LABEL_DIR
     out.mkdir(parents=True, exist_ok=True)
-    stats = dict.fromkeys(('frames', 'pixels', 'invalid_depth', 'unmapped', 'voxels', 'valid_cells'), 0)
+    stats = dict.fromkeys(('frames', 'pixels', 'invalid_depth', 'unmapped', 'voxels', 'valid_cells',
+                           'unobserved_ground_cells'), 0)
     total = sum(sc['nbr_samples'] for sc in chosen)
     with tqdm(total=total, desc='bev labels', disable=not progress) as bar:
         for sc in chosen:
