@@ -11,6 +11,7 @@ from bevstack.config.errors import ConfigError
 from bevstack.datasets.bev_labels import (ClassMap, LabelConfig, VoxelAccumulator, backproject, frame_labels,
                                           generate_bev_labels, ground_layers, mode_filter)
 from bevstack.datasets.bev_labels.columns import unobserved_ground
+from bevstack.datasets.bev_labels.generate import write_preview
 from bevstack.datasets.errors import DataError
 from bevstack.datasets.synthetic.core.heightfield import HeightField
 from bevstack.datasets.synthetic.core.images import aux_name, depth_to_mm
@@ -56,6 +57,16 @@ def test_cells_where_only_an_overhang_was_seen_are_found():
     found = unobserved_ground(floor, gap=1.5)
     assert found.sum() == 1 and found[3, 3]  # not the table (1.35 m above the floor), not the NaN row
     assert not unobserved_ground(floor, gap=2.5).any()  # 2.5 m above the floor is not more than a 2.5 m gap
+
+
+def test_the_preview_shows_cells_where_only_an_overhang_was_seen_in_white(tmp_path):
+    elev = np.full((7, 7), -0.6, np.float32)
+    elev[3, 2] = 1.9
+    layers = {'semantic': np.zeros((7, 7), np.uint8), 'elev_max_ground': elev}
+    write_preview(tmp_path / 'p.png', layers, 3.0, unobserved_ground(elev, 1.5))
+    emap = cv2.imread(str(tmp_path / 'p.png'))[:, 7:]
+    white = (emap == 255).all(-1)
+    assert white.sum() == 1 and white[6 - 3, 6 - 2]  # forward up, left on the left: both axes flipped
 
 
 def test_mode_filter_removes_a_lone_outlier_and_keeps_ignore():

@@ -100,13 +100,16 @@ def frame_labels(points: np.ndarray, labels: np.ndarray, ego2global: np.ndarray,
             'count': np.minimum(cells['count'], 65535).astype(np.uint16).reshape(n, n)}
 
 
-def write_preview(path: Path, layers: dict, z_range: float) -> None:
-    """Semantic clusters | max-ground elevation, forward up, left on the left (black = invalid)."""
+def write_preview(path: Path, layers: dict, z_range: float, unobserved: np.ndarray | None = None) -> None:
+    """Semantic clusters | max-ground elevation, forward up, left on the left (black = invalid; white on
+    the elevation: `unobserved` cells, where only an overhang was seen)."""
     sem = layers['semantic'][::-1, ::-1]
     colour = np.where((sem < len(CLUSTER_COLOURS))[..., None], CLUSTER_COLOURS[np.minimum(sem, 4)], 0)
     elev = layers['elev_max_ground'][::-1, ::-1]
     grey = np.clip((np.nan_to_num(elev, nan=-z_range) + z_range) / (2 * z_range) * 255, 0, 255).astype(np.uint8)
     emap = np.where(np.isfinite(elev)[..., None], cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS), 0)
+    if unobserved is not None:
+        emap[unobserved[::-1, ::-1]] = 255
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), np.concatenate([colour[..., ::-1], emap], 1).astype(np.uint8))
 
@@ -132,11 +135,12 @@ def scene_labels(nusc, scene: dict, root: Path, out: Path, cfg: LabelConfig, cma
     for token, ego2global, height in frames:
         layers = frame_labels(points, labels, ego2global, height, cfg, len(cmap.clusters))
         np.savez_compressed(out / f'{token}.npz', **layers, ref_height=np.float32(height))
+        unobserved = unobserved_ground(layers['elev_min_ground'], cfg.gap)
         if previews:
-            write_preview(out / 'preview' / f'{token}.png', layers, cfg.z_range)
+            write_preview(out / 'preview' / f'{token}.png', layers, cfg.z_range, unobserved)
         stats['frames'] += 1
         stats['valid_cells'] += int(np.isfinite(layers['elev_max_ground']).sum())
-        stats['unobserved_ground_cells'] += int(unobserved_ground(layers['elev_min_ground'], cfg.gap).sum())
+        stats['unobserved_ground_cells'] += int(unobserved.sum())
         if bar is not None:
             bar.update(1)
 
