@@ -18,6 +18,7 @@ WORLD = ('--environments', 'industrial', 'urban', 'natural', '--scenes', '2', '-
          '--image-size', '160x120', '--seed', '0')
 MINUTES = 20.0
 MIOU_FLOOR, MAE_RATIO = 0.30, 0.6
+KNOWN_GAP = 'docs/semelev.md "Not built yet / not met" and docs/experiments/semelev_elevation.md (where the error is, what was tried)'
 KEYS = tuple(f'semelev/{k}_{row}' for row in ('in', 'out')
              for k in ('frames', 'mIoU', 'FWIoU', 'MAE', 'MAE_median_baseline'))
 
@@ -38,6 +39,9 @@ def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]
     for name, value in (('mIoU, not in train', metrics.get('semelev/mIoU_out')),
                         ('MAE / train-median MAE, not in train', _ratio(metrics, 'out'))):
         lines.append(f'  {name:36s} {"n/a" if value is None else f"{value:.4f}":>8}  (reported)')
+    ratio = _ratio(metrics, 'in')
+    if ratio is not None and ratio > MAE_RATIO:
+        lines.append(f'  the MAE floor is still open in issue 24: {KNOWN_GAP}')
     return lines, ok
 
 

@@ -12,7 +12,9 @@ GOOD = {'semelev/mIoU_in': 0.35, 'semelev/MAE_in': 0.1, 'semelev/MAE_median_base
 def test_verdict_judges_the_in_train_row_and_reports_the_other():
     lines, ok = verdict(GOOD, minutes=10.0)
     assert ok and sum('ok' in ln for ln in lines) == 3 and any('0.7500' in ln and 'reported' in ln for ln in lines)
-    assert not verdict(dict(GOOD, **{'semelev/MAE_in': 0.31}), 10.0)[1]  # 0.62x the median map
+    assert not any('issue 24' in ln for ln in lines)
+    lines, ok = verdict(dict(GOOD, **{'semelev/MAE_in': 0.31}), 10.0)  # 0.62x the median map
+    assert not ok and any('semelev_elevation.md' in ln for ln in lines)  # the missed floor points at its study
     assert not verdict(dict(GOOD, **{'semelev/mIoU_in': 0.29}), 10.0)[1]
     assert not verdict(GOOD, minutes=21.0)[1]
     lines, ok = verdict({}, 1.0)  # nothing scored: every floor missed, none crashes
