@@ -18,7 +18,8 @@ WORLD = ('--environments', 'industrial', 'urban', 'natural', '--scenes', '2', '-
          '--image-size', '160x120', '--seed', '0')
 MINUTES = 20.0
 MIOU_FLOOR, MAE_RATIO = 0.30, 0.6
-KNOWN_GAP = 'docs/semelev.md "Not built yet / not met" and docs/experiments/semelev_elevation.md (where the error is, what was tried)'
+KNOWN_GAP = ('docs/semelev.md "Not built yet / not met" and docs/experiments/semelev_elevation.md '
+             '(where the error is, what was tried)')
 KEYS = tuple(f'semelev/{k}_{row}' for row in ('in', 'out')
              for k in ('frames', 'mIoU', 'FWIoU', 'MAE', 'MAE_median_baseline'))
 
