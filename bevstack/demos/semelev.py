@@ -31,17 +31,17 @@ def _ratio(metrics: Dict[str, float], row: str):
 
 def verdict(metrics: Dict[str, float], minutes: float) -> Tuple[List[str], bool]:
     """Lines of the verdict and whether every floor is met (the not-in-train row is shown, not judged)."""
+    ratio_in = _ratio(metrics, 'in')
     checks = [
         ('mIoU, in train', metrics.get('semelev/mIoU_in'), f'>= {MIOU_FLOOR}', lambda v: v >= MIOU_FLOOR),
-        ('MAE / train-median MAE, in train', _ratio(metrics, 'in'), f'<= {MAE_RATIO}', lambda v: v <= MAE_RATIO),
+        ('MAE / train-median MAE, in train', ratio_in, f'<= {MAE_RATIO}', lambda v: v <= MAE_RATIO),
         ('demo minutes', minutes, f'<= {MINUTES:.0f}', lambda v: v <= MINUTES),
     ]
     lines, ok = judge(checks, width=36)
     for name, value in (('mIoU, not in train', metrics.get('semelev/mIoU_out')),
                         ('MAE / train-median MAE, not in train', _ratio(metrics, 'out'))):
         lines.append(f'  {name:36s} {"n/a" if value is None else f"{value:.4f}":>8}  (reported)')
-    ratio = _ratio(metrics, 'in')
-    if ratio is not None and ratio > MAE_RATIO:
+    if ratio_in is not None and ratio_in > MAE_RATIO:
         lines.append(f'  the MAE floor is still open in issue 24: {KNOWN_GAP}')
     return lines, ok
 

@@ -51,11 +51,11 @@ def test_cells_where_only_an_overhang_was_seen_are_found():
     floor = np.full((7, 7), -0.6, np.float32)
     floor[0, :] = np.nan
     floor[3, 3], floor[1, 1] = 1.9, 0.15
-    layers = _columns([[-0.6, -0.6, -0.6, 1.9]] + [[1.9, 1.9, 1.95]])
+    layers = _columns([[-0.6, -0.6, -0.6, 1.9]])
     assert layers['min_ground'][0] == pytest.approx(-0.6)  # floor + deck: the floor is the cell's lowest point
     floor[5, 5] = layers['min_ground'][0]
     found = unobserved_ground(floor, gap=1.5)
-    assert found.sum() == 1 and found[3, 3]  # not the table (1.35 m above the floor), not the NaN row
+    assert found.sum() == 1 and found[3, 3]  # not the table (0.75 m above the floor), not the NaN row
     assert not unobserved_ground(floor, gap=2.5).any()  # 2.5 m above the floor is not more than a 2.5 m gap
 
 

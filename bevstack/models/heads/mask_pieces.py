@@ -101,6 +101,7 @@ def piece_instances(scores: torch.Tensor, labels: torch.Tensor, mask_probs: torc
     for row, j in enumerate(best):
         lab = found[owner[j]]
         cells[row][lab.box] = lab.comp == piece_id[j]
-    src = idx[torch.from_numpy(np.array([found[o].k for o in owner[best]], np.int64))]
+    mask_query = np.array([lab.k for lab in found], np.int64)  # found mask -> its row of idx
+    src = idx[torch.from_numpy(mask_query[owner[best]])]
     return dict(inst_masks=torch.from_numpy(cells), inst_labels=labels[src],
                 inst_scores=torch.from_numpy(value[best]).to(scores.dtype))
