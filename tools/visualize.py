@@ -155,13 +155,15 @@ def map_range_of(cfg):
     return tuple((heads.get('map') or {}).get('map_range', (-30.0, -15.0, 30.0, 15.0)))
 
 
-def draw_semelev_sample(sample, pred, path, cfg):
-    """Clusters and max ground beside their GT (seed 000), over the config's ``pc_range``."""
+def draw_semelev_sample(sample, pred, path, cfg, classes=()):
+    """Clusters (named by the dataset's ``CLASSES``) and max ground beside their GT (seed 000), over the
+    config's ``pc_range``."""
     pc = cfg.get('pc_range') or (-10.0, -10.0, -3.0, 10.0, 10.0, 3.0)
     meta = sample.get('meta', {})
     row = 'in train' if meta.get('in_train') else 'not in train'
     draw_semelev(_np(sample['gt_sem']), _np(sample['gt_elev']), _np(pred['sem_labels']), _np(pred['elev']), path,
-                 extent=(pc[0], pc[1], pc[3], pc[4]), title=f"{meta.get('environment', '')} ({row})")
+                 extent=(pc[0], pc[1], pc[3], pc[4]), title=f"{meta.get('environment', '')} ({row})",
+                 class_names=classes or None)
 
 
 def draw_footprints_sample(sample, pred, path, cfg, classes):
@@ -178,7 +180,7 @@ def drawers_for(sample, pred, cfg, dataset, score_thr):
         return (('footprints', lambda pth: draw_footprints_sample(sample, pred, pth, cfg,
                                                                   getattr(dataset, 'CLASSES', ()))),)
     if 'gt_sem' in sample:
-        return (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg)),)
+        return (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg, getattr(dataset, 'CLASSES', ()))),)
     return (('bev', lambda pth: draw_bev(sample, pred, pth, map_range_of(cfg), score_thr)),
             ('cams', lambda pth: draw_cameras(sample, pred, pth, score_thr)))
 

@@ -14,6 +14,7 @@ from torch.utils.data import Dataset
 from bevstack.geometry import camera_ego2img, invert_transform, make_transform
 from bevstack.registry import DATASETS
 
+from .bev_labels.backproject import ClassMap
 from .errors import DataError
 from .nuscenes_dataset import split_scenes
 from .transforms import Compose
@@ -99,6 +100,8 @@ class RobotBEVDataset(Dataset):
         self.infos = robot_records(nusc, root, scenes, train)
         if not self.infos:
             raise DataError(f'RobotBEVDataset: split {split!r} selects no key frame of {root}/{version}')
+        class_map = root / 'class_map.json'  # the label ids' names (tools/create_bev_labels.py --class-map)
+        self.CLASSES = ClassMap.load(class_map).clusters if class_map.is_file() else ()
         self.pipeline = Compose(pipeline)
 
     def median_elevation(self, split: str = 'train', label_dir: str = 'bev_labels') -> np.ndarray:

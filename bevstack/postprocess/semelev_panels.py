@@ -1,8 +1,9 @@
 """PNG panels of a semantic + elevation BEV prediction beside its GT (tools/visualize.py): navigability
-clusters (prediction | GT) and max-ground elevation (prediction | GT, one colour scale), forward up."""
+clusters (prediction | GT, a legend naming them) and max-ground elevation (prediction | GT, one colour
+scale), forward up."""
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -33,9 +34,19 @@ def setup_bev_axis(ax, title: str, extent: Sequence[float]) -> None:
     ax.set_ylabel('x (m, forward)')
 
 
+def cluster_legend(fig, class_names: Optional[Sequence[str]]) -> None:
+    """Colour patches naming each cluster (``class_names``, else 'cluster k') and the ignore black."""
+    from matplotlib.patches import Patch
+    names = list(class_names) if class_names else [f'cluster {k}' for k in range(len(CLUSTER_RGB))]
+    handles = [Patch(color=CLUSTER_RGB[k], label=n) for k, n in enumerate(names[:len(CLUSTER_RGB)])]
+    handles.append(Patch(color=IGNORE_RGB, label='ignore'))
+    fig.legend(handles=handles, loc='outside lower left', ncols=len(handles), fontsize=8, frameon=False)
+
+
 def draw_semelev(gt_sem, gt_elev, pred_sem, pred_elev, path: str, extent=(-10.0, -10.0, 10.0, 10.0),
-                 z_range=(-3.0, 3.0), title: str = '') -> None:
-    """Write a 1 x 4 PNG: clusters (prediction | GT), max ground (prediction | GT, NaN GT grey)."""
+                 z_range=(-3.0, 3.0), title: str = '', class_names: Optional[Sequence[str]] = None) -> None:
+    """Write a 1 x 4 PNG: clusters (prediction | GT, named by ``class_names``), max ground (prediction | GT,
+    NaN GT grey)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -47,7 +58,7 @@ def draw_semelev(gt_sem, gt_elev, pred_sem, pred_elev, path: str, extent=(-10.0,
     acc = float((pred_sem[labelled] == gt_sem[labelled]).mean()) if labelled.any() else float('nan')
     x_min, y_min, x_max, y_max = extent
     im_ext = (y_min, y_max, x_min, x_max)
-    fig, axes = plt.subplots(1, 4, figsize=(18, 5))
+    fig, axes = plt.subplots(1, 4, figsize=(18, 5.4), layout='constrained')  # no label runs into a neighbour
     for ax, img, name in ((axes[0], cluster_rgb(pred_sem), f'clusters: prediction (cell acc {acc:.3f})'),
                           (axes[1], cluster_rgb(gt_sem), 'clusters: GT (black = ignore)')):
         ax.imshow(img, origin='lower', extent=im_ext, interpolation='nearest')
@@ -59,6 +70,7 @@ def draw_semelev(gt_sem, gt_elev, pred_sem, pred_elev, path: str, extent=(-10.0,
                           vmin=z_range[0], vmax=z_range[1])
         setup_bev_axis(ax, name, extent)
     fig.colorbar(shown, ax=axes[2:], fraction=0.03, label='m (from the camera height)')
+    cluster_legend(fig, class_names)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=80)

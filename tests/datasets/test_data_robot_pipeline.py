@@ -7,6 +7,7 @@ import torch
 import bevstack.models  # noqa: F401  (registers the model parts)
 from bevstack.datasets import RobotBEVDataset, collate
 from bevstack.datasets.errors import SampleLoadError
+from bevstack.datasets.synthetic.robot.classes import CLUSTERS
 from bevstack.datasets.transforms.bev_labels import LoadBEVLabels, RotateFlipBEVLabels, warp_label_layers
 from bevstack.evaluation import SemanticElevationMetric
 from bevstack.geometry import bev_aug_matrix
@@ -26,6 +27,7 @@ def test_dataset_splits_carry_the_in_train_flag(robot_labels, robot_root):
     sample = test[0]
     assert sample['img'].shape == (4, 3, 72, 96) and sample['gt_sem'].shape == (200, 200)
     assert sample['gt_elev'].dtype == torch.float32 and 'in_train' in sample['meta']
+    assert train.CLASSES == CLUSTERS  # the label ids' names, from the world's class_map.json
 
 
 def test_missing_labels_name_the_file_and_token(robot_root, tmp_path):

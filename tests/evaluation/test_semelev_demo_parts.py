@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 
 from bevstack.demos.semelev import verdict
-from bevstack.postprocess.semelev_panels import CLUSTER_RGB, cluster_rgb, draw_semelev
+from bevstack.postprocess.semelev_panels import CLUSTER_RGB, cluster_legend, cluster_rgb, draw_semelev
 
 GOOD = {'semelev/mIoU_in': 0.35, 'semelev/MAE_in': 0.1, 'semelev/MAE_median_baseline_in': 0.5,
         'semelev/mIoU_out': 0.2, 'semelev/MAE_out': 0.3, 'semelev/MAE_median_baseline_out': 0.4}
@@ -33,6 +33,22 @@ def test_panels_colour_the_clusters_and_write_a_png(tmp_path):
                  title='urban-00 (in train)')
     img = cv2.imread(str(path))
     assert img is not None and img.shape[1] > 2 * img.shape[0]  # four panels side by side
+
+
+def test_the_panels_legend_names_each_cluster_colour():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig = plt.figure()
+    names = ('flat', 'rough', 'vegetation', 'static', 'dynamic')
+    cluster_legend(fig, names)
+    legend = fig.legends[0]
+    assert [t.get_text() for t in legend.get_texts()] == list(names) + ['ignore']
+    np.testing.assert_allclose(legend.legend_handles[3].get_facecolor()[:3], CLUSTER_RGB[3])
+    fig2 = plt.figure()
+    cluster_legend(fig2, None)  # a dataset without a class map: numbered
+    assert fig2.legends[0].get_texts()[0].get_text() == 'cluster 0'
+    plt.close(fig), plt.close(fig2)
 
 
 def test_the_drivable_demo_judges_through_the_same_report_helpers():
