@@ -163,7 +163,7 @@ def draw_semelev_sample(sample, pred, path, cfg, classes=()):
     row = 'in train' if meta.get('in_train') else 'not in train'
     draw_semelev(_np(sample['gt_sem']), _np(sample['gt_elev']), _np(pred['sem_labels']), _np(pred['elev']), path,
                  extent=(pc[0], pc[1], pc[3], pc[4]), title=f"{meta.get('environment', '')} ({row})",
-                 class_names=classes or None)
+                 class_names=classes)
 
 
 def draw_footprints_sample(sample, pred, path, cfg, classes):
