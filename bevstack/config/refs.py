@@ -3,7 +3,8 @@
 ``ref('pc_range')`` is resolved after every file and every ``--cfg-options`` override is merged,
 so one override of ``pc_range`` reaches each place that refers to it. ``ref('_base_.x')`` is what
 the file's bases hold at ``x`` when that file is merged: it reuses a value the file's own
-assignment or ``_delete_=True`` replaces. ``.edit(...)`` changes a copy of the referenced value.
+assignment or ``_delete_=True`` replaces. ``.edit(...)`` changes a copy of the referenced value (for a list: a step patched, replaced, or
+removed with ``None``); ``.insert(step, after=key)`` adds a step to a copy of a referenced list.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from .merge import DELETE_KEY, merge_dicts, strip_delete
 __all__ = ['Ref', 'ref', 'BASE_PREFIX', 'lookup', 'resolve_refs', 'substitute_base_refs']
 
 BASE_PREFIX = '_base_.'
+INSERT_KEY = '_insert_'  # an edit entry that adds a list step: {INSERT_KEY: dict(step=..., before=... | after=...)}
 
 
 class Ref:
@@ -33,19 +35,36 @@ class Ref:
 
     def edit(self, edits: dict) -> 'Ref':
         """This reference with ``edits`` applied to its value: a dict's keys merge in; for a list,
-        each key is a step (an index, or the ``type`` of exactly one step) whose dict merges in."""
+        each key is a step (an index, or the ``type`` of exactly one step) whose dict merges in, and
+        ``None`` removes the step; the keys apply in order, each to the list the earlier ones left."""
         if not isinstance(edits, dict):
             raise ConfigError(f'{self.where()}: .edit() takes a dict, got {type(edits).__name__}')
         return Ref(self.path, self.edits + (edits,), self.origin)
+
+    def insert(self, step: Any, *, before: Any = None, after: Any = None) -> 'Ref':
+        """This reference (to a list) with ``step`` added before or after the step ``before`` /
+        ``after`` names (an index, or the ``type`` of exactly one step)."""
+        if (before is None) == (after is None):
+            raise ConfigError(f'{self.where()}: .insert() takes exactly one of before= and after=')
+        where = {'before': before} if before is not None else {'after': after}
+        return Ref(self.path, self.edits + ({INSERT_KEY: dict(step=step, **where)},), self.origin)
 
     def where(self) -> str:
         return f"{self.origin or '<config>'}: ref({self.path!r})"
 
     def __repr__(self) -> str:
-        return f'ref({self.path!r})' + ''.join(f'.edit({e!r})' for e in self.edits)
+        return f'ref({self.path!r})' + ''.join(_edit_repr(e) for e in self.edits)
 
     def __deepcopy__(self, memo) -> 'Ref':
         return Ref(self.path, copy.deepcopy(self.edits, memo), self.origin)
+
+
+def _edit_repr(edit: dict) -> str:
+    if INSERT_KEY in edit:
+        at = edit[INSERT_KEY]
+        side = 'before' if 'before' in at else 'after'
+        return f'.insert({at["step"]!r}, {side}={at[side]!r})'
+    return f'.edit({edit!r})'
 
 
 def ref(path: str) -> Ref:
@@ -89,7 +108,9 @@ def _is_index(part: str, n: int) -> bool:
 
 def apply_edits(value: Any, edits: Sequence[dict], where: str) -> Any:
     for edit in edits:
-        if isinstance(value, (dict, list)) and edit.get(DELETE_KEY):
+        if INSERT_KEY in edit:
+            value = _insert_step(value, edit[INSERT_KEY], where)
+        elif isinstance(value, (dict, list)) and edit.get(DELETE_KEY):
             value = strip_delete(edit)
         elif isinstance(value, dict):
             value = merge_dicts(value, edit)
@@ -97,11 +118,22 @@ def apply_edits(value: Any, edits: Sequence[dict], where: str) -> Any:
             value = list(value)
             for key, patch in edit.items():
                 i = _step_index(value, key, where)
-                value[i] = merge_dicts({0: value[i]}, {0: patch})[0]  # a step merges like a key
+                if patch is None:
+                    del value[i]
+                else:
+                    value[i] = merge_dicts({0: value[i]}, {0: patch})[0]  # a step merges like a key
         else:
             raise ConfigError(f'{where}: .edit() needs a dict or a list, the value is a '
                               f'{type(value).__name__}')
     return value
+
+
+def _insert_step(value: Any, at: dict, where: str) -> list:
+    if not isinstance(value, list):
+        raise ConfigError(f'{where}: .insert() needs a list, the value is a {type(value).__name__}')
+    side = 'before' if 'before' in at else 'after'
+    i = _step_index(value, at[side], where) + (side == 'after')
+    return value[:i] + [copy.deepcopy(at['step'])] + value[i:]
 
 
 def _step_index(steps: list, key: Any, where: str) -> int:

@@ -11,29 +11,10 @@ _base_ = ['./indoorbev_tiny_synthetic.py']
 data_root = 'data/kitti_indoor'
 version = 'v1.0-kitti'
 footprint = 'box'
-train_pipeline = [
-    dict(type='LoadLidarPoints', load_dim=4, use_dims=(0, 1, 2, 3)),
-    dict(type='GlobalRotScaleFlipBEV', rot_range=(-3.14159, 3.14159), scale_range=(0.95, 1.05),
-         flip_x_prob=0.5, flip_y_prob=0.5),
-    dict(type='ObjectPerturb', translation_std=(0.1, 0.1), rot_range=(-0.3, 0.3), prob=0.5, labels=ref('movable')),
-    dict(type='RangeDropout', max_rate=0.3, ref_range=5.0, prob=0.5),
-    dict(type='PointJitter', sigma=0.01, clip=0.03),
-    dict(type='PointsRangeFilter', point_cloud_range=ref('pc_range')),
-    dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
-         supersample=ref('footprint_supersample')),
-    dict(type='FormatLidarSample'),
-]
-test_pipeline = [
-    dict(type='LoadLidarPoints', load_dim=4, use_dims=(0, 1, 2, 3), point_cloud_range=ref('pc_range')),
-    dict(type='RasterizeFootprints', point_cloud_range=ref('pc_range'),
-         voxel_size=ref('model.point_encoder.voxel_size'), footprint=ref('footprint'),
-         supersample=ref('footprint_supersample')),
-    dict(type='FormatLidarSample'),
-]
+# 4 floats per point and no footprint files: the boxes are the footprints
+_kitti_steps = {'LoadLidarPoints': dict(load_dim=4), 'LoadFootprints': None}
+train_pipeline = ref('_base_.train_pipeline').edit(_kitti_steps)
+test_pipeline = ref('_base_.test_pipeline').edit(_kitti_steps)
 data = dict(train=dict(split='kitti_train'), val=dict(split='kitti_val'), test=dict(split='kitti_val'))
 # box labels: no irregular-class figures (masks and box footprints are the same shapes here)
-evaluation = dict(metrics=[dict(type='BEVMaskMetric', classes=ref('class_names'), point_cloud_range=ref('pc_range'),
-                                voxel_size=ref('model.point_encoder.voxel_size'),
-                                supersample=ref('footprint_supersample'))],
-                  save_best='indoorbev/PQ')
+evaluation = dict(metrics=ref('_base_.evaluation.metrics').edit({'BEVMaskMetric': dict(irregular=())}))

@@ -91,6 +91,29 @@ def test_base_list_edit_by_type_and_index(tmp_path):
     assert cfg.whole[1] == dict(type='Crop')
 
 
+def test_base_list_step_removed_and_inserted(tmp_path):
+    write(tmp_path / 'base.py', """
+        pipe = [dict(type='Load'), dict(type='Aug', p=1), dict(type='Pack')]
+        dropped = added = n = None
+    """)
+    child = write(tmp_path / 'child.py', """
+        _base_ = 'base.py'
+        dropped = ref('_base_.pipe').edit({'Aug': None, 'Pack': dict(keys=2)})
+        added = ref('_base_.pipe').insert(dict(type='Paste', n=ref('n')), after='Load').insert(dict(type='End'), before=-1)
+        n = 3
+    """)
+    cfg = Config.fromfile(child)
+    assert cfg.dropped == [dict(type='Load'), dict(type='Pack', keys=2)]
+    assert [s['type'] for s in cfg.added] == ['Load', 'Paste', 'Aug', 'End', 'Pack']
+    assert cfg.added[1].n == 3 and cfg.pipe[1] == dict(type='Aug', p=1)
+    on_dict = write(tmp_path / 'on_dict.py', "d = dict(a=1)\ne = ref('d').insert(dict(type='X'), after='a')\n")
+    with pytest.raises(ConfigError, match=r"on_dict\.py: ref\('d'\): \.insert\(\) needs a list, the value is a dict"):
+        Config.fromfile(on_dict)
+    both = write(tmp_path / 'both.py', "p = [dict(type='A')]\nq = ref('p').insert(dict(type='B'), before='A', after='A')\n")
+    with pytest.raises(ConfigError, match=r"exactly one of before= and after="):
+        Config.fromfile(both)
+
+
 def test_missing_key_names_the_file_the_key_and_the_closest(tmp_path):
     write(tmp_path / 'base.py', "model = dict(encoder=dict(pc_range=(1, 2)))\n")
     bad = write(tmp_path / 'bad.py', """
