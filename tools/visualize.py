@@ -176,11 +176,11 @@ def draw_footprints_sample(sample, pred, path, cfg, classes):
 
 def drawers_for(sample, pred, cfg, dataset, score_thr):
     """(kind, draw(path)) pairs for one sample: IndoorBEV footprints, semantic + elevation, or driving."""
+    classes = getattr(dataset, 'CLASSES', ())
     if 'gt_masks' in sample:
-        return (('footprints', lambda pth: draw_footprints_sample(sample, pred, pth, cfg,
-                                                                  getattr(dataset, 'CLASSES', ()))),)
+        return (('footprints', lambda pth: draw_footprints_sample(sample, pred, pth, cfg, classes)),)
     if 'gt_sem' in sample:
-        return (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg, getattr(dataset, 'CLASSES', ()))),)
+        return (('semelev', lambda pth: draw_semelev_sample(sample, pred, pth, cfg, classes)),)
     return (('bev', lambda pth: draw_bev(sample, pred, pth, map_range_of(cfg), score_thr)),
             ('cams', lambda pth: draw_cameras(sample, pred, pth, score_thr)))
 

@@ -3,8 +3,8 @@
 ``ref('pc_range')`` is resolved after every file and every ``--cfg-options`` override is merged,
 so one override of ``pc_range`` reaches each place that refers to it. ``ref('_base_.x')`` is what
 the file's bases hold at ``x`` when that file is merged: it reuses a value the file's own
-assignment or ``_delete_=True`` replaces. ``.edit(...)`` changes a copy of the referenced value (for a list: a step patched, replaced, or
-removed with ``None``); ``.insert(step, after=key)`` adds a step to a copy of a referenced list.
+assignment or ``_delete_=True`` replaces. ``.edit(...)`` changes a copy of the referenced value
+(a list's step patched, replaced, or removed with ``None``); ``.insert(step, after=key)`` adds a step.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from .merge import DELETE_KEY, merge_dicts, strip_delete
 __all__ = ['Ref', 'ref', 'BASE_PREFIX', 'lookup', 'resolve_refs', 'substitute_base_refs']
 
 BASE_PREFIX = '_base_.'
-INSERT_KEY = '_insert_'  # an edit entry that adds a list step: {INSERT_KEY: dict(step=..., before=... | after=...)}
+INSERT_KEY = '_insert_'  # an edit entry that adds a list step: {INSERT_KEY: dict(step=..., at=key, after=bool)}
 
 
 class Ref:
@@ -46,8 +46,8 @@ class Ref:
         ``after`` names (an index, or the ``type`` of exactly one step)."""
         if (before is None) == (after is None):
             raise ConfigError(f'{self.where()}: .insert() takes exactly one of before= and after=')
-        where = {'before': before} if before is not None else {'after': after}
-        return Ref(self.path, self.edits + ({INSERT_KEY: dict(step=step, **where)},), self.origin)
+        at = dict(step=step, at=after, after=True) if before is None else dict(step=step, at=before, after=False)
+        return Ref(self.path, self.edits + ({INSERT_KEY: at},), self.origin)
 
     def where(self) -> str:
         return f"{self.origin or '<config>'}: ref({self.path!r})"
@@ -62,8 +62,7 @@ class Ref:
 def _edit_repr(edit: dict) -> str:
     if INSERT_KEY in edit:
         at = edit[INSERT_KEY]
-        side = 'before' if 'before' in at else 'after'
-        return f'.insert({at["step"]!r}, {side}={at[side]!r})'
+        return f".insert({at['step']!r}, {'after' if at['after'] else 'before'}={at['at']!r})"
     return f'.edit({edit!r})'
 
 
@@ -131,8 +130,7 @@ def apply_edits(value: Any, edits: Sequence[dict], where: str) -> Any:
 def _insert_step(value: Any, at: dict, where: str) -> list:
     if not isinstance(value, list):
         raise ConfigError(f'{where}: .insert() needs a list, the value is a {type(value).__name__}')
-    side = 'before' if 'before' in at else 'after'
-    i = _step_index(value, at[side], where) + (side == 'after')
+    i = _step_index(value, at['at'], where) + int(at['after'])
     return value[:i] + [copy.deepcopy(at['step'])] + value[i:]
 
 

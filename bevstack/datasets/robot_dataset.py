@@ -100,7 +100,7 @@ class RobotBEVDataset(Dataset):
         self.infos = robot_records(nusc, root, scenes, train)
         if not self.infos:
             raise DataError(f'RobotBEVDataset: split {split!r} selects no key frame of {root}/{version}')
-        class_map = root / 'class_map.json'  # the label ids' names (tools/create_bev_labels.py --class-map)
+        class_map = root / 'class_map.json'  # the cluster names the world wrote (for the legends)
         self.CLASSES = ClassMap.load(class_map).clusters if class_map.is_file() else ()
         self.pipeline = Compose(pipeline)
 

@@ -48,7 +48,7 @@ def test_the_panels_legend_names_each_cluster_colour():
     fig2 = plt.figure()
     cluster_legend(fig2, None)  # a dataset without a class map: numbered
     assert fig2.legends[0].get_texts()[0].get_text() == 'cluster 0'
-    plt.close(fig), plt.close(fig2)
+    plt.close('all')
 
 
 def test_the_drivable_demo_judges_through_the_same_report_helpers():
