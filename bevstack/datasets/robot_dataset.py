@@ -84,13 +84,25 @@ def _lidar_record(nusc, sd, ego2global) -> dict:
     return dict(lidar_path=sd['filename'], lidar2ego=invert_transform(ego2global) @ to_global)
 
 
+def label_classes(label_dir: Path, class_map: Path) -> tuple:
+    """The cluster names the labels were made with (``label_dir/params.json``, written by
+    tools/create_bev_labels.py, which may have read another --class-map), else the world's class map's."""
+    params = label_dir / 'params.json'
+    if params.is_file():
+        clusters = json.loads(params.read_text()).get('clusters')
+        if clusters:
+            return tuple(clusters)
+    return tuple(ClassMap.load(class_map).clusters) if class_map.is_file() else ()
+
+
 @DATASETS.register_module()
 class RobotBEVDataset(Dataset):
     """``split`` of ``<data_root>/<version>/splits.json`` (the robot world writes train / val / test)
-    through ``pipeline``; ``train_split`` names the split whose environments count as *in train*."""
+    through ``pipeline``; ``train_split`` names the split whose environments count as *in train*;
+    ``label_dir`` is the labels' folder: its params.json names the classes (CLASSES, for the legends)."""
 
     def __init__(self, data_root: str, version: str = 'v1.0-mini', split: str = 'train', pipeline: Sequence[Any] = (),
-                 train_split: str = 'train', test_mode: bool = False):
+                 train_split: str = 'train', test_mode: bool = False, label_dir: str = 'bev_labels'):
         from nuscenes.nuscenes import NuScenes
         self.data_root, self.version, self.split, self.test_mode = str(data_root), version, split, test_mode
         root = Path(self.data_root)
@@ -100,15 +112,16 @@ class RobotBEVDataset(Dataset):
         self.infos = robot_records(nusc, root, scenes, train)
         if not self.infos:
             raise DataError(f'RobotBEVDataset: split {split!r} selects no key frame of {root}/{version}')
-        class_map = root / 'class_map.json'  # the cluster names the world wrote (for the legends)
-        self.CLASSES = ClassMap.load(class_map).clusters if class_map.is_file() else ()
+        self.label_dir = label_dir
+        self.CLASSES = label_classes(root / label_dir, root / 'class_map.json')
         self.pipeline = Compose(pipeline)
 
-    def median_elevation(self, split: str = 'train', label_dir: str = 'bev_labels') -> np.ndarray:
-        """(H, W) per-cell median max ground over ``split``'s labels (cached): the MAE baseline."""
+    def median_elevation(self, split: str = 'train', label_dir: str | None = None) -> np.ndarray:
+        """(H, W) per-cell median max ground over ``split``'s labels (cached; ``label_dir`` defaults to
+        the dataset's): the MAE baseline."""
         from .bev_labels.median import cached_median_elevation
         tokens = [r['token'] for r in RobotBEVDataset(self.data_root, self.version, split).infos]
-        return cached_median_elevation(str(Path(self.data_root) / label_dir), tokens, split)
+        return cached_median_elevation(str(Path(self.data_root) / (label_dir or self.label_dir)), tokens, split)
 
     def __len__(self) -> int:
         return len(self.infos)

@@ -1,5 +1,7 @@
 """RobotBEVDataset, LoadBEVLabels, RotateFlipBEVLabels, FormatSemElev and CoarseFineBEVDetector on
 the tiny robot world (issue 24 section 3)."""
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -7,6 +9,7 @@ import torch
 import bevstack.models  # noqa: F401  (registers the model parts)
 from bevstack.datasets import RobotBEVDataset, collate
 from bevstack.datasets.errors import SampleLoadError
+from bevstack.datasets.robot_dataset import label_classes
 from bevstack.datasets.synthetic.robot.classes import CLUSTERS
 from bevstack.datasets.transforms.bev_labels import LoadBEVLabels, RotateFlipBEVLabels, warp_label_layers
 from bevstack.evaluation import SemanticElevationMetric
@@ -27,7 +30,16 @@ def test_dataset_splits_carry_the_in_train_flag(robot_labels, robot_root):
     sample = test[0]
     assert sample['img'].shape == (4, 3, 72, 96) and sample['gt_sem'].shape == (200, 200)
     assert sample['gt_elev'].dtype == torch.float32 and 'in_train' in sample['meta']
-    assert train.CLASSES == CLUSTERS  # the label ids' names, from the world's class_map.json
+    assert train.CLASSES == CLUSTERS  # the label ids' names, from the labels' params.json
+
+
+def test_classes_come_from_the_labels_params_then_the_class_map(robot_root, tmp_path):
+    labels = tmp_path / 'bev_labels'
+    labels.mkdir()
+    assert label_classes(labels, tmp_path / 'class_map.json') == ()  # neither file: no names
+    assert label_classes(labels, robot_root / 'class_map.json') == CLUSTERS
+    (labels / 'params.json').write_text(json.dumps({'config': {}, 'clusters': ['free', 'blocked']}))
+    assert label_classes(labels, robot_root / 'class_map.json') == ('free', 'blocked')  # the labels' own map wins
 
 
 def test_missing_labels_name_the_file_and_token(robot_root, tmp_path):

@@ -23,7 +23,7 @@ test_pipeline = [
     dict(type='LoadBEVLabels', label_dir=ref('label_dir')),
     dict(type='FormatSemElev'),
 ]
-_split = dict(type=ref('dataset_type'), data_root=ref('data_root'), version=ref('version'))
+_split = dict(type=ref('dataset_type'), data_root=ref('data_root'), version=ref('version'), label_dir=ref('label_dir'))
 data = dict(
     samples_per_gpu=2,
     workers_per_gpu=0,
