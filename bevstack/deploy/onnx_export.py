@@ -47,13 +47,18 @@ class ExportWrapper(nn.Module):
         self.output_names: List[str] = []
 
     def forward(self, img: torch.Tensor, ego2img: torch.Tensor) -> Tuple[torch.Tensor, ...]:
-        out = self.model.decode_tensors(dict(img=img, ego2img=ego2img))
-        over = collect_overflow(self.model)  # baked hit sets: the hits they miss (0: exact)
-        if over is not None:
-            out[HIT_OVERFLOW] = over
-        if not self.output_names:
-            self.output_names = list(out)
-        return tuple(out[k] for k in self.output_names)
+        return ordered_outputs(self, self.model.decode_tensors(dict(img=img, ego2img=ego2img)))
+
+
+def ordered_outputs(wrapper: nn.Module, out: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, ...]:
+    """A wrapper's outputs as a tuple in its ``output_names`` order (fixed by the first call), with
+    the baked hit sets' overflow count added where the model has any (0: exact)."""
+    over = collect_overflow(wrapper.model)
+    if over is not None:
+        out[HIT_OVERFLOW] = over
+    if not wrapper.output_names:
+        wrapper.output_names = list(out)
+    return tuple(out[k] for k in wrapper.output_names)
 
 
 class _OperatorFinder(TorchFunctionMode):

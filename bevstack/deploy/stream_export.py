@@ -20,9 +20,9 @@ from ..models.temporal.bev_warp import relative_pose
 from ..models.temporal.stream_tracking import TRACK_KEYS
 from ..models.utils.det_common import gather_rows
 from .manifest import MANIFEST_NAME, ExportManifest
-from .onnx_export import INPUT_NAMES, ExportError, _spec, _trace_export, check_parity
+from .onnx_export import INPUT_NAMES, ExportError, _spec, _trace_export, check_parity, ordered_outputs
 from .runtime import require
-from .static_hits import HIT_OVERFLOW, baked_summary, collect_overflow
+from .static_hits import baked_summary
 
 __all__ = ['STREAM_OPSET', 'StreamingWrapper', 'MotionWrapper', 'export_streaming', 'is_streaming']
 
@@ -59,12 +59,7 @@ class StreamingWrapper(nn.Module):
         out['cur_bev'] = batch['temporal']['cur_bev']
         if self.folds:
             out['cur_values'] = batch['temporal']['cur_values']
-        over = collect_overflow(self.model)  # baked hit sets: the hits they miss (0: exact)
-        if over is not None:
-            out[HIT_OVERFLOW] = over
-        if not self.output_names:
-            self.output_names = list(out)
-        return tuple(out[k] for k in self.output_names)
+        return ordered_outputs(self, out)
 
 
 class MotionWrapper(nn.Module):
