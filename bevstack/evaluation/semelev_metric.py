@@ -19,11 +19,12 @@ class SemanticElevationMetric:
     """``process(batch, predictions)``: batch ``gt_sem`` (B, H, W), ``gt_elev`` (B, H, W) NaN = invalid,
     ``metas[i]['in_train']``; predictions ``sem_labels`` (H, W), ``elev`` (H, W).  ``median_baseline``:
     a per-cell train-median elevation (H, W) scored beside the model (``MAE_median_baseline``), or a
-    split name (``'train'``) whose labels under ``label_dir`` the dataset reduces to that map (cached)."""
+    split name (``'train'``) whose labels under ``label_dir`` (default: the dataset's own) the dataset
+    reduces to that map (cached)."""
 
     def __init__(self, dataset=None, classes: Sequence[str] = (), num_classes: Optional[int] = None,
                  ignore_index: int = 255, prefix: str = 'semelev', median_baseline=None,
-                 label_dir: str = 'bev_labels'):
+                 label_dir: Optional[str] = None):
         self.rows = {r: BEVSemanticMetric(classes=classes, num_classes=num_classes, ignore_index=ignore_index)
                      for r in ROWS.values()}
         self.prefix = prefix

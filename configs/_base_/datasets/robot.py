@@ -31,7 +31,7 @@ data = dict(
     val=dict(_split, split='val', pipeline=ref('test_pipeline'), test_mode=True),
     test=dict(_split, split='test', pipeline=ref('test_pipeline'), test_mode=True),
 )
-# median_baseline='train': the per-cell train-median elevation, scored beside the model (MAE_median_baseline_*)
-evaluation = dict(metrics=[dict(type='SemanticElevationMetric', num_classes=5, median_baseline='train',
-                                label_dir=ref('label_dir'))],
+# median_baseline='train': the per-cell train-median elevation of the dataset's label_dir, scored beside the
+# model (MAE_median_baseline_*)
+evaluation = dict(metrics=[dict(type='SemanticElevationMetric', num_classes=5, median_baseline='train')],
                   save_best='semelev/mIoU_out')  # val is a val-only environment
