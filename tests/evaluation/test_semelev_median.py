@@ -67,6 +67,20 @@ def test_metric_scores_the_train_median_on_both_rows(robot_labels, robot_root):
         SemanticElevationMetric(None, num_classes=5, median_baseline='train')
 
 
+def test_metric_baseline_reads_the_datasets_own_label_dir(robot_labels, robot_root, tmp_path):
+    label_dir, _ = robot_labels
+    train = RobotBEVDataset(str(robot_root), 'v1.0-mini', 'train')
+    for rec in train.infos:  # a second label set: every train elevation one metre higher
+        with np.load(label_dir / f"{rec['token']}.npz") as lab:
+            _write(tmp_path, rec['token'], lab['elev_max_ground'] + 1.0)
+    expected = median_elevation([str(label_dir / f"{r['token']}.npz") for r in train.infos]) + 1.0
+    test = RobotBEVDataset(str(robot_root), 'v1.0-mini', 'test', label_dir=str(tmp_path))
+    np.testing.assert_allclose(SemanticElevationMetric(test, num_classes=5, median_baseline='train').baseline,
+                               expected, atol=1e-5)
+    told = SemanticElevationMetric(test, num_classes=5, median_baseline='train', label_dir=str(label_dir))
+    np.testing.assert_allclose(told.baseline, expected - 1.0, atol=1e-5)
+
+
 def test_table_two_has_the_median_column_when_scored():
     text = format_leaderboard({'semelev/frames_in': 2.0, 'semelev/MAE_in': 0.1, 'semelev/MAE_median_baseline_in': 0.4,
                                'semelev/frames_out': 1.0})
