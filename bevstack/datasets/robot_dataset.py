@@ -15,6 +15,7 @@ from bevstack.geometry import camera_ego2img, invert_transform, make_transform
 from bevstack.registry import DATASETS
 
 from .bev_labels.backproject import ClassMap
+from .bev_labels.params import read_label_params
 from .errors import DataError
 from .nuscenes_dataset import split_scenes
 from .transforms import Compose
@@ -87,11 +88,9 @@ def _lidar_record(nusc, sd, ego2global) -> dict:
 def label_classes(label_dir: Path, class_map: Path) -> tuple:
     """The cluster names the labels were made with (``label_dir/params.json``, written by
     tools/create_bev_labels.py, which may have read another --class-map), else the world's class map's."""
-    params = label_dir / 'params.json'
-    if params.is_file():
-        clusters = json.loads(params.read_text()).get('clusters')
-        if clusters:
-            return tuple(clusters)
+    clusters = read_label_params(label_dir).get('clusters')
+    if clusters:
+        return tuple(clusters)
     return tuple(ClassMap.load(class_map).clusters) if class_map.is_file() else ()
 
 

@@ -4,7 +4,6 @@ voxel-downsample, then per key frame crop around the ego, compute the ground lay
 mode-filter the semantics.  Writes DATAROOT/bev_labels/<sample_token>.npz (+ preview/<token>.png)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -17,6 +16,7 @@ from ..errors import DataError
 from .backproject import ClassMap, backproject, read_image
 from .columns import IGNORE, ground_layers, mode_filter, unobserved_ground
 from .config import LabelConfig
+from .params import write_label_params
 from .voxels import VoxelAccumulator
 
 CLUSTER_COLOURS = np.array([[128, 128, 128], [200, 170, 90], [80, 170, 60], [40, 40, 200], [220, 40, 200]], np.uint8)
@@ -168,6 +168,5 @@ def generate_bev_labels(dataroot, version: str, cfg: LabelConfig | None = None, 
         for sc in chosen:
             bar.set_postfix_str(sc['name'])
             scene_labels(nusc, sc, root, out, cfg, cmap, stats, previews, bar)
-    (out / 'params.json').write_text(json.dumps({'config': cfg.to_dict(), 'clusters': list(cmap.clusters),
-                                                 'stats': stats}, indent=1))
+    write_label_params(out, cfg.to_dict(), cmap.clusters, stats)
     return stats

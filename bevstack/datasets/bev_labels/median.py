@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import DataError
+from .params import params_path
 
 CACHE_NAME = 'median_elevation_{split}.npz'
 
@@ -47,7 +48,7 @@ def cached_median_elevation(label_dir: str, tokens: Sequence[str], split: str = 
     the cache is reused while it was made from the same tokens and is newer than the labels' params.json."""
     cache = os.path.join(label_dir, CACHE_NAME.format(split=split))
     digest = _digest(tokens)
-    params = os.path.join(label_dir, 'params.json')
+    params = params_path(label_dir)
     fresh = os.path.isfile(cache) and (not os.path.isfile(params) or os.path.getmtime(cache) >= os.path.getmtime(params))
     if fresh:
         with np.load(cache) as data:

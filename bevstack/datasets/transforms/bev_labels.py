@@ -3,7 +3,6 @@ tools/create_bev_labels.py), `RotateFlipBEVLabels` (a BEV rotation / flip of eve
 of ``ego2img``) and `FormatSemElev` (FormatSample plus the label tensors and ``meta['in_train']``)."""
 from __future__ import annotations
 
-import json
 import os
 import random
 import zipfile
@@ -15,6 +14,7 @@ import torch
 from bevstack.geometry import bev_aug_matrix, bev_grid_to_ego
 from bevstack.registry import TRANSFORMS
 
+from ..bev_labels.params import read_label_params
 from ..errors import SampleLoadError
 from .bev_aug import apply_bev_aug
 from .formatting import FormatSample
@@ -36,8 +36,8 @@ class LoadBEVLabels:
 
     def _meta(self, folder: str) -> dict:
         if folder not in self._params:
-            path = os.path.join(folder, 'params.json')
-            cfg = json.load(open(path))['config'] if os.path.isfile(path) else {'range': 20.0, 'res': 0.1}
+            params = read_label_params(folder)
+            cfg = params['config'] if params else {'range': 20.0, 'res': 0.1}
             self._params[folder] = {'range': float(cfg['range']), 'res': float(cfg['res'])}
         return self._params[folder]
 
