@@ -50,10 +50,12 @@ def run_demo(run: Callable[[Sequence[str], str], float], py: str, root: str, wor
              cfg_options: Sequence[str] = ()) -> int:
     """The steps, each through ``run(cmd, log)`` (tools/demo.py's tee-and-stop runner)."""
     start = time.time()
+    from bevstack.datasets.bev_labels import LABEL_DIR
+    from bevstack.datasets.bev_labels.params import params_path
     work, world, log = demo_dirs(root, work_dir)
     times = {}
     make_world(run, py, world, log, ('--world', 'robot') + WORLD, times)
-    if not os.path.isfile(os.path.join(world, 'bev_labels', 'params.json')):
+    if not os.path.isfile(params_path(os.path.join(world, LABEL_DIR))):  # labels made before: reused
         times['labels'] = run([py, 'tools/create_bev_labels.py', '--dataroot', world, '--version', 'v1.0-mini'], log)
     # val_interval=0: no val pass while training (the verdict is on the test split, scored next)
     opts = ['--cfg-options', f'data_root={world}', 'val_interval=0'] + list(cfg_options)
